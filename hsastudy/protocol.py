@@ -1,0 +1,487 @@
+"""The study protocol: frozen dataclasses, TOML loading, validation and a content hash.
+
+A protocol file has one table per section below; every key is required and unknown keys are
+errors, so a typo can never fall back to a silent default. Units are part of the key names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from .errors import ProtocolError
+
+COMMANDS = ("u_ref", "u_cbf")
+FILTERS = ("exact", "osqp")
+PLANTS = ("ideal", "lag")
+SQUARES = ("williams", "cyclic")
+
+
+@dataclass(frozen=True)
+class Meta:
+    name: str
+    description: str
+
+
+@dataclass(frozen=True)
+class Arena:
+    width_m: float
+    height_m: float
+
+
+@dataclass(frozen=True)
+class Trees:
+    count: int
+    radius_m: float
+    min_gap_m: float
+    edge_margin_m: float
+
+
+@dataclass(frozen=True)
+class Uav:
+    radius_m: float
+    start_xy_m: tuple[float, float]
+    start_yaw_rad: float
+    start_clear_radius_m: float
+
+
+@dataclass(frozen=True)
+class Targets:
+    count: int
+    tree_clearance_m: float
+    edge_clearance_m: float
+    min_separation_m: float
+    min_start_distance_m: float
+    inspect_radius_m: float
+
+
+@dataclass(frozen=True)
+class Stylus:
+    kv_mps_per_cm: float
+    dead_zone_cm: float
+    speed_limit_mps: float
+    yaw_rate_radps: float
+    restoring_force_n: float
+
+
+@dataclass(frozen=True)
+class Control:
+    dt_s: float
+    cbf_k1: float
+    cbf_k2: float
+    walls_are_barriers: bool
+    haptic_gain_n_per_mps2: float
+    force_limit_n: float
+    filter: str
+
+
+@dataclass(frozen=True)
+class Plant:
+    model: str
+    lag_tau_s: float
+
+
+@dataclass(frozen=True)
+class Trial:
+    crash_speed_mps: float
+    timeout_s: float
+    practice_s: float
+
+
+@dataclass(frozen=True)
+class Design:
+    trials_per_condition: int
+    participants: int
+    square: str
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One teleoperation condition (paper, Table I)."""
+
+    name: str
+    command: str  # "u_ref" (the human's command reaches the UAV) or "u_cbf" (the filtered one)
+    haptic: bool  # whether the stylus feels Kf (u_CBF - u_ref)
+
+
+@dataclass(frozen=True)
+class Layout:
+    max_attempts: int
+    reachability_cell_m: float
+
+
+@dataclass(frozen=True)
+class Protocol:
+    protocol: Meta
+    arena: Arena
+    trees: Trees
+    uav: Uav
+    targets: Targets
+    stylus: Stylus
+    control: Control
+    plant: Plant
+    trial: Trial
+    design: Design
+    conditions: tuple[Condition, ...]
+    layout: Layout
+
+    # ---- derived quantities (not in the file) -------------------------------------------
+    @property
+    def barrier_radius_m(self) -> float:
+        """r of the barrier h = |x1 - x_o|^2 - r^2: tree radius + UAV radius (paper)."""
+        return self.trees.radius_m + self.uav.radius_m
+
+    @property
+    def kv_per_s(self) -> float:
+        """Rate-mapping gain in (m/s)/m (the file states it per cm)."""
+        return self.stylus.kv_mps_per_cm * 100.0
+
+    @property
+    def dead_zone_m(self) -> float:
+        return self.stylus.dead_zone_cm / 100.0
+
+    @property
+    def condition_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.conditions)
+
+    def condition(self, name: str) -> Condition:
+        for c in self.conditions:
+            if c.name == name:
+                return c
+        raise ProtocolError(
+            self.protocol.name,
+            [f"unknown condition {name!r}; the protocol has {', '.join(self.condition_names)}"],
+        )
+
+    @property
+    def trials_per_participant(self) -> int:
+        return len(self.conditions) * self.design.trials_per_condition
+
+    def to_dict(self) -> dict:
+        """The resolved protocol as plain JSON-able data, in file form (conditions as a table)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "conditions":
+                out["conditions"] = {
+                    c.name: {"command": c.command, "haptic": c.haptic} for c in value
+                }
+            else:
+                out[f.name] = {
+                    k: list(v) if isinstance(v, tuple) else v
+                    for k, v in dataclasses.asdict(value).items()
+                }
+        return out
+
+    @property
+    def hash(self) -> str:
+        """sha256 of the canonical JSON form: identifies a protocol whatever its file layout."""
+        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+SECTIONS: dict[str, type] = {
+    name: hint for name, hint in typing.get_type_hints(Protocol).items() if name != "conditions"
+}
+
+
+# ---- loading ------------------------------------------------------------------------------
+def load(path: str | Path) -> Protocol:
+    """Read, type-check and validate a protocol file. Raises ProtocolError listing every issue."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ProtocolError(str(path), ["no such file"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProtocolError(str(path), [f"cannot read: {exc}"]) from None
+    return loads(text, source=str(path))
+
+
+def loads(text: str, source: str = "<protocol>") -> Protocol:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProtocolError(source, [f"not valid TOML: {exc}"]) from None
+    return from_dict(data, source)
+
+
+def from_dict(data: dict, source: str = "<protocol>") -> Protocol:
+    """Build a Protocol from parsed TOML (or `Protocol.to_dict()` output) and validate it."""
+    issues: list[str] = []
+    built: dict[str, object] = {}
+    hints = typing.get_type_hints(Protocol)
+    for name in data:
+        if name not in hints:
+            issues.append(f"unknown section [{name}] (expected one of {', '.join(hints)})")
+    for name in hints:
+        if name not in data:
+            issues.append(f"missing section [{name}]")
+            continue
+        table = data[name]
+        if not isinstance(table, dict):
+            issues.append(f"[{name}] must be a table, got {table!r}")
+            continue
+        if name == "conditions":
+            built[name] = _conditions(table, issues)
+        else:
+            built[name] = _section(name, SECTIONS[name], table, issues)
+    if issues:
+        raise ProtocolError(source, issues)
+    protocol = Protocol(**built)
+    issues = validate(protocol)
+    if issues:
+        raise ProtocolError(source, issues)
+    return protocol
+
+
+def _section(name: str, cls: type, table: dict, issues: list[str]):
+    hints = typing.get_type_hints(cls)
+    values = {}
+    n_before = len(issues)
+    for key in table:
+        if key not in hints:
+            issues.append(f"unknown key {name}.{key} (expected one of {', '.join(hints)})")
+    for key, hint in hints.items():
+        if key not in table:
+            issues.append(f"missing key {name}.{key}")
+            continue
+        value, problem = _coerce(table[key], hint)
+        if problem:
+            issues.append(f"{name}.{key} = {table[key]!r}: {problem}")
+        values[key] = value
+    return cls(**values) if len(issues) == n_before else None
+
+
+def _coerce(value, hint):
+    """(value, None) if `value` has type `hint` (int accepted for float), else (None, why)."""
+    if hint is bool:
+        return (value, None) if isinstance(value, bool) else (None, "must be true or false")
+    if hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        return (value, None) if ok else (None, "must be an integer")
+    if hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok:
+            return None, "must be a number"
+        if not math.isfinite(value):
+            return None, "must be finite"
+        return float(value), None
+    if hint is str:
+        return (value, None) if isinstance(value, str) else (None, "must be a string")
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list) or len(value) != len(args):
+            return None, f"must be a list of {len(args)} numbers"
+        out = []
+        for item, arg in zip(value, args, strict=True):
+            item, problem = _coerce(item, arg)
+            if problem:
+                return None, f"every element {problem.removeprefix('must be ')}"
+            out.append(item)
+        return tuple(out), None
+    raise TypeError(f"unsupported protocol field type {hint!r}")  # a programming error
+
+
+def _conditions(table: dict, issues: list[str]) -> tuple[Condition, ...] | None:
+    out = []
+    n_before = len(issues)
+    for name, spec in table.items():
+        if not isinstance(spec, dict):
+            issues.append(f"conditions.{name} must be a table {{ command = ..., haptic = ... }}")
+            continue
+        cond = _section(f"conditions.{name}", _ConditionSpec, spec, issues)
+        if cond is not None:
+            out.append(Condition(name=name, command=cond.command, haptic=cond.haptic))
+    return tuple(out) if len(issues) == n_before else None
+
+
+@dataclass(frozen=True)
+class _ConditionSpec:
+    command: str
+    haptic: bool
+
+
+# ---- validation ---------------------------------------------------------------------------
+def max_trees_that_fit(p: Protocol) -> int:
+    """Upper bound on trees whose centres keep the spacing inside the allowed rectangle.
+
+    Discs of diameter s (the centre spacing) around each centre do not overlap and lie in the
+    rectangle grown by s/2; the densest packing fills at most pi/(2 sqrt 3) of any region.
+    """
+    s = 2 * p.trees.radius_m + p.trees.min_gap_m
+    inset = p.trees.radius_m + p.trees.edge_margin_m
+    w = p.arena.width_m - 2 * inset + s
+    h = p.arena.height_m - 2 * inset + s
+    if w <= s or h <= s:
+        return 0
+    return int(2 * w * h / (math.sqrt(3) * s * s))
+
+
+def validate(p: Protocol) -> list[str]:
+    """Every rule a usable protocol must satisfy; one message per broken rule (key, value, rule)."""
+    issues: list[str] = []
+
+    def need(ok: bool, key: str, value, rule: str):
+        if not ok:
+            issues.append(f"{key} = {value!r}: {rule}")
+
+    positive = [
+        ("arena.width_m", p.arena.width_m),
+        ("arena.height_m", p.arena.height_m),
+        ("trees.radius_m", p.trees.radius_m),
+        ("uav.radius_m", p.uav.radius_m),
+        ("targets.inspect_radius_m", p.targets.inspect_radius_m),
+        ("stylus.kv_mps_per_cm", p.stylus.kv_mps_per_cm),
+        ("stylus.speed_limit_mps", p.stylus.speed_limit_mps),
+        ("stylus.yaw_rate_radps", p.stylus.yaw_rate_radps),
+        ("control.dt_s", p.control.dt_s),
+        ("control.force_limit_n", p.control.force_limit_n),
+        ("plant.lag_tau_s", p.plant.lag_tau_s),
+        ("trial.crash_speed_mps", p.trial.crash_speed_mps),
+        ("trial.timeout_s", p.trial.timeout_s),
+        ("layout.reachability_cell_m", p.layout.reachability_cell_m),
+    ]
+    for key, value in positive:
+        need(value > 0, key, value, "must be > 0")
+    non_negative = [
+        ("trees.count", p.trees.count),
+        ("trees.min_gap_m", p.trees.min_gap_m),
+        ("trees.edge_margin_m", p.trees.edge_margin_m),
+        ("uav.start_clear_radius_m", p.uav.start_clear_radius_m),
+        ("targets.tree_clearance_m", p.targets.tree_clearance_m),
+        ("targets.edge_clearance_m", p.targets.edge_clearance_m),
+        ("targets.min_separation_m", p.targets.min_separation_m),
+        ("targets.min_start_distance_m", p.targets.min_start_distance_m),
+        ("stylus.dead_zone_cm", p.stylus.dead_zone_cm),
+        ("stylus.restoring_force_n", p.stylus.restoring_force_n),
+        ("control.haptic_gain_n_per_mps2", p.control.haptic_gain_n_per_mps2),
+        ("trial.practice_s", p.trial.practice_s),
+    ]
+    for key, value in non_negative:
+        need(value >= 0, key, value, "must be >= 0")
+    need(p.targets.count >= 1, "targets.count", p.targets.count, "must be >= 1")
+    need(
+        p.design.trials_per_condition >= 1,
+        "design.trials_per_condition",
+        p.design.trials_per_condition,
+        "must be >= 1",
+    )
+    need(p.design.participants >= 1, "design.participants", p.design.participants, "must be >= 1")
+    need(p.layout.max_attempts >= 1, "layout.max_attempts", p.layout.max_attempts, "must be >= 1")
+    need(
+        p.control.dt_s <= 0.1,
+        "control.dt_s",
+        p.control.dt_s,
+        "must be <= 0.1 s (a haptic loop runs at 10 Hz or faster)",
+    )
+    # s^2 + k2 s + k1 is Hurwitz iff both coefficients are positive.
+    need(
+        p.control.cbf_k1 > 0,
+        "control.cbf_k1",
+        p.control.cbf_k1,
+        "must be > 0 (s^2 + k2 s + k1 must be Hurwitz)",
+    )
+    need(
+        p.control.cbf_k2 > 0,
+        "control.cbf_k2",
+        p.control.cbf_k2,
+        "must be > 0 (s^2 + k2 s + k1 must be Hurwitz)",
+    )
+    need(
+        p.control.filter in FILTERS,
+        "control.filter",
+        p.control.filter,
+        f"must be one of {', '.join(FILTERS)}",
+    )
+    need(
+        p.plant.model in PLANTS, "plant.model", p.plant.model, f"must be one of {', '.join(PLANTS)}"
+    )
+    need(
+        p.design.square in SQUARES,
+        "design.square",
+        p.design.square,
+        f"must be one of {', '.join(SQUARES)}",
+    )
+    need(
+        len(p.conditions) >= 2,
+        "conditions",
+        [c.name for c in p.conditions],
+        "at least two conditions are needed",
+    )
+    for c in p.conditions:
+        need(
+            c.command in COMMANDS,
+            f"conditions.{c.name}.command",
+            c.command,
+            f"must be one of {', '.join(COMMANDS)}",
+        )
+        need(
+            c.name.isidentifier() and len(c.name) <= 16,
+            f"conditions.{c.name}",
+            c.name,
+            "a condition name is a short identifier (letters, digits, _)",
+        )
+    if issues:
+        return issues  # geometry below assumes positive sizes
+    a, u, t, tg = p.arena, p.uav, p.trees, p.targets
+    sx, sy = u.start_xy_m
+    need(
+        u.radius_m < sx < a.width_m - u.radius_m and u.radius_m < sy < a.height_m - u.radius_m,
+        "uav.start_xy_m",
+        list(u.start_xy_m),
+        "the UAV's disc must start inside the arena",
+    )
+    inset = t.radius_m + t.edge_margin_m
+    need(
+        2 * inset < min(a.width_m, a.height_m),
+        "trees.edge_margin_m",
+        t.edge_margin_m,
+        "trunks with this margin do not fit in the arena",
+    )
+    fit = max_trees_that_fit(p)
+    need(
+        t.count <= fit,
+        "trees.count",
+        t.count,
+        f"at most {fit} trees with centres {2 * t.radius_m + t.min_gap_m:g} m apart fit in a "
+        f"{a.width_m:g} x {a.height_m:g} m arena with a {t.edge_margin_m:g} m margin",
+    )
+    need(
+        tg.inspect_radius_m < tg.min_separation_m,
+        "targets.inspect_radius_m",
+        tg.inspect_radius_m,
+        "must be smaller than targets.min_separation_m",
+    )
+    need(
+        2 * tg.edge_clearance_m < min(a.width_m, a.height_m),
+        "targets.edge_clearance_m",
+        tg.edge_clearance_m,
+        "targets with this clearance do not fit in the arena",
+    )
+    need(
+        tg.min_start_distance_m < math.hypot(a.width_m, a.height_m),
+        "targets.min_start_distance_m",
+        tg.min_start_distance_m,
+        "no point of the arena is that far from the start",
+    )
+    need(
+        p.stylus.restoring_force_n <= p.control.force_limit_n,
+        "stylus.restoring_force_n",
+        p.stylus.restoring_force_n,
+        "must not exceed control.force_limit_n",
+    )
+    return issues
+
+
+def default_protocol_path() -> Path:
+    """`protocols/hsa2021.toml` of the working directory, else the one beside the package."""
+    here = Path("protocols/hsa2021.toml")
+    return here if here.exists() else Path(__file__).resolve().parent.parent / here

@@ -1,0 +1,309 @@
+"""The trial engine: stylus mapping, plant, safety filter, contact/crash, targets, force.
+
+Pure library code: no file or terminal I/O. One `Engine` advances one trial tick by tick; each
+`step(sample)` returns a `Tick` (everything the metrics and the log need) and the events of that
+tick. Frames: world x along the arena's long side; body x forward (the camera), body y left;
+device x right, y up, z toward the user (metres). The flying plane of the stylus is
+(forward, left) = (−z, −x).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cbf import INFEASIBLE, Barriers, make_filter
+from .layout import Layout
+from .protocol import Condition, Protocol
+
+YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
+
+# An overlap shallower than this is floating-point rounding on the surface (a UAV that the
+# filter holds against a trunk approaches it asymptotically), not contact.
+CONTACT_TOL_M = 1e-9
+
+# Outcomes of a trial
+SUCCESS, CRASH, TIMEOUT, ABORTED = "success", "crash", "timeout", "aborted"
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One device sample: stylus position in the device frame (m) and the button bit mask."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    buttons: int = 0
+
+
+@dataclass(slots=True)
+class Tick:
+    """One control tick. Vectors are world frame unless named device; SI units."""
+
+    t_s: float  # trial time; negative before the trial starts
+    stylus_m: tuple[float, float, float]
+    buttons: int
+    x2d_mps: tuple[float, float]
+    pos_m: tuple[float, float]
+    vel_mps: tuple[float, float]
+    yaw_rad: float
+    u_ref: tuple[float, float]
+    u_cbf: tuple[float, float]
+    u_applied: tuple[float, float]
+    force_n: tuple[float, float, float]  # device frame, after saturation
+    h_min: float
+    active: int
+    contact: bool
+    solver_status: str
+    inspected: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    t_s: float
+    kind: str  # trial_start, inspect, contact_begin, contact_end, crash, filter_infeasible, ...
+    data: dict = field(default_factory=dict)
+
+
+def stylus_to_body_velocity(
+    x_m: float, z_m: float, kv_per_s: float, dead_zone_m: float, speed_limit_mps: float
+) -> tuple[float, float]:
+    """Desired body velocity (forward, left) in m/s from the stylus's plane position.
+
+    Radial dead-zone with offset: |v| = Kv (|p| − dead-zone) outside it, so speed starts at 0;
+    then capped at the speed limit.
+    """
+    fwd, left = -z_m, -x_m
+    r = math.hypot(fwd, left)
+    if r <= dead_zone_m:
+        return 0.0, 0.0
+    speed = min(kv_per_s * (r - dead_zone_m), speed_limit_mps)
+    return speed * fwd / r, speed * left / r
+
+
+def body_to_world(vx: float, vy: float, yaw: float) -> tuple[float, float]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return c * vx - s * vy, s * vx + c * vy
+
+
+def world_force_to_device(fx: float, fy: float, yaw: float) -> tuple[float, float, float]:
+    """A world-frame planar force as a device-frame force (the inverse of the stylus mapping)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    fwd, left = c * fx + s * fy, -s * fx + c * fy
+    return -left, 0.0, -fwd
+
+
+def restoring_force(
+    x_m: float, z_m: float, dead_zone_m: float, magnitude_n: float
+) -> tuple[float, float, float]:
+    """Constant force toward the dead-zone centre while the stylus is outside it (device frame)."""
+    r = math.hypot(x_m, z_m)
+    if r <= dead_zone_m:
+        return 0.0, 0.0, 0.0
+    return -magnitude_n * x_m / r, 0.0, -magnitude_n * z_m / r
+
+
+def saturate(f: tuple[float, float, float], limit: float) -> tuple[float, float, float]:
+    n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    if n <= limit:
+        return f
+    k = limit / n
+    return f[0] * k, f[1] * k, f[2] * k
+
+
+class Engine:
+    """One trial: state, filter and lifecycle. Deterministic: same inputs, same ticks."""
+
+    def __init__(
+        self,
+        protocol: Protocol,
+        layout: Layout,
+        condition: Condition,
+        filter_kind: str | None = None,
+        plant: str | None = None,
+        dt_s: float | None = None,
+    ):
+        self.p = protocol
+        self.layout = layout
+        self.condition = condition
+        self.dt = dt_s or protocol.control.dt_s
+        self.plant = plant or protocol.plant.model
+        c = protocol.control
+        self.barriers = Barriers.from_layout(layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers)
+        self.filter = make_filter(filter_kind or c.filter, self.barriers, self.dt)
+        self.pos = np.array(layout.start[:2], dtype=float)
+        self.vel = np.zeros(2)
+        self.acc = np.zeros(2)  # the lag plant's acceleration state
+        self.yaw = float(layout.start[2])
+        self.tick_index = 0
+        self.start_tick: int | None = None
+        self.inspected: list[int] = []
+        self.in_contact = False
+        self.outcome: str | None = None
+        self._r = self.barriers.r_m
+        self._w, self._h = layout.arena_m
+        self._r_uav = layout.uav_radius_m
+
+    @property
+    def started(self) -> bool:
+        return self.start_tick is not None
+
+    @property
+    def done(self) -> bool:
+        return self.outcome is not None
+
+    @property
+    def t_s(self) -> float:
+        """Trial time of the tick about to run (negative before the start)."""
+        ref = self.start_tick if self.start_tick is not None else self.tick_index
+        return (self.tick_index - ref) * self.dt
+
+    def step(self, sample: Sample) -> tuple[Tick, list[Event]]:
+        if self.done:
+            raise RuntimeError("step() after the trial ended")  # a programming error
+        p, events = self.p, []
+        sp = p.stylus
+        bx, by = stylus_to_body_velocity(
+            sample.x_m, sample.z_m, p.kv_per_s, p.dead_zone_m, sp.speed_limit_mps
+        )
+        if not self.started and (bx != 0.0 or by != 0.0):
+            self.start_tick = self.tick_index
+            events.append(Event(0.0, "trial_start"))
+        t = self.t_s
+        yaw = self.yaw
+        x2d = body_to_world(bx, by, yaw)
+        vel = self.vel
+        u_ref = np.array([(x2d[0] - vel[0]) / self.dt, (x2d[1] - vel[1]) / self.dt])
+        res = self.filter(self.pos, vel, u_ref)
+        if res.status == INFEASIBLE:
+            events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
+        u_ref_t = (float(u_ref[0]), float(u_ref[1]))
+        applied = res.u if self.condition.command == "u_cbf" else u_ref_t
+        # Force on the stylus (device frame): restoring force always, haptic term if the
+        # condition has it, saturated at the device's limit.
+        fx, fy, fz = restoring_force(sample.x_m, sample.z_m, p.dead_zone_m, sp.restoring_force_n)
+        if self.condition.haptic:
+            kf = p.control.haptic_gain_n_per_mps2
+            hx, hy, hz = world_force_to_device(
+                kf * (res.u[0] - u_ref_t[0]), kf * (res.u[1] - u_ref_t[1]), yaw
+            )
+            fx, fy, fz = fx + hx, fy + hy, fz + hz
+        force = saturate((fx, fy, fz), p.control.force_limit_n)
+        # Yaw from the buttons (both or neither: no rotation).
+        ccw, cw = bool(sample.buttons & YAW_CCW), bool(sample.buttons & YAW_CW)
+        if ccw != cw:
+            self.yaw = yaw + (sp.yaw_rate_radps if ccw else -sp.yaw_rate_radps) * self.dt
+        self._advance_plant(np.array(applied))
+        contact, crash_speed = self._resolve_contacts()
+        if contact and not self.in_contact:
+            events.append(Event(t, "contact_begin"))
+        elif self.in_contact and not contact:
+            events.append(Event(t, "contact_end"))
+        self.in_contact = contact
+        if self.started and sample.buttons & INSPECT:
+            self._inspect(t, events)
+        if crash_speed is not None and self.started:
+            events.append(Event(t, "crash", {"normal_speed_mps": crash_speed}))
+            self.outcome = CRASH
+        elif self.started and len(self.inspected) == len(self.layout.targets) > 0:
+            self.outcome = SUCCESS
+        elif self.started and t + self.dt >= p.trial.timeout_s - 1e-9:
+            self.outcome = TIMEOUT
+        if self.outcome is not None:
+            events.append(Event(t, "trial_end", {"outcome": self.outcome}))
+        tick = Tick(
+            t_s=t,
+            stylus_m=(sample.x_m, sample.y_m, sample.z_m),
+            buttons=sample.buttons,
+            x2d_mps=x2d,
+            pos_m=(float(self.pos[0]), float(self.pos[1])),
+            vel_mps=(float(self.vel[0]), float(self.vel[1])),
+            yaw_rad=self.yaw,
+            u_ref=u_ref_t,
+            u_cbf=res.u,
+            u_applied=applied,
+            force_n=force,
+            h_min=res.h_min,
+            active=res.active,
+            contact=contact,
+            solver_status=res.status,
+            inspected=tuple(self.inspected),
+        )
+        self.tick_index += 1
+        return tick, events
+
+    def abort(self) -> Event:
+        """End the trial as aborted (device lost too long, operator stop)."""
+        self.outcome = ABORTED
+        return Event(self.t_s, "trial_end", {"outcome": ABORTED})
+
+    # ---- internals ------------------------------------------------------------------------
+    def _advance_plant(self, u: np.ndarray) -> None:
+        dt = self.dt
+        if self.plant == "ideal":  # exact double integrator, input held over dt
+            self.pos = self.pos + self.vel * dt + 0.5 * u * dt * dt
+            self.vel = self.vel + u * dt
+            return
+        tau = self.p.plant.lag_tau_s  # first-order lag a' = (u − a)/tau, integrated exactly
+        e = math.exp(-dt / tau)
+        da = self.acc - u
+        self.pos = self.pos + self.vel * dt + 0.5 * u * dt * dt + da * tau * (dt - tau * (1 - e))
+        self.vel = self.vel + u * dt + da * tau * (1 - e)
+        self.acc = u + da * e
+
+    def _resolve_contacts(self) -> tuple[bool, float | None]:
+        """Keep the UAV's disc out of trunks and inside the arena.
+
+        A disc that overlaps a trunk (|x1 − x_o| < r − CONTACT_TOL_M) or a wall is moved back
+        onto the surface and its inward normal velocity removed. Returns (contact, crash normal
+        speed or None).
+        """
+        contact, worst = False, 0.0
+        trees = self.barriers.trees
+        r_in = self._r - CONTACT_TOL_M
+        for _ in range(3):  # a push out of one trunk may push into a neighbour
+            moved = False
+            if len(trees):
+                d = self.pos - trees
+                dist2 = np.einsum("ij,ij->i", d, d)
+                for k in np.flatnonzero(dist2 < r_in * r_in):
+                    dk = self.pos - trees[k]
+                    dist = math.hypot(dk[0], dk[1])
+                    n = dk / dist if dist > 0 else np.array([1.0, 0.0])
+                    self.pos = trees[k] + n * self._r
+                    vn = float(self.vel @ n)
+                    if vn < 0:
+                        worst = max(worst, -vn)
+                        self.vel = self.vel - vn * n
+                        self.acc = self.acc - min(0.0, float(self.acc @ n)) * n
+                    contact = moved = True
+            for axis, hi in ((0, self._w), (1, self._h)):
+                lo_lim, hi_lim = self._r_uav, hi - self._r_uav
+                if (
+                    self.pos[axis] < lo_lim - CONTACT_TOL_M
+                    or self.pos[axis] > hi_lim + CONTACT_TOL_M
+                ):
+                    inward = 1.0 if self.pos[axis] < lo_lim else -1.0
+                    self.pos[axis] = lo_lim if inward > 0 else hi_lim
+                    vn = self.vel[axis] * inward
+                    if vn < 0:
+                        worst = max(worst, -vn)
+                        self.vel[axis] = 0.0
+                        self.acc[axis] = 0.0
+                    contact = moved = True
+            if not moved:
+                break
+        crash = worst if worst > self.p.trial.crash_speed_mps else None
+        return contact, crash
+
+    def _inspect(self, t: float, events: list[Event]) -> None:
+        targets = self.layout.targets
+        if not len(targets):
+            return
+        d = np.hypot(targets[:, 0] - self.pos[0], targets[:, 1] - self.pos[1])
+        for k in np.flatnonzero(d <= self.p.targets.inspect_radius_m):
+            if int(k) not in self.inspected:
+                self.inspected.append(int(k))
+                events.append(Event(t, "inspect", {"target": int(k)}))

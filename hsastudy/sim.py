@@ -133,9 +133,12 @@ class Engine:
         c = protocol.control
         self.barriers = Barriers.from_layout(layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers)
         self.filter = make_filter(filter_kind or c.filter, self.barriers, self.dt)
-        self.pos = np.array(layout.start[:2], dtype=float)
-        self.vel = np.zeros(2)
-        self.acc = np.zeros(2)  # the lag plant's acceleration state
+        # State as Python floats (2-vectors in numpy cost more than they compute).
+        self.px, self.py = float(layout.start[0]), float(layout.start[1])
+        self.vx = self.vy = 0.0
+        self.ax = self.ay = 0.0  # the lag plant's acceleration state
+        self._tx = np.ascontiguousarray(self.barriers.trees[:, 0])
+        self._ty = np.ascontiguousarray(self.barriers.trees[:, 1])
         self.yaw = float(layout.start[2])
         self.tick_index = 0
         self.start_tick: int | None = None
@@ -145,6 +148,24 @@ class Engine:
         self._r = self.barriers.r_m
         self._w, self._h = layout.arena_m
         self._r_uav = layout.uav_radius_m
+
+    @property
+    def pos(self) -> np.ndarray:
+        """Position x1 (2,), m, world frame (a copy)."""
+        return np.array([self.px, self.py])
+
+    @pos.setter
+    def pos(self, value) -> None:
+        self.px, self.py = float(value[0]), float(value[1])
+
+    @property
+    def vel(self) -> np.ndarray:
+        """Velocity x2 (2,), m/s, world frame (a copy)."""
+        return np.array([self.vx, self.vy])
+
+    @vel.setter
+    def vel(self, value) -> None:
+        self.vx, self.vy = float(value[0]), float(value[1])
 
     @property
     def started(self) -> bool:
@@ -174,13 +195,13 @@ class Engine:
         t = self.t_s
         yaw = self.yaw
         x2d = body_to_world(bx, by, yaw)
-        vel = self.vel
-        u_ref = np.array([(x2d[0] - vel[0]) / self.dt, (x2d[1] - vel[1]) / self.dt])
-        res = self.filter(self.pos, vel, u_ref)
+        vel = (self.vx, self.vy)
+        u_ref = ((x2d[0] - vel[0]) / self.dt, (x2d[1] - vel[1]) / self.dt)
+        res = self.filter((self.px, self.py), vel, u_ref)
         if res.status == INFEASIBLE:
             events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
-        u_ref_t = (float(u_ref[0]), float(u_ref[1]))
-        applied = res.u if self.condition.command == "u_cbf" else u_ref_t
+        u_ref_t = u_ref
+        applied = res.u if self.condition.command == "u_cbf" else u_ref
         # Force on the stylus (device frame): restoring force always, haptic term if the
         # condition has it, saturated at the device's limit.
         fx, fy, fz = restoring_force(sample.x_m, sample.z_m, p.dead_zone_m, sp.restoring_force_n)
@@ -195,7 +216,7 @@ class Engine:
         ccw, cw = bool(sample.buttons & YAW_CCW), bool(sample.buttons & YAW_CW)
         if ccw != cw:
             self.yaw = yaw + (sp.yaw_rate_radps if ccw else -sp.yaw_rate_radps) * self.dt
-        self._advance_plant(np.array(applied))
+        self._advance_plant(applied)
         contact, crash_speed = self._resolve_contacts()
         if contact and not self.in_contact:
             events.append(Event(t, "contact_begin"))
@@ -218,8 +239,8 @@ class Engine:
             stylus_m=(sample.x_m, sample.y_m, sample.z_m),
             buttons=sample.buttons,
             x2d_mps=x2d,
-            pos_m=(float(self.pos[0]), float(self.pos[1])),
-            vel_mps=(float(self.vel[0]), float(self.vel[1])),
+            pos_m=(self.px, self.py),
+            vel_mps=(self.vx, self.vy),
             yaw_rad=self.yaw,
             u_ref=u_ref_t,
             u_cbf=res.u,
@@ -240,18 +261,40 @@ class Engine:
         return Event(self.t_s, "trial_end", {"outcome": ABORTED})
 
     # ---- internals ------------------------------------------------------------------------
-    def _advance_plant(self, u: np.ndarray) -> None:
-        dt = self.dt
-        if self.plant == "ideal":  # exact double integrator, input held over dt
-            self.pos = self.pos + self.vel * dt + 0.5 * u * dt * dt
-            self.vel = self.vel + u * dt
+    def _advance_plant(self, u) -> None:
+        """Integrate the plant exactly over dt with the input u (m/s², world) held."""
+        dt, u0, u1 = self.dt, float(u[0]), float(u[1])
+        if self.plant == "ideal":  # the paper's double integrator
+            self.px += self.vx * dt + 0.5 * u0 * dt * dt
+            self.py += self.vy * dt + 0.5 * u1 * dt * dt
+            self.vx += u0 * dt
+            self.vy += u1 * dt
             return
-        tau = self.p.plant.lag_tau_s  # first-order lag a' = (u − a)/tau, integrated exactly
+        tau = self.p.plant.lag_tau_s  # first-order lag a' = (u − a)/tau on the acceleration
         e = math.exp(-dt / tau)
-        da = self.acc - u
-        self.pos = self.pos + self.vel * dt + 0.5 * u * dt * dt + da * tau * (dt - tau * (1 - e))
-        self.vel = self.vel + u * dt + da * tau * (1 - e)
-        self.acc = u + da * e
+        kp, kv = tau * (dt - tau * (1 - e)), tau * (1 - e)
+        d0, d1 = self.ax - u0, self.ay - u1
+        self.px += self.vx * dt + 0.5 * u0 * dt * dt + d0 * kp
+        self.py += self.vy * dt + 0.5 * u1 * dt * dt + d1 * kp
+        self.vx += u0 * dt + d0 * kv
+        self.vy += u1 * dt + d1 * kv
+        self.ax, self.ay = u0 + d0 * e, u1 + d1 * e
+
+    def _push_out(self, nx: float, ny: float) -> float:
+        """Remove the velocity (and lag acceleration) into a surface of outward normal n.
+
+        Returns the inward normal speed that was removed (m/s, ≥ 0).
+        """
+        vn = self.vx * nx + self.vy * ny
+        an = self.ax * nx + self.ay * ny
+        if an < 0:
+            self.ax -= an * nx
+            self.ay -= an * ny
+        if vn >= 0:
+            return 0.0
+        self.vx -= vn * nx
+        self.vy -= vn * ny
+        return -vn
 
     def _resolve_contacts(self) -> tuple[bool, float | None]:
         """Keep the UAV's disc out of trunks and inside the arena.
@@ -261,38 +304,33 @@ class Engine:
         speed or None).
         """
         contact, worst = False, 0.0
-        trees = self.barriers.trees
-        r_in = self._r - CONTACT_TOL_M
+        r = self._r
+        r_in2 = (r - CONTACT_TOL_M) ** 2
+        lo = self._r_uav - CONTACT_TOL_M
+        hx, hy = self._w - self._r_uav + CONTACT_TOL_M, self._h - self._r_uav + CONTACT_TOL_M
         for _ in range(3):  # a push out of one trunk may push into a neighbour
             moved = False
-            if len(trees):
-                d = self.pos - trees
-                dist2 = np.einsum("ij,ij->i", d, d)
-                for k in np.flatnonzero(dist2 < r_in * r_in):
-                    dk = self.pos - trees[k]
-                    dist = math.hypot(dk[0], dk[1])
-                    n = dk / dist if dist > 0 else np.array([1.0, 0.0])
-                    self.pos = trees[k] + n * self._r
-                    vn = float(self.vel @ n)
-                    if vn < 0:
-                        worst = max(worst, -vn)
-                        self.vel = self.vel - vn * n
-                        self.acc = self.acc - min(0.0, float(self.acc @ n)) * n
-                    contact = moved = True
-            for axis, hi in ((0, self._w), (1, self._h)):
-                lo_lim, hi_lim = self._r_uav, hi - self._r_uav
-                if (
-                    self.pos[axis] < lo_lim - CONTACT_TOL_M
-                    or self.pos[axis] > hi_lim + CONTACT_TOL_M
-                ):
-                    inward = 1.0 if self.pos[axis] < lo_lim else -1.0
-                    self.pos[axis] = lo_lim if inward > 0 else hi_lim
-                    vn = self.vel[axis] * inward
-                    if vn < 0:
-                        worst = max(worst, -vn)
-                        self.vel[axis] = 0.0
-                        self.acc[axis] = 0.0
-                    contact = moved = True
+            if len(self._tx):
+                dist2 = (self.px - self._tx) ** 2 + (self.py - self._ty) ** 2
+                if dist2.min() < r_in2:
+                    for k in np.flatnonzero(dist2 < r_in2):
+                        cx, cy = float(self._tx[k]), float(self._ty[k])
+                        dx, dy = self.px - cx, self.py - cy
+                        dist = math.hypot(dx, dy)
+                        nx, ny = (dx / dist, dy / dist) if dist > 0 else (1.0, 0.0)
+                        self.px, self.py = cx + nx * r, cy + ny * r
+                        worst = max(worst, self._push_out(nx, ny))
+                        contact = moved = True
+            for inside, nx, ny in ((self.px >= lo, 1.0, 0.0), (self.px <= hx, -1.0, 0.0),
+                                   (self.py >= lo, 0.0, 1.0), (self.py <= hy, 0.0, -1.0)):
+                if inside:
+                    continue
+                if nx:
+                    self.px = self._r_uav if nx > 0 else self._w - self._r_uav
+                else:
+                    self.py = self._r_uav if ny > 0 else self._h - self._r_uav
+                worst = max(worst, self._push_out(nx, ny))
+                contact = moved = True
             if not moved:
                 break
         crash = worst if worst > self.p.trial.crash_speed_mps else None
@@ -302,7 +340,7 @@ class Engine:
         targets = self.layout.targets
         if not len(targets):
             return
-        d = np.hypot(targets[:, 0] - self.pos[0], targets[:, 1] - self.pos[1])
+        d = np.hypot(targets[:, 0] - self.px, targets[:, 1] - self.py)
         for k in np.flatnonzero(d <= self.p.targets.inspect_radius_m):
             if int(k) not in self.inspected:
                 self.inspected.append(int(k))

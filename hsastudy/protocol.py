@@ -117,6 +117,19 @@ class Layout:
 
 
 @dataclass(frozen=True)
+class Pilot:
+    """Skill distributions of synthetic participants: each field is (mean, sd)."""
+
+    speed_mps: tuple[float, float]
+    lookahead_m: tuple[float, float]
+    reaction_s: tuple[float, float]
+    noise_m: tuple[float, float]
+    margin_m: tuple[float, float]
+    arm_stiffness_npm: tuple[float, float]
+    learning: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class Protocol:
     protocol: Meta
     arena: Arena
@@ -130,6 +143,7 @@ class Protocol:
     design: Design
     conditions: tuple[Condition, ...]
     layout: Layout
+    pilot: Pilot
 
     # ---- derived quantities (not in the file) -------------------------------------------
     @property

@@ -1,0 +1,119 @@
+"""Recorded device input: the CSV of SPEC §6 (`t_s,x_m,y_m,z_m,buttons`) or a trial log.
+
+The recording's clock drives the simulation: tick k uses the newest sample with t ≤ k·dt (a
+zero-order hold). Times must start at 0 (± half a tick), increase strictly, and have no gap longer
+than MAX_GAP_S; a violation, or a bad row, is an error naming the line.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import HsaStudyError
+from ..sim import Engine, Sample
+
+CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
+MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
+MAX_STYLUS_M = 0.5  # a Touch's workspace is ~16 cm; anything beyond is not a stylus position
+
+
+def read_csv(path: str | Path) -> tuple[np.ndarray, list[Sample]]:
+    """(times (n,), samples) from a recording CSV; HsaStudyError naming the line on bad data."""
+    path = Path(path)
+    try:
+        f = open(path, newline="", encoding="utf-8")  # noqa: SIM115
+    except OSError as exc:
+        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
+    times, samples = [], []
+    with f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(h.strip() for h in header) != CSV_COLUMNS:
+            raise HsaStudyError(f"{path}:1: header must be {','.join(CSV_COLUMNS)}")
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != 5:
+                raise HsaStudyError(f"{path}:{line}: expected 5 columns, got {len(row)}")
+            try:
+                t, x, y, z = (float(c) for c in row[:4])
+                buttons = int(row[4])
+            except ValueError:
+                raise HsaStudyError(f"{path}:{line}: not a number in {','.join(row)!r}") from None
+            if not all(math.isfinite(v) for v in (t, x, y, z)):
+                raise HsaStudyError(f"{path}:{line}: non-finite value")
+            if max(abs(x), abs(y), abs(z)) > MAX_STYLUS_M:
+                raise HsaStudyError(f"{path}:{line}: stylus position beyond {MAX_STYLUS_M} m "
+                                    "(positions are in metres)")
+            if not 0 <= buttons <= 7:
+                raise HsaStudyError(f"{path}:{line}: buttons must be a bit mask 0..7")
+            if times:
+                if t <= times[-1]:
+                    raise HsaStudyError(f"{path}:{line}: time {t} s does not increase "
+                                        f"(previous {times[-1]} s)")
+                if t - times[-1] > MAX_GAP_S:
+                    raise HsaStudyError(f"{path}:{line}: gap of {t - times[-1]:.3f} s "
+                                        f"(more than {MAX_GAP_S} s without a sample)")
+            times.append(t)
+            samples.append(Sample(x, y, z, buttons))
+    if not samples:
+        raise HsaStudyError(f"{path}: no samples")
+    return np.array(times), samples
+
+
+def write_csv(path: str | Path, times, samples) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(CSV_COLUMNS)
+        for t, s in zip(times, samples, strict=True):
+            w.writerow([repr(float(t)), repr(s.x_m), repr(s.y_m), repr(s.z_m), s.buttons])
+
+
+class RecordedInput:
+    """Replays samples against the engine's clock (zero-order hold). Force-blind."""
+
+    kind = "recorded"
+
+    def __init__(self, times: np.ndarray, samples: list[Sample], dt_s: float, source: str):
+        if abs(times[0]) > dt_s / 2:
+            raise HsaStudyError(f"{source}: the recording must start at t = 0 s "
+                                f"(first sample at {times[0]} s)")
+        self.times, self.samples, self.dt_s = times, samples, dt_s
+        self.source = source
+        self._i = 0
+        self.forces: list[tuple[float, float, float]] = []
+
+    @classmethod
+    def from_csv(cls, path, dt_s: float) -> RecordedInput:
+        times, samples = read_csv(path)
+        return cls(times, samples, dt_s, f"{Path(path).name}")
+
+    @classmethod
+    def from_log(cls, log, dt_s: float) -> RecordedInput:
+        """The device samples of a trial log, one per logged tick."""
+        st, b = log.ticks["stylus_m"], log.ticks["buttons"]
+        if len(st) == 0:
+            raise HsaStudyError(f"{log.path}: the log has no ticks to replay")
+        log_dt = float(log.trial.get("dt_s", dt_s))
+        samples = [Sample(float(x), float(y), float(z), int(k)) for (x, y, z), k in zip(st, b, strict=True)]
+        return cls(np.arange(len(samples)) * log_dt, samples, dt_s, Path(log.path).name)
+
+    def describe(self) -> dict:
+        return {"kind": "recorded", "source": self.source, "samples": len(self.samples)}
+
+    def next_sample(self, engine: Engine) -> Sample | None:
+        t = engine.tick_index * self.dt_s
+        n = len(self.times)
+        if self._i >= n or t > self.times[-1] + self.dt_s / 2:
+            return None
+        while self._i + 1 < n and self.times[self._i + 1] <= t + 1e-9:
+            self._i += 1
+        return self.samples[self._i]
+
+    def feel(self, force_n) -> None:
+        pass

@@ -1,0 +1,325 @@
+"""Trial logs in MCAP: writing one trial attempt, reading it back. The only module importing mcap.
+
+Every message is JSON with a JSON-Schema schema embedded in the file, so any MCAP reader (Python,
+TypeScript, C++) decodes it. Topics (field names and units fixed; more may be added, none renamed):
+
+- /hsa/trial   one message at the start: who, what, the layout, the protocol, the software
+- /hsa/tick    every control tick (see `sim.Tick`)
+- /hsa/event   trial_start, inspect, contact_begin/end, crash, filter_infeasible,
+               device_lost/regained, trial_end (with outcome)
+- /scene (foxglove.SceneUpdate), /tf (foxglove.FrameTransform world -> uav),
+  /uav/pose (foxglove.PoseInFrame), /plot/u_ref, /plot/u_cbf, /plot/force (foxglove.Vector3)
+  for Foxglove's 3D and plot panels, at VIZ_RATE_HZ.
+
+Crash safety: `flush()` closes the chunk in progress at least every `flush_interval_s` of wall
+time, so a killed process loses at most that much; a file without its summary is still read
+record by record (`read_trial` marks it incomplete).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from .errors import HsaStudyError
+
+PROFILE = "hsastudy"
+VIZ_RATE_HZ = 25.0
+FLUSH_INTERVAL_S = 0.5
+_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=True).encode
+
+_VEC2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+_VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+HSA_SCHEMAS = {
+    "hsa.Trial": {
+        "type": "object", "title": "hsa.Trial",
+        "description": "One trial attempt: participant, condition, layout, protocol, software.",
+        "properties": {
+            "participant": {"type": "string"}, "condition": {"type": "string"},
+            "block": {"type": "integer"}, "trial": {"type": "integer"},
+            "attempt": {"type": "integer"}, "layout_seed": {"type": "integer"},
+            "layout": {"type": "object"}, "protocol": {"type": "object"},
+            "protocol_hash": {"type": "string"}, "software_version": {"type": "string"},
+            "input": {"type": "object"}, "wall_clock_start": {"type": "string"},
+            "dt_s": {"type": "number"},
+        },
+    },
+    "hsa.Tick": {
+        "type": "object", "title": "hsa.Tick",
+        "description": "One control tick; world frame unless named device; SI units.",
+        "properties": {
+            "t_s": {"type": "number", "description": "trial time, negative before the start"},
+            "stylus_m": {**_VEC3, "description": "device frame: x right, y up, z to the user"},
+            "buttons": {"type": "integer", "description": "1 yaw ccw, 2 yaw cw, 4 inspect"},
+            "x2d_mps": _VEC2, "pos_m": _VEC2, "vel_mps": _VEC2, "yaw_rad": {"type": "number"},
+            "u_ref": _VEC2, "u_cbf": _VEC2, "u_applied": _VEC2,
+            "force_n": {**_VEC3, "description": "device frame, after saturation"},
+            "h_min": {"type": "number"}, "active": {"type": "integer"},
+            "contact": {"type": "boolean"}, "solver_status": {"type": "string"},
+            "inspected": {"type": "array", "items": {"type": "integer"}},
+        },
+    },
+    "hsa.Event": {
+        "type": "object", "title": "hsa.Event",
+        "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"},
+                       "target": {"type": "integer"}, "outcome": {"type": "string"}},
+        "required": ["t_s", "kind"],
+    },
+}
+TOPICS = {"/hsa/trial": "hsa.Trial", "/hsa/tick": "hsa.Tick", "/hsa/event": "hsa.Event",
+          "/scene": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform",
+          "/uav/pose": "foxglove.PoseInFrame", "/plot/u_ref": "foxglove.Vector3",
+          "/plot/u_cbf": "foxglove.Vector3", "/plot/force": "foxglove.Vector3"}
+
+
+def _foxglove_schema(name: str) -> bytes:
+    return resources.files("hsastudy").joinpath(f"schemas/foxglove/{name}.json").read_bytes()
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _quat_z(yaw: float) -> dict:
+    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+
+
+def scene_update(layout: dict, ns: int) -> dict:
+    """Trees (cylinders), targets (red discs) and the arena floor as one foxglove.SceneUpdate."""
+    height = 3.0
+
+    def cylinder(x, y, radius, h, color):
+        return {"pose": {"position": {"x": x, "y": y, "z": h / 2}, "orientation": _quat_z(0.0)},
+                "size": {"x": 2 * radius, "y": 2 * radius, "z": h}, "bottom_scale": 1.0,
+                "top_scale": 1.0, "color": color}
+
+    def entity(eid, cylinders=(), cubes=()):
+        return {"timestamp": _stamp(ns), "frame_id": "world", "id": eid,
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+                "arrows": [], "cubes": list(cubes), "spheres": [], "cylinders": list(cylinders),
+                "lines": [], "triangles": [], "texts": [], "models": []}
+
+    r = layout["tree_radius_m"]
+    w, h = layout["arena_m"]
+    trees = [cylinder(x, y, r, height, {"r": 0.2, "g": 0.5, "b": 0.2, "a": 1.0})
+             for x, y in layout["trees"]]
+    targets = [cylinder(x, y, 0.5, 0.02, {"r": 0.8, "g": 0.1, "b": 0.1, "a": 0.9})
+               for x, y in layout["targets"]]
+    floor = {"pose": {"position": {"x": w / 2, "y": h / 2, "z": -0.01},
+                      "orientation": _quat_z(0.0)},
+             "size": {"x": w, "y": h, "z": 0.02}, "color": {"r": 0.9, "g": 0.9, "b": 0.85, "a": 1}}
+    return {"deletions": [], "entities": [entity("trees", trees), entity("targets", targets),
+                                          entity("arena", cubes=[floor])]}
+
+
+class TrialLogWriter:
+    """Writes one trial attempt to an MCAP file or stream. Use as a context manager."""
+
+    def __init__(self, output: str | Path | IO[bytes], trial: dict, dt_s: float,
+                 start_ns: int | None = None, flush_interval_s: float = FLUSH_INTERVAL_S):
+        self._own = not hasattr(output, "write")
+        self._stream = open(output, "wb") if self._own else output  # noqa: SIM115
+        self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        self._w.start(profile=PROFILE, library=f"hsastudy {trial.get('software_version', '')}")
+        self._channels = {}
+        for topic, schema_name in TOPICS.items():
+            data = (_foxglove_schema(schema_name.split(".")[1]) if schema_name.startswith("fox")
+                    else json.dumps(HSA_SCHEMAS[schema_name]).encode())
+            sid = self._w.register_schema(schema_name, "jsonschema", data)
+            self._channels[topic] = self._w.register_channel(topic, "json", sid)
+        self.start_ns = start_ns if start_ns is not None else time.time_ns()
+        self.dt_s = dt_s
+        self._viz_every = max(1, round(1.0 / (VIZ_RATE_HZ * dt_s)))
+        self._flush_interval = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._seq = 0
+        self._ticks = 0
+        self._w.add_metadata("hsa.trial", {k: v if isinstance(v, str) else json.dumps(v)
+                                           for k, v in trial.items()})
+        self._put("/hsa/trial", self.start_ns, trial)
+        self._put("/scene", self.start_ns, scene_update(trial["layout"], self.start_ns))
+        self.flush()
+
+    def _put(self, topic: str, ns: int, msg) -> None:
+        data = msg if isinstance(msg, bytes) else _encode(msg).encode()
+        self._w.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns,
+                            sequence=self._seq)
+        self._seq += 1
+
+    def tick(self, tick, ns: int | None = None) -> None:
+        """Log one `sim.Tick` (ns: log time; default start + tick index × dt)."""
+        if ns is None:
+            ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
+        t = tick
+        data = (
+            f'{{"t_s":{t.t_s!r},"stylus_m":[{t.stylus_m[0]!r},{t.stylus_m[1]!r},{t.stylus_m[2]!r}],'
+            f'"buttons":{t.buttons},"x2d_mps":[{t.x2d_mps[0]!r},{t.x2d_mps[1]!r}],'
+            f'"pos_m":[{t.pos_m[0]!r},{t.pos_m[1]!r}],"vel_mps":[{t.vel_mps[0]!r},{t.vel_mps[1]!r}],'
+            f'"yaw_rad":{t.yaw_rad!r},"u_ref":[{t.u_ref[0]!r},{t.u_ref[1]!r}],'
+            f'"u_cbf":[{t.u_cbf[0]!r},{t.u_cbf[1]!r}],'
+            f'"u_applied":[{t.u_applied[0]!r},{t.u_applied[1]!r}],'
+            f'"force_n":[{t.force_n[0]!r},{t.force_n[1]!r},{t.force_n[2]!r}],'
+            f'"h_min":{_num(t.h_min)},"active":{t.active},'
+            f'"contact":{"true" if t.contact else "false"},"solver_status":"{t.solver_status}",'
+            f'"inspected":[{",".join(map(str, t.inspected))}]}}'
+        ).encode()
+        self._put("/hsa/tick", ns, data)
+        if self._ticks % self._viz_every == 0:
+            self._viz(t, ns)
+        self._ticks += 1
+        if time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def _viz(self, t, ns: int) -> None:
+        stamp = _stamp(ns)
+        q = _quat_z(t.yaw_rad)
+        pos = {"x": t.pos_m[0], "y": t.pos_m[1], "z": 1.0}
+        self._put("/tf", ns, {"timestamp": stamp, "parent_frame_id": "world",
+                              "child_frame_id": "uav", "translation": pos, "rotation": q})
+        self._put("/uav/pose", ns, {"timestamp": stamp, "frame_id": "world",
+                                    "pose": {"position": pos, "orientation": q}})
+        for topic, v in (("/plot/u_ref", t.u_ref), ("/plot/u_cbf", t.u_cbf)):
+            self._put(topic, ns, {"x": v[0], "y": v[1], "z": 0.0})
+        f = t.force_n
+        self._put("/plot/force", ns, {"x": f[0], "y": f[1], "z": f[2]})
+
+    def event(self, event, ns: int | None = None) -> None:
+        if ns is None:
+            ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
+        self._put("/hsa/event", ns, {"t_s": event.t_s, "kind": event.kind, **event.data})
+
+    def flush(self) -> None:
+        self._w.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        self._w.finish()
+        if self._own:
+            self._stream.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _num(x: float) -> str:
+    return repr(x) if math.isfinite(x) else ("1e999" if x > 0 else "-1e999")
+
+
+# ---- reading ------------------------------------------------------------------------------
+TICK_ARRAYS = {  # field -> (dtype, width)
+    "t_s": (float, 1), "stylus_m": (float, 3), "buttons": (int, 1), "x2d_mps": (float, 2),
+    "pos_m": (float, 2), "vel_mps": (float, 2), "yaw_rad": (float, 1), "u_ref": (float, 2),
+    "u_cbf": (float, 2), "u_applied": (float, 2), "force_n": (float, 3), "h_min": (float, 1),
+    "active": (int, 1), "contact": (bool, 1),
+}
+
+
+@dataclass
+class TrialLog:
+    """A trial log read back: meta, time-major tick arrays, events, integrity."""
+
+    path: str
+    trial: dict
+    ticks: dict[str, np.ndarray]  # field -> (n_ticks,) or (n_ticks, width)
+    solver_status: list[str]
+    events: list[dict]
+    complete: bool  # the file ended with its summary and footer
+    problem: str | None = None  # why it is incomplete
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def outcome(self) -> str | None:
+        ends = [e for e in self.events if e["kind"] == "trial_end"]
+        return ends[-1].get("outcome") if ends else None
+
+    @property
+    def n_ticks(self) -> int:
+        return len(self.ticks["t_s"])
+
+
+def _messages(stream: IO[bytes]):
+    """Yield (channel topic, schema name, Message) record by record; a truncated tail stops it.
+
+    Returns via StopIteration value: (complete, problem).
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    reader = StreamReader(stream, skip_magic=False, record_size_limit=1 << 30)
+    complete = False
+    try:
+        for record in reader.records:
+            records = breakup_chunk(record) if isinstance(record, Chunk) else [record]
+            for r in records:
+                if isinstance(r, Schema):
+                    schemas[r.id] = r
+                elif isinstance(r, Channel):
+                    channels[r.id] = r
+                elif isinstance(r, Message):
+                    ch = channels.get(r.channel_id)
+                    if ch is not None:
+                        yield ch.topic, r
+                elif isinstance(r, (DataEnd, Footer)):
+                    complete = True
+                elif isinstance(r, Metadata):
+                    pass
+    except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
+        return False, f"truncated or corrupt after the last complete record ({type(exc).__name__})"
+    return complete, None if complete else "no footer"
+
+
+def read_trial(path: str | Path) -> TrialLog:
+    """Read a trial log. Raises HsaStudyError for a file that is empty, not MCAP, or not ours."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError:
+        raise HsaStudyError(f"{path}: no such file") from None
+    if size == 0:
+        raise HsaStudyError(f"{path}: empty file (not an hsastudy log)")
+    with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise HsaStudyError(f"{path}: not an MCAP file")
+        f.seek(0)
+        trial, ticks, events = None, [], []
+        gen = _messages(f)
+        complete, problem = False, None
+        while True:
+            try:
+                topic, msg = next(gen)
+            except StopIteration as stop:
+                complete, problem = stop.value
+                break
+            if topic == "/hsa/tick":
+                ticks.append(msg.data)
+            elif topic == "/hsa/event":
+                events.append(json.loads(msg.data))
+            elif topic == "/hsa/trial":
+                trial = json.loads(msg.data)
+    if trial is None:
+        raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")
+    return TrialLog(str(path), trial, *_tick_arrays(ticks), events, complete, problem)
+
+
+def _tick_arrays(raw: list[bytes]):
+    decoded = [json.loads(b) for b in raw]
+    arrays = {}
+    for name, (dtype, width) in TICK_ARRAYS.items():
+        values = [d[name] for d in decoded]
+        shape = (len(values),) if width == 1 else (len(values), width)
+        arrays[name] = np.array(values, dtype=dtype).reshape(shape)
+    arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)
+    return arrays, [d["solver_status"] for d in decoded]

@@ -228,20 +228,178 @@ def layout_show(
         out.print(f"wrote {escape(str(output))}")
 
 
-def _not_yet(what: str, issue: int):
-    raise HsaStudyError(f"{what} is not there yet (issue {issue}); nothing was done")
+InputOpt = Annotated[str, typer.Option("--input", help="synthetic, recorded or live.")]
 
 
 @app.command()
-def run():
-    """Run a participant's next pending trial and log it to MCAP."""
-    _not_yet("hsastudy run", 5)
+def run(
+    participant: Annotated[str, typer.Argument(help="Participant id (S.. for synthetic).")],
+    input_kind: InputOpt = "synthetic",
+    recording: Annotated[Path | None, typer.Option(help="CSV or MCAP to replay.")] = None,
+    trial: Annotated[int | None, typer.Option("--trial", help="Run this trial index.")] = None,
+    run_all: Annotated[bool, typer.Option("--all", help="Run every pending trial.")] = False,
+    again: Annotated[bool, typer.Option(help="Re-run a complete trial as a new attempt.")] = False,
+    seed: Annotated[int, typer.Option(help="Study seed of synthetic participants.")] = 1,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP."""
+    from rich.progress import Progress
+
+    from . import runner, study
+
+    p = _load_protocol(protocol)
+    ws = Workspace(root)
+    if input_kind == "synthetic":
+        make = study.synthetic_source(p, participant, seed)
+    elif input_kind == "recorded":
+        if recording is None:
+            raise HsaStudyError("--input recorded needs --recording FILE.csv|FILE.mcap")
+        make = study.recorded_source(p, recording)
+    elif input_kind == "live":
+        raise HsaStudyError("live device input is not there yet (issue 7); nothing was done")
+    else:
+        raise HsaStudyError(f"--input {input_kind!r}: must be synthetic, recorded or live")
+    for a in runner.scan_attempts(ws, participant):
+        if a.status in ("incomplete", "aborted", "unreadable"):
+            err.print(
+                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
+                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
+                "the trial runs again as a new attempt"
+            )
+    if trial is not None:
+        todo = [trial]
+    else:
+        todo = runner.pending_trials(ws, participant)
+        if not todo:
+            out.print(f"{participant}: every scheduled trial is complete")
+            return
+        todo = todo if run_all else todo[:1]
+    with Progress(console=err, transient=True, disable=len(todo) < 2) as bar:
+        task = bar.add_task(f"{participant}", total=len(todo))
+        for index in todo:
+            path = runner.run_trial(p, ws, participant, index, make, again=again)
+            from .mcaplog import read_trial
+
+            log = read_trial(path, with_ticks=False)
+            out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
+            bar.advance(task)
 
 
 @app.command()
-def analyze():
-    """Compute the metrics and statistics from every trial log and questionnaire."""
-    _not_yet("hsastudy analyze", 9)
+def status(
+    participant: Annotated[
+        str | None, typer.Argument(help="One participant (default: all).")
+    ] = None,
+    root: RootOpt = Path("participants"),
+):
+    """Trials done / pending / incomplete per participant, with outcomes."""
+    from . import runner
+
+    ws = Workspace(root)
+    ids = [participant] if participant else ws.participants()
+    table = Table("participant", "done", "pending", "kept attempts", "outcomes")
+    for pid in ids:
+        if not ws.schedule_path(pid).exists():
+            table.add_row(pid, "–", "no schedule", "", "")
+            continue
+        attempts = runner.scan_attempts(ws, pid)
+        rows = runner.trial_status(ws.read_schedule(pid), attempts)
+        done = [r for r in rows if r["done"]]
+        kept = [a for a in attempts if a.status != "complete"]
+        outcomes = {}
+        for r in done:
+            outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+        table.add_row(
+            pid,
+            str(len(done)),
+            str(len(rows) - len(done)),
+            ", ".join(f"t{a.trial}a{a.attempt} {a.status}" for a in kept) or "–",
+            ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())) or "–",
+        )
+    out.print(table)
+
+
+@app.command()
+def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):
+    """Integrity, who, which condition, outcome, duration, metrics and tick count of a log."""
+    import numpy as np
+
+    from .mcaplog import read_trial
+    from .metrics import trial_metrics
+
+    log = read_trial(file)
+    t = log.trial
+    integrity = "complete" if log.complete else f"truncated ({log.problem})"
+    out.print(f"{escape(str(file))}: {integrity}")
+    out.print(
+        f"participant {t['participant']}, condition {t['condition']}, block {t['block']}, "
+        f"trial {t['trial']}, attempt {t['attempt']}, input {t['input'].get('kind')}"
+    )
+    out.print(f"outcome {log.outcome or 'none (no trial_end)'}, {log.n_ticks} ticks")
+    if log.n_ticks:
+        layout = log.trial["layout"]
+        m = trial_metrics(
+            log.ticks,
+            log.trial["dt_s"],
+            log.solver_status,
+            np.asarray(layout["trees"], dtype=float).reshape(-1, 2),
+            layout["tree_radius_m"] + layout["uav_radius_m"],
+        )
+        table = Table("metric", "value")
+        for k, v in m.items():
+            table.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
+        out.print(table)
+
+
+@app.command()
+def replay(
+    file: Annotated[Path, typer.Argument(help="A trial log (.mcap) to re-simulate.")],
+    condition: Annotated[
+        str | None, typer.Option(help="Another condition (counterfactual).")
+    ] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write a new log.")] = None,
+):
+    """Re-simulate a log's recorded device input under its own or another condition."""
+    from .replay import replay_log
+
+    result = replay_log(file, condition, output)
+    line = f"replayed {result['ticks']} ticks under {result['condition']}: {result['outcome']}"
+    if result["own_condition"]:
+        line += (
+            "; every logged position reproduced bit for bit"
+            if result["identical"]
+            else "; [red]positions differ from the log[/]"
+        )
+    out.print(line + (f"; wrote {escape(str(output))}" if output else ""))
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[Path, typer.Option("--out", help="Workspace of the demo study.")] = Path(
+        "results/demo"
+    ),
+    participants: Annotated[int, typer.Option(help="Synthetic participants.")] = 12,
+    seed: Annotated[int, typer.Option(help="Study seed.")] = 2021,
+    workers: Annotated[int | None, typer.Option(help="Processes (default: every core).")] = None,
+    protocol: ProtocolOpt = None,
+):
+    """The whole synthetic study: schedule, fly every trial in parallel, analyse, draw."""
+    import time
+
+    from rich.progress import Progress
+
+    from .study import run_synthetic_study
+
+    p = _load_protocol(protocol)
+    root = out_dir / "participants"
+    t0 = time.perf_counter()
+    with Progress(console=err) as bar:
+        task = bar.add_task("synthetic participants", total=participants)
+        flown = run_synthetic_study(
+            p, root, participants, seed, workers, progress=lambda pid, n: bar.advance(task)
+        )
+    out.print(f"flew {flown} trials in {time.perf_counter() - t0:.1f} s -> {escape(str(root))}")
 
 
 def main():

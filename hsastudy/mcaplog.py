@@ -43,44 +43,71 @@ _VEC2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems"
 _VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 HSA_SCHEMAS = {
     "hsa.Trial": {
-        "type": "object", "title": "hsa.Trial",
+        "type": "object",
+        "title": "hsa.Trial",
         "description": "One trial attempt: participant, condition, layout, protocol, software.",
         "properties": {
-            "participant": {"type": "string"}, "condition": {"type": "string"},
-            "block": {"type": "integer"}, "trial": {"type": "integer"},
-            "attempt": {"type": "integer"}, "layout_seed": {"type": "integer"},
-            "layout": {"type": "object"}, "protocol": {"type": "object"},
-            "protocol_hash": {"type": "string"}, "software_version": {"type": "string"},
-            "input": {"type": "object"}, "wall_clock_start": {"type": "string"},
+            "participant": {"type": "string"},
+            "condition": {"type": "string"},
+            "block": {"type": "integer"},
+            "trial": {"type": "integer"},
+            "attempt": {"type": "integer"},
+            "layout_seed": {"type": "integer"},
+            "layout": {"type": "object"},
+            "protocol": {"type": "object"},
+            "protocol_hash": {"type": "string"},
+            "software_version": {"type": "string"},
+            "input": {"type": "object"},
+            "wall_clock_start": {"type": "string"},
             "dt_s": {"type": "number"},
         },
     },
     "hsa.Tick": {
-        "type": "object", "title": "hsa.Tick",
+        "type": "object",
+        "title": "hsa.Tick",
         "description": "One control tick; world frame unless named device; SI units.",
         "properties": {
             "t_s": {"type": "number", "description": "trial time, negative before the start"},
             "stylus_m": {**_VEC3, "description": "device frame: x right, y up, z to the user"},
             "buttons": {"type": "integer", "description": "1 yaw ccw, 2 yaw cw, 4 inspect"},
-            "x2d_mps": _VEC2, "pos_m": _VEC2, "vel_mps": _VEC2, "yaw_rad": {"type": "number"},
-            "u_ref": _VEC2, "u_cbf": _VEC2, "u_applied": _VEC2,
+            "x2d_mps": _VEC2,
+            "pos_m": _VEC2,
+            "vel_mps": _VEC2,
+            "yaw_rad": {"type": "number"},
+            "u_ref": _VEC2,
+            "u_cbf": _VEC2,
+            "u_applied": _VEC2,
             "force_n": {**_VEC3, "description": "device frame, after saturation"},
-            "h_min": {"type": "number"}, "active": {"type": "integer"},
-            "contact": {"type": "boolean"}, "solver_status": {"type": "string"},
+            "h_min": {"type": "number"},
+            "active": {"type": "integer"},
+            "contact": {"type": "boolean"},
+            "solver_status": {"type": "string"},
             "inspected": {"type": "array", "items": {"type": "integer"}},
         },
     },
     "hsa.Event": {
-        "type": "object", "title": "hsa.Event",
-        "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"},
-                       "target": {"type": "integer"}, "outcome": {"type": "string"}},
+        "type": "object",
+        "title": "hsa.Event",
+        "properties": {
+            "t_s": {"type": "number"},
+            "kind": {"type": "string"},
+            "target": {"type": "integer"},
+            "outcome": {"type": "string"},
+        },
         "required": ["t_s", "kind"],
     },
 }
-TOPICS = {"/hsa/trial": "hsa.Trial", "/hsa/tick": "hsa.Tick", "/hsa/event": "hsa.Event",
-          "/scene": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform",
-          "/uav/pose": "foxglove.PoseInFrame", "/plot/u_ref": "foxglove.Vector3",
-          "/plot/u_cbf": "foxglove.Vector3", "/plot/force": "foxglove.Vector3"}
+TOPICS = {
+    "/hsa/trial": "hsa.Trial",
+    "/hsa/tick": "hsa.Tick",
+    "/hsa/event": "hsa.Event",
+    "/scene": "foxglove.SceneUpdate",
+    "/tf": "foxglove.FrameTransform",
+    "/uav/pose": "foxglove.PoseInFrame",
+    "/plot/u_ref": "foxglove.Vector3",
+    "/plot/u_cbf": "foxglove.Vector3",
+    "/plot/force": "foxglove.Vector3",
+}
 
 
 def _foxglove_schema(name: str) -> bytes:
@@ -100,44 +127,83 @@ def scene_update(layout: dict, ns: int) -> dict:
     height = 3.0
 
     def cylinder(x, y, radius, h, color):
-        return {"pose": {"position": {"x": x, "y": y, "z": h / 2}, "orientation": _quat_z(0.0)},
-                "size": {"x": 2 * radius, "y": 2 * radius, "z": h}, "bottom_scale": 1.0,
-                "top_scale": 1.0, "color": color}
+        return {
+            "pose": {"position": {"x": x, "y": y, "z": h / 2}, "orientation": _quat_z(0.0)},
+            "size": {"x": 2 * radius, "y": 2 * radius, "z": h},
+            "bottom_scale": 1.0,
+            "top_scale": 1.0,
+            "color": color,
+        }
 
     def entity(eid, cylinders=(), cubes=()):
-        return {"timestamp": _stamp(ns), "frame_id": "world", "id": eid,
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-                "arrows": [], "cubes": list(cubes), "spheres": [], "cylinders": list(cylinders),
-                "lines": [], "triangles": [], "texts": [], "models": []}
+        return {
+            "timestamp": _stamp(ns),
+            "frame_id": "world",
+            "id": eid,
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False,
+            "metadata": [],
+            "arrows": [],
+            "cubes": list(cubes),
+            "spheres": [],
+            "cylinders": list(cylinders),
+            "lines": [],
+            "triangles": [],
+            "texts": [],
+            "models": [],
+        }
 
     r = layout["tree_radius_m"]
     w, h = layout["arena_m"]
-    trees = [cylinder(x, y, r, height, {"r": 0.2, "g": 0.5, "b": 0.2, "a": 1.0})
-             for x, y in layout["trees"]]
-    targets = [cylinder(x, y, 0.5, 0.02, {"r": 0.8, "g": 0.1, "b": 0.1, "a": 0.9})
-               for x, y in layout["targets"]]
-    floor = {"pose": {"position": {"x": w / 2, "y": h / 2, "z": -0.01},
-                      "orientation": _quat_z(0.0)},
-             "size": {"x": w, "y": h, "z": 0.02}, "color": {"r": 0.9, "g": 0.9, "b": 0.85, "a": 1}}
-    return {"deletions": [], "entities": [entity("trees", trees), entity("targets", targets),
-                                          entity("arena", cubes=[floor])]}
+    trees = [
+        cylinder(x, y, r, height, {"r": 0.2, "g": 0.5, "b": 0.2, "a": 1.0})
+        for x, y in layout["trees"]
+    ]
+    targets = [
+        cylinder(x, y, 0.5, 0.02, {"r": 0.8, "g": 0.1, "b": 0.1, "a": 0.9})
+        for x, y in layout["targets"]
+    ]
+    floor = {
+        "pose": {"position": {"x": w / 2, "y": h / 2, "z": -0.01}, "orientation": _quat_z(0.0)},
+        "size": {"x": w, "y": h, "z": 0.02},
+        "color": {"r": 0.9, "g": 0.9, "b": 0.85, "a": 1},
+    }
+    return {
+        "deletions": [],
+        "entities": [
+            entity("trees", trees),
+            entity("targets", targets),
+            entity("arena", cubes=[floor]),
+        ],
+    }
 
 
 class TrialLogWriter:
     """Writes one trial attempt to an MCAP file or stream. Use as a context manager."""
 
-    def __init__(self, output: str | Path | IO[bytes], trial: dict, dt_s: float,
-                 start_ns: int | None = None, flush_interval_s: float = FLUSH_INTERVAL_S):
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        trial: dict,
+        dt_s: float,
+        start_ns: int | None = None,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+    ):
         self._own = not hasattr(output, "write")
         self._stream = open(output, "wb") if self._own else output  # noqa: SIM115
         self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._w.start(profile=PROFILE, library=f"hsastudy {trial.get('software_version', '')}")
         self._channels = {}
+        schema_ids: dict[str, int] = {}
         for topic, schema_name in TOPICS.items():
-            data = (_foxglove_schema(schema_name.split(".")[1]) if schema_name.startswith("fox")
-                    else json.dumps(HSA_SCHEMAS[schema_name]).encode())
-            sid = self._w.register_schema(schema_name, "jsonschema", data)
-            self._channels[topic] = self._w.register_channel(topic, "json", sid)
+            if schema_name not in schema_ids:
+                data = (
+                    _foxglove_schema(schema_name.split(".")[1])
+                    if schema_name.startswith("foxglove.")
+                    else json.dumps(HSA_SCHEMAS[schema_name]).encode()
+                )
+                schema_ids[schema_name] = self._w.register_schema(schema_name, "jsonschema", data)
+            self._channels[topic] = self._w.register_channel(topic, "json", schema_ids[schema_name])
         self.start_ns = start_ns if start_ns is not None else time.time_ns()
         self.dt_s = dt_s
         self._viz_every = max(1, round(1.0 / (VIZ_RATE_HZ * dt_s)))
@@ -145,16 +211,18 @@ class TrialLogWriter:
         self._last_flush = time.monotonic()
         self._seq = 0
         self._ticks = 0
-        self._w.add_metadata("hsa.trial", {k: v if isinstance(v, str) else json.dumps(v)
-                                           for k, v in trial.items()})
+        self._w.add_metadata(
+            "hsa.trial", {k: v if isinstance(v, str) else json.dumps(v) for k, v in trial.items()}
+        )
         self._put("/hsa/trial", self.start_ns, trial)
         self._put("/scene", self.start_ns, scene_update(trial["layout"], self.start_ns))
         self.flush()
 
     def _put(self, topic: str, ns: int, msg) -> None:
         data = msg if isinstance(msg, bytes) else _encode(msg).encode()
-        self._w.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns,
-                            sequence=self._seq)
+        self._w.add_message(
+            self._channels[topic], log_time=ns, data=data, publish_time=ns, sequence=self._seq
+        )
         self._seq += 1
 
     def tick(self, tick, ns: int | None = None) -> None:
@@ -185,10 +253,22 @@ class TrialLogWriter:
         stamp = _stamp(ns)
         q = _quat_z(t.yaw_rad)
         pos = {"x": t.pos_m[0], "y": t.pos_m[1], "z": 1.0}
-        self._put("/tf", ns, {"timestamp": stamp, "parent_frame_id": "world",
-                              "child_frame_id": "uav", "translation": pos, "rotation": q})
-        self._put("/uav/pose", ns, {"timestamp": stamp, "frame_id": "world",
-                                    "pose": {"position": pos, "orientation": q}})
+        self._put(
+            "/tf",
+            ns,
+            {
+                "timestamp": stamp,
+                "parent_frame_id": "world",
+                "child_frame_id": "uav",
+                "translation": pos,
+                "rotation": q,
+            },
+        )
+        self._put(
+            "/uav/pose",
+            ns,
+            {"timestamp": stamp, "frame_id": "world", "pose": {"position": pos, "orientation": q}},
+        )
         for topic, v in (("/plot/u_ref", t.u_ref), ("/plot/u_cbf", t.u_cbf)):
             self._put(topic, ns, {"x": v[0], "y": v[1], "z": 0.0})
         f = t.force_n
@@ -221,10 +301,20 @@ def _num(x: float) -> str:
 
 # ---- reading ------------------------------------------------------------------------------
 TICK_ARRAYS = {  # field -> (dtype, width)
-    "t_s": (float, 1), "stylus_m": (float, 3), "buttons": (int, 1), "x2d_mps": (float, 2),
-    "pos_m": (float, 2), "vel_mps": (float, 2), "yaw_rad": (float, 1), "u_ref": (float, 2),
-    "u_cbf": (float, 2), "u_applied": (float, 2), "force_n": (float, 3), "h_min": (float, 1),
-    "active": (int, 1), "contact": (bool, 1),
+    "t_s": (float, 1),
+    "stylus_m": (float, 3),
+    "buttons": (int, 1),
+    "x2d_mps": (float, 2),
+    "pos_m": (float, 2),
+    "vel_mps": (float, 2),
+    "yaw_rad": (float, 1),
+    "u_ref": (float, 2),
+    "u_cbf": (float, 2),
+    "u_applied": (float, 2),
+    "force_n": (float, 3),
+    "h_min": (float, 1),
+    "active": (int, 1),
+    "contact": (bool, 1),
 }
 
 
@@ -281,8 +371,11 @@ def _messages(stream: IO[bytes]):
     return complete, None if complete else "no footer"
 
 
-def read_trial(path: str | Path) -> TrialLog:
-    """Read a trial log. Raises HsaStudyError for a file that is empty, not MCAP, or not ours."""
+def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
+    """Read a trial log. Raises HsaStudyError for a file that is empty, not MCAP, or not ours.
+
+    with_ticks=False skips decoding the ticks (for status scans): `ticks` is then empty.
+    """
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -304,14 +397,22 @@ def read_trial(path: str | Path) -> TrialLog:
                 complete, problem = stop.value
                 break
             if topic == "/hsa/tick":
-                ticks.append(msg.data)
+                if with_ticks:
+                    ticks.append(msg.data)
             elif topic == "/hsa/event":
                 events.append(json.loads(msg.data))
             elif topic == "/hsa/trial":
                 trial = json.loads(msg.data)
     if trial is None:
         raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")
-    return TrialLog(str(path), trial, *_tick_arrays(ticks), events, complete, problem)
+    try:
+        arrays, status = _tick_arrays(ticks)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise HsaStudyError(
+            f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
+            "not a log this version can read"
+        ) from None
+    return TrialLog(str(path), trial, arrays, status, events, complete, problem)
 
 
 def _tick_arrays(raw: list[bytes]):

@@ -321,8 +321,12 @@ class Engine:
                         self.px, self.py = cx + nx * r, cy + ny * r
                         worst = max(worst, self._push_out(nx, ny))
                         contact = moved = True
-            for inside, nx, ny in ((self.px >= lo, 1.0, 0.0), (self.px <= hx, -1.0, 0.0),
-                                   (self.py >= lo, 0.0, 1.0), (self.py <= hy, 0.0, -1.0)):
+            for inside, nx, ny in (
+                (self.px >= lo, 1.0, 0.0),
+                (self.px <= hx, -1.0, 0.0),
+                (self.py >= lo, 0.0, 1.0),
+                (self.py <= hy, 0.0, -1.0),
+            ):
                 if inside:
                     continue
                 if nx:

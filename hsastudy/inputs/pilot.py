@@ -47,8 +47,15 @@ class Skill:
     def for_trial(self, trial_number: int) -> Skill:
         """Adaptation across the session: faster and steadier with practice (trial 1 = as drawn)."""
         k = self.learning * (trial_number - 1)
-        return Skill(self.speed_mps * (1 + k), self.lookahead_m, self.reaction_s,
-                     self.noise_m / (1 + k), self.margin_m, self.arm_stiffness_npm, self.learning)
+        return Skill(
+            self.speed_mps * (1 + k),
+            self.lookahead_m,
+            self.reaction_s,
+            self.noise_m / (1 + k),
+            self.margin_m,
+            self.arm_stiffness_npm,
+            self.learning,
+        )
 
 
 def draw_skill(protocol: Protocol, participant_seed: int) -> Skill:
@@ -88,12 +95,18 @@ def plan_route(layout: Layout, margin_m: float) -> list[np.ndarray]:
     ids = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, wts = [], [], []
     for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        a = free[max(0, -di):nx - max(0, di), max(0, -dj):ny - max(0, dj)]
-        b = free[max(0, di):, max(0, dj):][: a.shape[0], : a.shape[1]] if dj >= 0 else \
-            free[di:, : ny + dj][: a.shape[0], : a.shape[1]]
-        ia = ids[max(0, -di):nx - max(0, di), max(0, -dj):ny - max(0, dj)]
-        ib = ids[max(0, di):, max(0, dj):][: a.shape[0], : a.shape[1]] if dj >= 0 else \
-            ids[di:, : ny + dj][: a.shape[0], : a.shape[1]]
+        a = free[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)]
+        b = (
+            free[max(0, di) :, max(0, dj) :][: a.shape[0], : a.shape[1]]
+            if dj >= 0
+            else free[di:, : ny + dj][: a.shape[0], : a.shape[1]]
+        )
+        ia = ids[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)]
+        ib = (
+            ids[max(0, di) :, max(0, dj) :][: a.shape[0], : a.shape[1]]
+            if dj >= 0
+            else ids[di:, : ny + dj][: a.shape[0], : a.shape[1]]
+        )
         ok = a & b
         rows.append(ia[ok])
         cols.append(ib[ok])
@@ -149,8 +162,9 @@ class SyntheticPilot:
 
     kind = "synthetic"
 
-    def __init__(self, protocol: Protocol, layout: Layout, skill: Skill, seed: int,
-                 dt_s: float | None = None):
+    def __init__(
+        self, protocol: Protocol, layout: Layout, skill: Skill, seed: int, dt_s: float | None = None
+    ):
         self.p = protocol
         self.skill = skill
         self.dt = dt_s or protocol.control.dt_s
@@ -167,8 +181,12 @@ class SyntheticPilot:
         self.seed = seed
 
     def describe(self) -> dict:
-        return {"kind": "synthetic", "model": "hsastudy.inputs.pilot", "seed": self.seed,
-                "skill": asdict(self.skill)}
+        return {
+            "kind": "synthetic",
+            "model": "hsastudy.inputs.pilot",
+            "seed": self.seed,
+            "skill": asdict(self.skill),
+        }
 
     def feel(self, force_n) -> None:
         self._force = force_n
@@ -199,10 +217,13 @@ class SyntheticPilot:
             hand_x = hand_z = 0.0
         # Smooth motor noise (Ornstein-Uhlenbeck, 0.2 s correlation), then the arm's compliance.
         a = math.exp(-self.dt / 0.2)
-        self._noise = a * self._noise + math.sqrt(1 - a * a) * self.skill.noise_m * \
-            self.rng.standard_normal(2)
+        self._noise = a * self._noise + math.sqrt(
+            1 - a * a
+        ) * self.skill.noise_m * self.rng.standard_normal(2)
         dx, dzf = self._arm_step(self._force[0], self._force[2])
-        return Sample(hand_x + self._noise[0] + dx, 0.0, hand_z + self._noise[1] + dzf, buttons)
+        return Sample(
+            float(hand_x + self._noise[0] + dx), 0.0, float(hand_z + self._noise[1] + dzf), buttons
+        )
 
     def _arm_step(self, fx: float, fz: float) -> tuple[float, float]:
         """Advance m x'' + b x' + k x = F one tick (semi-implicit Euler); returns the deflection."""
@@ -215,7 +236,7 @@ class SyntheticPilot:
         x += xd * self.dt
         z += zd * self.dt
         self._arm[:] = (x, z, xd, zd)
-        return x, z
+        return float(x), float(z)
 
     def _desired_velocity(self, pos: np.ndarray, engine: Engine):
         """World velocity the pilot wants now, and whether it presses inspect."""

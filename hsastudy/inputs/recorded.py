@@ -48,17 +48,22 @@ def read_csv(path: str | Path) -> tuple[np.ndarray, list[Sample]]:
             if not all(math.isfinite(v) for v in (t, x, y, z)):
                 raise HsaStudyError(f"{path}:{line}: non-finite value")
             if max(abs(x), abs(y), abs(z)) > MAX_STYLUS_M:
-                raise HsaStudyError(f"{path}:{line}: stylus position beyond {MAX_STYLUS_M} m "
-                                    "(positions are in metres)")
+                raise HsaStudyError(
+                    f"{path}:{line}: stylus position beyond {MAX_STYLUS_M} m "
+                    "(positions are in metres)"
+                )
             if not 0 <= buttons <= 7:
                 raise HsaStudyError(f"{path}:{line}: buttons must be a bit mask 0..7")
             if times:
                 if t <= times[-1]:
-                    raise HsaStudyError(f"{path}:{line}: time {t} s does not increase "
-                                        f"(previous {times[-1]} s)")
+                    raise HsaStudyError(
+                        f"{path}:{line}: time {t} s does not increase (previous {times[-1]} s)"
+                    )
                 if t - times[-1] > MAX_GAP_S:
-                    raise HsaStudyError(f"{path}:{line}: gap of {t - times[-1]:.3f} s "
-                                        f"(more than {MAX_GAP_S} s without a sample)")
+                    raise HsaStudyError(
+                        f"{path}:{line}: gap of {t - times[-1]:.3f} s "
+                        f"(more than {MAX_GAP_S} s without a sample)"
+                    )
             times.append(t)
             samples.append(Sample(x, y, z, buttons))
     if not samples:
@@ -81,8 +86,9 @@ class RecordedInput:
 
     def __init__(self, times: np.ndarray, samples: list[Sample], dt_s: float, source: str):
         if abs(times[0]) > dt_s / 2:
-            raise HsaStudyError(f"{source}: the recording must start at t = 0 s "
-                                f"(first sample at {times[0]} s)")
+            raise HsaStudyError(
+                f"{source}: the recording must start at t = 0 s (first sample at {times[0]} s)"
+            )
         self.times, self.samples, self.dt_s = times, samples, dt_s
         self.source = source
         self._i = 0
@@ -100,7 +106,9 @@ class RecordedInput:
         if len(st) == 0:
             raise HsaStudyError(f"{log.path}: the log has no ticks to replay")
         log_dt = float(log.trial.get("dt_s", dt_s))
-        samples = [Sample(float(x), float(y), float(z), int(k)) for (x, y, z), k in zip(st, b, strict=True)]
+        samples = [
+            Sample(float(x), float(y), float(z), int(k)) for (x, y, z), k in zip(st, b, strict=True)
+        ]
         return cls(np.arange(len(samples)) * log_dt, samples, dt_s, Path(log.path).name)
 
     def describe(self) -> dict:

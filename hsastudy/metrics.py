@@ -1,0 +1,79 @@
+"""Per-trial metrics from time-major tick arrays (pure: reads no file). SPEC §4.
+
+Only ticks of the trial proper count (t_s ≥ 0: from the first non-zero desired velocity to the
+end). Each tick stands for dt seconds of flight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METRIC_UNITS = {
+    "duration_s": "s",
+    "v_avg_mps": "m/s",
+    "t_collision_s": "s",
+    "disagreement": "m/s²",
+    "path_length_m": "m",
+    "contacts": "count",
+    "min_clearance_m": "m",
+    "infeasible_ticks": "count",
+    "ticks": "count",
+}
+
+
+def trial_metrics(
+    ticks: dict[str, np.ndarray],
+    dt_s: float,
+    solver_status: list[str],
+    trees: np.ndarray | None = None,
+    barrier_radius_m: float | None = None,
+) -> dict:
+    """One metrics row from a trial's ticks.
+
+    - duration_s: number of trial ticks × dt
+    - v_avg_mps: time-average of |x2| over the trial
+    - t_collision_s: time in contact with a trunk or wall
+    - disagreement: ∫|u_ref − u_CBF| dt / duration (m/s²)
+    - path_length_m, contacts (contact onsets), min_clearance_m (trunk surface to UAV disc,
+      needs `trees` and `barrier_radius_m`, else NaN), infeasible_ticks
+    """
+    t = ticks["t_s"]
+    on = t >= -1e-12
+    n = int(on.sum())
+    if n == 0:
+        return {
+            "duration_s": 0.0,
+            "v_avg_mps": np.nan,
+            "t_collision_s": 0.0,
+            "disagreement": np.nan,
+            "path_length_m": 0.0,
+            "contacts": 0,
+            "min_clearance_m": np.nan,
+            "infeasible_ticks": 0,
+            "ticks": 0,
+        }
+    vel = ticks["vel_mps"][on]
+    pos = ticks["pos_m"]
+    first = int(np.argmax(on))
+    track = pos[max(first - 1, 0) :][: n + (1 if first > 0 else 0)]
+    contact = ticks["contact"][on].astype(bool)
+    onsets = int(np.count_nonzero(contact[1:] & ~contact[:-1]) + contact[0])
+    dis = np.linalg.norm(ticks["u_ref"][on] - ticks["u_cbf"][on], axis=1)
+    status = np.asarray(solver_status, dtype=object)[on] if len(solver_status) else np.array([])
+    if trees is not None and len(trees) and barrier_radius_m is not None:
+        p = pos[on]
+        d2 = ((p[:, None, :] - trees[None, :, :]) ** 2).sum(-1).min(axis=1)
+        clearance = float(np.sqrt(d2.min()) - barrier_radius_m)
+    else:
+        clearance = np.nan
+    return {
+        "duration_s": n * dt_s,
+        "v_avg_mps": float(np.linalg.norm(vel, axis=1).mean()),
+        "t_collision_s": float(contact.sum() * dt_s),
+        "disagreement": float(dis.mean()),
+        "path_length_m": float(np.linalg.norm(np.diff(track, axis=0), axis=1).sum()),
+        "contacts": onsets,
+        "min_clearance_m": clearance,
+        "infeasible_ticks": int((status == "infeasible").sum()),
+        "ticks": n,
+    }

@@ -1,0 +1,69 @@
+"""Re-simulate a logged trial from its recorded device input (own or another condition)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import protocol as protocol_mod
+from .errors import HsaStudyError
+from .inputs.recorded import RecordedInput
+from .layout import Layout
+from .mcaplog import TrialLogWriter, read_trial
+from .runner import fly
+from .sim import Engine
+
+
+def replay_log(path: Path, condition: str | None = None, output: Path | None = None) -> dict:
+    """Replay `path`; returns {"ticks", "condition", "outcome", "own_condition", "identical",
+    "positions"}.
+
+    `identical` is True when every position equals the logged one bit for bit (only meaningful
+    under the log's own condition).
+    """
+    log = read_trial(path)
+    if not log.complete:
+        raise HsaStudyError(
+            f"{path}: the log is incomplete ({log.problem}); replaying a partial "
+            "recording would give a different trial"
+        )
+    t = log.trial
+    try:
+        p = protocol_mod.from_dict(t["protocol"], source=f"{path} (embedded protocol)")
+        layout = Layout.from_dict(t["layout"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise HsaStudyError(f"{path}: the trial header is malformed ({exc})") from None
+    cond = condition or t["condition"]
+    engine = Engine(p, layout, p.condition(cond), dt_s=t["dt_s"])
+    source = RecordedInput.from_log(log, t["dt_s"])
+    positions = []
+    if output is not None:
+        if output.exists():
+            raise HsaStudyError(f"{output} exists; nothing was overwritten")
+        header = {
+            **t,
+            "condition": cond,
+            "input": {
+                "kind": "recorded",
+                "replay_of": path.name,
+                "original_condition": t["condition"],
+            },
+        }
+        with TrialLogWriter(output, header, t["dt_s"]) as w:
+            fly(engine, source, w, on_tick=lambda tick: positions.append(tick.pos_m))
+    else:
+        fly(engine, source, None, on_tick=lambda tick: positions.append(tick.pos_m))
+    positions = np.array(positions).reshape(-1, 2)
+    logged = log.ticks["pos_m"]
+    identical = positions.shape == logged.shape and bool(
+        (positions.view(np.uint64) == logged.view(np.uint64)).all()
+    )
+    return {
+        "ticks": len(positions),
+        "condition": cond,
+        "outcome": engine.outcome,
+        "own_condition": cond == t["condition"],
+        "identical": identical,
+        "positions": positions,
+    }

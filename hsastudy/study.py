@@ -1,0 +1,83 @@
+"""Input sources for a scheduled trial, and the synthetic demo study (orchestration, no printing)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from .errors import HsaStudyError
+from .inputs.pilot import SyntheticPilot, draw_skill
+from .inputs.recorded import RecordedInput
+from .mcaplog import read_trial
+from .protocol import Protocol
+from .runner import pending_trials, run_trial
+from .schedule import participant_ids, participant_number, participant_schedule
+from .workspace import Workspace
+
+DEMO_SEED = 2021
+
+
+def synthetic_source(protocol: Protocol, participant: str, study_seed: int):
+    """A factory of pilots for one synthetic participant (skill seeded by the participant)."""
+    if not participant.startswith("S"):
+        raise HsaStudyError(f"{participant} is a person: synthetic input is only for S.. ids")
+    seed = int(
+        np.random.SeedSequence(
+            study_seed, spawn_key=(participant_number(participant),)
+        ).generate_state(1)[0]
+    )
+    skill = draw_skill(protocol, seed)
+
+    def make(layout, row):
+        return SyntheticPilot(protocol, layout, skill.for_trial(row["index"]), row["layout_seed"])
+
+    return make
+
+
+def recorded_source(protocol: Protocol, recording: Path):
+    if recording.suffix.lower() == ".csv":
+        source = RecordedInput.from_csv(recording, protocol.control.dt_s)
+    else:
+        source = RecordedInput.from_log(read_trial(recording), protocol.control.dt_s)
+    return lambda layout, row: source
+
+
+def _run_participant(args) -> tuple[str, int]:
+    protocol, root, participant, study_seed = args
+    ws = Workspace(root)
+    make = synthetic_source(protocol, participant, study_seed)
+    todo = pending_trials(ws, participant)
+    for index in todo:
+        run_trial(protocol, ws, participant, index, make)
+    return participant, len(todo)
+
+
+def run_synthetic_study(
+    protocol: Protocol,
+    root: Path,
+    participants: int = 12,
+    seed: int = DEMO_SEED,
+    workers: int | None = None,
+    progress: Callable[[str, int], None] | None = None,
+) -> int:
+    """Schedule (if needed) and fly every pending trial of S01..Snn in parallel processes.
+
+    Returns the number of trials flown. Resumes: trials already complete are not re-run.
+    """
+    ws = Workspace(root)
+    ids = participant_ids(participants, "S")
+    schedules = [participant_schedule(protocol, pid, i, seed) for i, pid in enumerate(ids)]
+    ws.save_schedules(schedules, force=False)
+    jobs = [(protocol, root, pid, seed) for pid in ids]
+    flown = 0
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_run_participant, job) for job in jobs]
+        for fut in as_completed(futures):
+            pid, n = fut.result()
+            flown += n
+            if progress:
+                progress(pid, n)
+    return flown

@@ -20,8 +20,7 @@ test-slow: install
 	$(PY) -m pytest -q -m 'slow or not slow'
 
 demo: install
-	@echo "make demo: the synthetic study is not there yet (issue 6: synthetic participants)." >&2
-	@exit 2
+	.venv/bin/hsastudy demo
 
 paper-figures: install
 	@echo "make paper-figures: the figures are not there yet (issue 10)." >&2

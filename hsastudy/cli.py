@@ -400,6 +400,111 @@ def demo(
             p, root, participants, seed, workers, progress=lambda pid, n: bar.advance(task)
         )
     out.print(f"flew {flown} trials in {time.perf_counter() - t0:.1f} s -> {escape(str(root))}")
+    from .analysis import TASK_MEASURES, analyse
+    from .stats import fmt_p
+
+    summary = analyse(root, out_dir, list(p.condition_names))
+    _print_summary(summary, TASK_MEASURES, fmt_p)
+    out.print(
+        f"synthetic study done in {time.perf_counter() - t0:.1f} s: logs in "
+        f"{escape(str(root))}/, tables in {escape(str(out_dir))}/"
+    )
+
+
+@app.command()
+def analyze(
+    root: RootOpt = Path("participants"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Where the tables go.")] = Path("results"),
+    protocol: ProtocolOpt = None,
+):
+    """Metrics and statistics from every trial log: tables, rANOVA, Tukey."""
+    from rich.progress import Progress
+
+    from .analysis import TASK_MEASURES, analyse
+    from .stats import fmt_p
+
+    p = _load_protocol(protocol)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("reading trial logs", total=None)
+        summary = analyse(
+            root,
+            out_dir,
+            list(p.condition_names),
+            progress=lambda i, n: bar.update(task, completed=i, total=n),
+        )
+    _print_summary(summary, TASK_MEASURES, fmt_p)
+    out.print(
+        f"tables in {escape(str(out_dir))}/: trials.csv failures.csv means.csv "
+        f"stats.json stats.md stats.tex ({summary['cache']['cached']} of "
+        f"{summary['cache']['files']} logs from the cache)"
+    )
+
+
+def _print_summary(summary, measures, fmt_p):
+    fails = Table("condition", "trials", "failures", title="failures (crashes)")
+    for r in summary["failures"]:
+        fails.add_row(r["condition"], str(r["trials"]), str(r["failures"]))
+    out.print(fails)
+    table = Table(
+        "measure",
+        "F",
+        "p",
+        "p (GG)",
+        "n",
+        "significant pairs (Tukey)",
+        title="repeated-measures ANOVA, successful trials",
+    )
+    for key, r in summary["measures"].items():
+        if "anova" not in r:
+            table.add_row(measures.get(key, key), "–", "–", "–", "–", escape(r["error"]))
+            continue
+        a = r["anova"]
+        pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
+        table.add_row(
+            measures.get(key, key),
+            f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
+            fmt_p(a["p"]),
+            fmt_p(a["p_gg"]),
+            str(a["n_subjects"]),
+            pairs or "–",
+        )
+    out.print(table)
+    if summary["excluded"]:
+        out.print(f"{len(summary['excluded'])} attempt(s) excluded:")
+        for e in summary["excluded"][:10]:
+            out.print(f"  {escape(e['file'])}: {e['status']} — {escape(str(e['reason']))}")
+
+
+@app.command("stats")
+def stats_command(
+    file: Annotated[Path, typer.Argument(help="A tidy (long) CSV table.")],
+    dv: Annotated[str, typer.Option(help="Column of the measure.")],
+    within: Annotated[str, typer.Option(help="Column of the within-subject factor.")],
+    subject: Annotated[str, typer.Option(help="Column of the subject id.")],
+    fmt: Annotated[str, typer.Option("--format", help="json, md or tex.")] = "json",
+):
+    """rANOVA + Tukey (as MATLAB's repeated-measures multcompare) on any long table."""
+    import json
+
+    import pandas as pd
+
+    from . import stats
+
+    if fmt not in ("json", "md", "tex"):
+        raise HsaStudyError(f"--format {fmt!r}: must be json, md or tex")
+    try:  # "NA" is a condition name, not a missing value: only empty cells are missing
+        data = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=str)
+    except FileNotFoundError:
+        raise HsaStudyError(f"{file}: no such file") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
+        raise HsaStudyError(f"{file}: not a readable CSV ({type(exc).__name__})") from None
+    result = stats.analyse_measure(data, dv, within, subject)
+    if fmt == "json":
+        print(json.dumps(result, indent=2))
+    elif fmt == "md":
+        print(stats.markdown({dv: result}), end="")
+    else:
+        print(stats.latex({dv: result}), end="")
 
 
 def main():

@@ -1,4 +1,4 @@
-"""Input sources for a scheduled trial, and the synthetic demo study (orchestration, no printing)."""
+"""Input sources for a scheduled trial, and the synthetic demo study (orchestration only)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,229 @@
+"""Repeated-measures ANOVA and Tukey comparisons. The only module that imports pingouin.
+
+Long (tidy) table in, plain dicts out (JSON-able). One within factor.
+
+rANOVA (`rm_anova`): F, df1 = k − 1, df2 = (k − 1)(n − 1), uncorrected p; Mauchly's W and its p;
+Greenhouse-Geisser ε and p; Huynh-Feldt ε = min(1, (n(k−1)ε_GG − 2)/((k−1)(n − 1 − (k−1)ε_GG)))
+and p; lower-bound ε = 1/(k − 1) and p; partial η² = F·df1 / (F·df1 + df2). Subjects without
+a value in every condition are dropped (listwise) and reported.
+
+Tukey (`tukey_rm`), as MATLAB's repeated-measures `multcompare` (Tukey-Kramer): for each pair
+(i, j) of the k conditions with n complete subjects, d = mean(y_i − y_j), SE = sd(y_i − y_j)/√n,
+df = n − 1, p = P(Q_{k, n−1} > √2·|d|/SE) (studentized range), and the simultaneous 95 %
+interval d ± q_{0.95; k, n−1}/√2 · SE. Each pair gets its own error term from the paired
+differences. This is *not* pingouin's `pairwise_tukey`, a between-subjects Tukey HSD whose pooled
+error ignores the pairing (invalid for repeated measures), nor a pooled-error Tukey on the rANOVA's
+MSE (which assumes sphericity); the three give very different p-values.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+
+import pandas as pd
+import pingouin as pg
+from scipy import stats as sps
+
+from .errors import HsaStudyError
+
+ALPHA = 0.05
+
+
+def to_wide(
+    data: pd.DataFrame, dv: str, within: str, subject: str, levels: list[str] | None = None
+):
+    """(wide table subjects x levels with complete rows, dropped [{subject, reason}])."""
+    for col in (dv, within, subject):
+        if col not in data.columns:
+            raise HsaStudyError(f"no column {col!r} (columns: {', '.join(map(str, data.columns))})")
+    values = pd.to_numeric(data[dv], errors="coerce")
+    bad = data[values.isna() & data[dv].notna() & (data[dv].astype(str).str.strip() != "")]
+    if len(bad):
+        raise HsaStudyError(
+            f"column {dv!r} has a non-numeric value {bad[dv].iloc[0]!r} (row {bad.index[0] + 2})"
+        )
+    d = pd.DataFrame({"s": data[subject].astype(str), "w": data[within].astype(str), "y": values})
+    dup = d.dropna().duplicated(["s", "w"])
+    if dup.any():
+        row = d.dropna()[dup].iloc[0]
+        raise HsaStudyError(
+            f"subject {row.s!r} has more than one {dv!r} value for {within} "
+            f"{row.w!r}; aggregate to one value per subject and condition first"
+        )
+    wide = d.pivot_table(index="s", columns="w", values="y", aggfunc="first", dropna=False)
+    levels = levels or list(pd.unique(d["w"]))  # order of appearance
+    wide = wide.reindex(columns=levels)
+    all_subjects = sorted(d["s"].unique())
+    wide = wide.reindex(all_subjects)
+    dropped = []
+    for s, row in wide.iterrows():
+        missing = [str(c) for c, v in row.items() if pd.isna(v)]
+        if missing:
+            dropped.append({"subject": s, "reason": f"no value for {', '.join(missing)}"})
+    return wide.dropna(), dropped
+
+
+def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
+    """One-way repeated-measures ANOVA on a complete wide table (subjects x conditions)."""
+    n, k = wide.shape
+    if k < 2:
+        raise HsaStudyError(f"a repeated-measures ANOVA needs at least 2 conditions, got {k}")
+    if n < 3:
+        raise HsaStudyError(
+            f"a repeated-measures ANOVA needs at least 3 complete subjects, got {n}"
+        )
+    wide = wide.astype(float)
+    with warnings.catch_warnings():  # pingouin 0.7 on pandas 3 warns about its own internals
+        warnings.filterwarnings("ignore", message="The inplace keyword")
+        res = pg.rm_anova(wide, correction=True).iloc[0]
+    F, df1, df2 = float(res["F"]), int(res["ddof1"]), int(res["ddof2"])
+    p = float(res["p_unc"])
+    if k > 2:
+        spher = pg.sphericity(wide)
+        W, p_spher = float(spher.W), float(spher.pval)
+        eps_gg = float(pg.epsilon(wide, correction="gg"))
+    else:  # two levels: sphericity holds trivially
+        W, p_spher, eps_gg = 1.0, 1.0, 1.0
+    eps_hf = min(1.0, (n * (k - 1) * eps_gg - 2) / ((k - 1) * (n - 1 - (k - 1) * eps_gg)))
+    eps_lb = 1.0 / (k - 1)
+
+    def corrected(eps):
+        return float(sps.f.sf(F, df1 * eps, df2 * eps)) if math.isfinite(F) else float("nan")
+
+    return {
+        "F": F,
+        "df1": df1,
+        "df2": df2,
+        "p": p,
+        "p_gg": corrected(eps_gg),
+        "eps_gg": eps_gg,
+        "p_hf": corrected(eps_hf),
+        "eps_hf": eps_hf,
+        "p_lb": corrected(eps_lb),
+        "eps_lb": eps_lb,
+        "W": W,
+        "p_spher": p_spher,
+        "np2": F * df1 / (F * df1 + df2) if math.isfinite(F) else float("nan"),
+        "n_subjects": n,
+        "subjects": [str(s) for s in wide.index],
+        "dropped": list(dropped or []),
+    }
+
+
+def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA) -> list[dict]:
+    """All pairs, MATLAB repeated-measures multcompare (Tukey-Kramer); see module docstring."""
+    n, k = wide.shape
+    q_crit = float(sps.studentized_range.ppf(1 - alpha, k, n - 1))
+    out = []
+    for a, b in itertools.combinations(wide.columns, 2):
+        diff = wide[a].to_numpy(float) - wide[b].to_numpy(float)
+        d = float(diff.mean())
+        se = float(diff.std(ddof=1) / math.sqrt(n))
+        if se > 0:
+            p = float(sps.studentized_range.sf(math.sqrt(2) * abs(d) / se, k, n - 1))
+        else:
+            p = 0.0 if d != 0 else 1.0
+        half = q_crit / math.sqrt(2) * se
+        out.append(
+            {
+                "a": str(a),
+                "b": str(b),
+                "diff": d,
+                "se": se,
+                "df": n - 1,
+                "p": min(p, 1.0),
+                "ci_low": d - half,
+                "ci_high": d + half,
+                "significant": p < alpha,
+            }
+        )
+    return out
+
+
+def analyse_measure(
+    data: pd.DataFrame,
+    dv: str,
+    within: str,
+    subject: str,
+    levels: list[str] | None = None,
+    alpha: float = ALPHA,
+) -> dict:
+    """rANOVA, and Tukey pairs when p < alpha: {"anova": {...}, "posthoc": [...]}."""
+    wide, dropped = to_wide(data, dv, within, subject, levels)
+    anova = rm_anova(wide, dropped)
+    posthoc = tukey_rm(wide, alpha) if anova["p"] < alpha else []
+    return {"anova": anova, "posthoc": posthoc}
+
+
+def friedman_kendall(wide: pd.DataFrame) -> dict:
+    """Friedman's test and Kendall's W on a complete wide table of ranks or scores."""
+    n, k = wide.shape
+    chi2, p = sps.friedmanchisquare(*[wide[c].to_numpy(float) for c in wide.columns])
+    return {
+        "chi2": float(chi2),
+        "df": k - 1,
+        "p": float(p),
+        "kendall_w": float(chi2 / (n * (k - 1))),
+        "n_subjects": n,
+    }
+
+
+# ---- reports ------------------------------------------------------------------------------
+def fmt_p(p: float) -> str:
+    return f"{p:.4g}" if p >= 1e-4 else f"{p:.3e}"
+
+
+def markdown(results: dict[str, dict]) -> str:
+    lines = [
+        "| measure | F(df1, df2) | p | p (GG) | ε GG | ε HF | Mauchly W (p) | partial η² | "
+        "n | dropped |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        a = r["anova"]
+        lines.append(
+            f"| {name} | F({a['df1']},{a['df2']}) = {a['F']:.5g} | {fmt_p(a['p'])} | "
+            f"{fmt_p(a['p_gg'])} | {a['eps_gg']:.4f} | {a['eps_hf']:.4f} | "
+            f"{a['W']:.4f} ({fmt_p(a['p_spher'])}) | {a['np2']:.3f} | "
+            f"{a['n_subjects']} | {len(a['dropped'])} |"
+        )
+    lines += [
+        "",
+        "Tukey (repeated-measures, as MATLAB multcompare), pairs of measures with p < 0.05:",
+        "",
+        "| measure | pair | diff | SE | df | p | 95 % CI |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for t in r["posthoc"]:
+            mark = " *" if t["significant"] else ""
+            lines.append(
+                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
+                f"{t['df']} | {fmt_p(t['p'])}{mark} | [{t['ci_low']:.4g}, "
+                f"{t['ci_high']:.4g}] |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def latex(results: dict[str, dict]) -> str:
+    rows = []
+    for name, r in results.items():
+        a = r["anova"]
+        rows.append(
+            f"{_tex(name)} & $F({a['df1']},{a['df2']}) = {a['F']:.4g}$ & "
+            f"{fmt_p(a['p'])} & {fmt_p(a['p_gg'])} & {a['eps_gg']:.3f} & "
+            f"{a['np2']:.3f} & {a['n_subjects']} \\\\"
+        )
+    body = "\n".join(rows)
+    return (
+        "\\begin{tabular}{lllllll}\n\\toprule\nMeasure & $F$ & $p$ & $p_{GG}$ & "
+        "$\\varepsilon_{GG}$ & $\\eta^2_p$ & $n$ \\\\\n\\midrule\n"
+        + body
+        + "\n\\bottomrule\n\\end{tabular}\n"
+    )
+
+
+def _tex(s: str) -> str:
+    return s.replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")

@@ -1,0 +1,181 @@
+"""Statistics against other software's numbers and closed forms."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pingouin as pg
+import pytest
+from scipy import stats as sps
+
+from hsastudy import stats
+
+
+def _rm_anova_wide_long():
+    wide = pg.read_dataset("rm_anova_wide")  # pingouin's bundled data, 12 subjects x 4 times
+    long = wide.reset_index(names="subject").melt(
+        id_vars="subject", var_name="time", value_name="y"
+    )
+    return wide, long
+
+
+def test_rm_anova_matches_jamovi():
+    """JAMOVI on pingouin's rm_anova_wide: F = 5.20065, p = 0.00656, eps_GG = 0.69433,
+    Mauchly W = 0.30678 (the values pingouin's own test suite checks against JAMOVI)."""
+    _, long = _rm_anova_wide_long()
+    r = stats.analyse_measure(long, "y", "time", "subject")
+    a = r["anova"]
+    assert a["F"] == pytest.approx(5.20065, abs=5e-5)
+    assert a["p"] == pytest.approx(0.00656, abs=5e-6)
+    assert a["eps_gg"] == pytest.approx(0.69433, abs=5e-6)
+    assert a["W"] == pytest.approx(0.30678, abs=5e-6)
+    assert (a["df1"], a["df2"], a["n_subjects"]) == (3, 24, 9)
+    assert len(a["dropped"]) == 3  # three subjects have a missing time point (listwise)
+    # Greenhouse-Geisser p is the F tail at eps-scaled dfs; HF by the classic formula.
+    assert a["p_gg"] == pytest.approx(sps.f.sf(a["F"], 3 * a["eps_gg"], 24 * a["eps_gg"]))
+    n, k, e = 9, 4, a["eps_gg"]
+    assert a["eps_hf"] == pytest.approx(
+        min(1, (n * (k - 1) * e - 2) / ((k - 1) * (n - 1 - (k - 1) * e)))
+    )
+    assert a["np2"] == pytest.approx(a["F"] * 3 / (a["F"] * 3 + 24))
+
+
+def test_tukey_two_levels_is_the_paired_t_test():
+    """For k = 2 the studentized range with sqrt(2) reduces to |T|: Tukey p = paired-t p."""
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0, 1, 10), rng.normal(0.6, 1, 10)
+    wide = pd.DataFrame({"A": a, "B": b})
+    (pair,) = stats.tukey_rm(wide)
+    t = sps.ttest_rel(a, b)
+    assert pair["p"] == pytest.approx(t.pvalue, rel=1e-6)
+    half = sps.t.ppf(0.975, 9) * pair["se"]
+    assert (pair["ci_low"], pair["ci_high"]) == pytest.approx(
+        (pair["diff"] - half, pair["diff"] + half), rel=1e-6
+    )
+    assert pair["diff"] == pytest.approx(np.mean(a - b))
+    assert pair["se"] == pytest.approx(np.std(a - b, ddof=1) / math.sqrt(10))
+
+
+@pytest.mark.parametrize(
+    ("k", "df", "q"),
+    [(3, 10, 3.877), (4, 9, 4.415), (4, 11, 4.256), (4, 24, 3.901), (4, 30, 3.845)],
+)
+def test_studentized_range_critical_values_match_tables(k, df, q):
+    """Tukey's q(0.05; k, df) from the published tables (e.g. Harter 1960)."""
+    assert sps.studentized_range.ppf(0.95, k, df) == pytest.approx(q, abs=2e-3)
+
+
+def test_tukey_uses_paired_differences_not_pooled_error():
+    """MATLAB's repeated-measures multcompare: SE from each pair's differences, df = n - 1.
+
+    With a large between-subject spread the paired test finds what pingouin's between-subjects
+    pairwise_tukey (pooled error, df = N - k) misses."""
+    rng = np.random.default_rng(0)
+    base = rng.normal(50, 20, 12)  # subjects differ a lot; conditions shift everyone a little
+    wide = pd.DataFrame(
+        {
+            c: base + shift + rng.normal(0, 0.5, 12)
+            for c, shift in zip("ABCD", (0.0, 1.0, 2.0, 3.0), strict=True)
+        }
+    )
+    ours = {(t["a"], t["b"]): t for t in stats.tukey_rm(wide)}
+    assert all(t["df"] == 11 for t in ours.values())
+    long = wide.reset_index(names="s").melt(id_vars="s", var_name="c", value_name="y")
+    between = pg.pairwise_tukey(long, dv="y", between="c")
+    p_between = (
+        between.set_index(["A", "B"])["p_tukey"]
+        if "p_tukey" in between
+        else between.set_index(["A", "B"])["p-tukey"]
+    )
+    assert ours[("A", "D")]["p"] < 1e-6 and p_between[("A", "D")] > 0.5
+
+
+def test_listwise_rule_reproduces_the_papers_degrees_of_freedom():
+    """12 participants, two without a successful NA trial: task metrics F(3,27), surveys F(3,33)."""
+    rng = np.random.default_rng(1)
+    rows = [
+        {"p": f"P{i:02d}", "c": c, "v": rng.normal()}
+        for i in range(1, 13)
+        for c in ("NA", "HSC", "SA", "HSA")
+        if not (c == "NA" and i in (3, 8))
+    ]
+    r = stats.analyse_measure(pd.DataFrame(rows), "v", "c", "p")
+    assert (r["anova"]["df1"], r["anova"]["df2"]) == (3, 27)
+    assert [d["subject"] for d in r["anova"]["dropped"]] == ["P03", "P08"]
+    full = [
+        {"p": f"P{i:02d}", "c": c, "v": rng.normal()}
+        for i in range(1, 13)
+        for c in ("NA", "HSC", "SA", "HSA")
+    ]
+    r = stats.analyse_measure(pd.DataFrame(full), "v", "c", "p")
+    assert (r["anova"]["df1"], r["anova"]["df2"]) == (3, 33)
+
+
+def test_stats_cli_treats_NA_as_a_condition(tmp_path):
+    _, long = _rm_anova_wide_long()
+    long["time"] = long["time"].map(
+        {"Before": "NA", "1 week": "HSC", "2 week": "SA", "3 week": "HSA"}
+    )
+    f = tmp_path / "long.csv"
+    long.to_csv(f, index=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hsastudy",
+            "stats",
+            str(f),
+            "--dv",
+            "y",
+            "--within",
+            "time",
+            "--subject",
+            "subject",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["anova"]["F"] == pytest.approx(5.20065, abs=5e-5)
+    assert set(out["anova"]) >= {
+        "F",
+        "df1",
+        "df2",
+        "p",
+        "p_gg",
+        "eps_gg",
+        "p_hf",
+        "eps_hf",
+        "W",
+        "p_spher",
+        "np2",
+        "n_subjects",
+        "dropped",
+    }
+    assert len(out["posthoc"]) == 6
+    pairs = {(t["a"], t["b"]) for t in out["posthoc"]}
+    assert ("NA", "HSC") in pairs  # levels in order of appearance; NA is a level
+    for key in ("a", "b", "diff", "se", "df", "p", "ci_low", "ci_high"):
+        assert key in out["posthoc"][0]
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hsastudy",
+            "stats",
+            str(f),
+            "--dv",
+            "nope",
+            "--within",
+            "time",
+            "--subject",
+            "subject",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr

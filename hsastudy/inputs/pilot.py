@@ -211,7 +211,13 @@ class SyntheticPilot:
         fwd, left = c * wx + s * wy, -s * wx + c * wy
         dz = self.p.dead_zone_m
         if speed > 1e-6:
-            reach = dz + speed / self.p.kv_per_s
+            # The hand pushes past the wanted deflection by what the constant restoring force
+            # takes back (learned in the practice flight), so only new forces disturb it.
+            reach = (
+                dz
+                + speed / self.p.kv_per_s
+                + self.p.stylus.restoring_force_n / self.skill.arm_stiffness_npm
+            )
             hand_x, hand_z = -left / speed * reach, -fwd / speed * reach
         else:
             hand_x = hand_z = 0.0

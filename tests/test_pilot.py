@@ -1,0 +1,76 @@
+"""The synthetic participant: its parts obey their physics, and the study's pattern emerges."""
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from hsastudy import protocol as protocol_mod
+from hsastudy import sim
+from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
+from hsastudy.layout import generate_layout
+
+from .conftest import PROTOCOL_PATH
+
+
+def test_route_keeps_the_planned_clearance(protocol):
+    layout = generate_layout(5, protocol)
+    legs = plan_route(layout, margin_m=0.2)
+    assert sorted(k for k, _ in legs) == [0, 1, 2, 3]
+    clear = 0.5 + 0.25 + 0.2
+    for _, path in legs:
+        for a, b in zip(path[:-1], path[1:], strict=True):  # sample every segment densely
+            for t in np.linspace(0, 1, 50):
+                q = a + t * (b - a)
+                # the leg's ends are the start and targets, placed >= 1.5 m from trunk centres
+                assert np.hypot(*(layout.trees - q).T).min() >= clear - 0.15
+
+
+def test_arm_settles_at_force_over_stiffness(protocol):
+    skill = Skill(2.0, 1.0, 0.2, 0.0, 0.2, 50.0, 0.0)
+    pilot = SyntheticPilot(protocol, generate_layout(1, protocol), skill, seed=0)
+    for _ in range(300):  # 3 s of a constant 1 N push to the right, 0.5 N toward the user
+        x, z = pilot._arm_step(1.0, 0.5)
+    assert (x, z) == pytest.approx((1.0 / 50.0, 0.5 / 50.0), rel=1e-3)
+
+
+def test_skills_are_seeded_and_differ(protocol):
+    a, b = draw_skill(protocol, 1), draw_skill(protocol, 2)
+    assert a == draw_skill(protocol, 1) and a != b
+    assert a.for_trial(1) == a and a.for_trial(16).speed_mps > a.speed_mps
+
+
+def _mini_study(seed: int, participants: int = 2, trials: int = 3):
+    p = protocol_mod.load(PROTOCOL_PATH)
+    rng = np.random.default_rng(seed)
+    out = {c: {"crash": 0, "dis": []} for c in p.condition_names}
+    for _ in range(participants):
+        skill = draw_skill(p, int(rng.integers(1 << 30)))
+        for trial in range(trials):
+            layout = generate_layout(int(rng.integers(1 << 30)), p)
+            for c in p.condition_names:
+                e = sim.Engine(p, layout, p.condition(c))
+                pilot = SyntheticPilot(p, layout, skill.for_trial(trial + 1), seed=trial)
+                dis = 0.0
+                while not e.done:
+                    tick, _ = e.step(pilot.next_sample(e))
+                    pilot.feel(tick.force_n)
+                    dis += math.hypot(tick.u_ref[0] - tick.u_cbf[0], tick.u_ref[1] - tick.u_cbf[1])
+                out[c]["crash"] += e.outcome == sim.CRASH
+                if e.outcome == sim.SUCCESS:
+                    out[c]["dis"].append(dis / e.tick_index)
+    return out
+
+
+def test_the_papers_pattern_emerges_from_the_physics():
+    """Six seeds of 2 pilots x 3 layouts, every layout flown under all four conditions: NA fails
+    more than HSC (pooled: a 6-trial mini-study is too small for the direction to hold in each);
+    SA and HSA never fail; HSA disagrees less than SA in every seed. Nothing in the pilot knows
+    the condition: only the force it feels differs."""
+    with ProcessPoolExecutor(2) as pool:
+        studies = list(pool.map(_mini_study, range(1, 7)))
+    assert sum(s["NA"]["crash"] for s in studies) > sum(s["HSC"]["crash"] for s in studies)
+    for s in studies:
+        assert s["SA"]["crash"] == 0 and s["HSA"]["crash"] == 0
+        assert np.mean(s["HSA"]["dis"]) < np.mean(s["SA"]["dis"])

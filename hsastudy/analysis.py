@@ -222,6 +222,75 @@ def task_statistics(
     return out
 
 
+def survey_tables(root: Path, conditions: list[str]):
+    """(tlx, post, rankings) long tables from every participant's stored questionnaires."""
+    from .surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, SurveyStore, rank_scores
+
+    ws = Workspace(root)
+    store = SurveyStore(ws)
+    tlx, post, ranks = [], [], []
+    for pid in ws.participants():
+        for c in conditions:
+            t = store.load(pid, "tlx", c)
+            if t:
+                tlx += [
+                    {"participant": pid, "condition": c, "scale": k, "value": t["answers"][k]}
+                    for k in TLX_SCALES
+                ]
+            q = store.load(pid, "post", c)
+            if q:
+                post += [
+                    {
+                        "participant": pid,
+                        "condition": c,
+                        "question": k,
+                        "value": q["answers"].get(k),
+                    }
+                    for k in POST_QUESTIONS
+                ]
+        r = store.load(pid, "rank")
+        if r:
+            for crit in RANK_CRITERIA:
+                if crit in r["answers"]:
+                    for c, score in rank_scores(r["answers"][crit]).items():
+                        ranks.append(
+                            {"participant": pid, "criterion": crit, "condition": c, "score": score}
+                        )
+    return (
+        pd.DataFrame(tlx, columns=["participant", "condition", "scale", "value"]),
+        pd.DataFrame(post, columns=["participant", "condition", "question", "value"]),
+        pd.DataFrame(ranks, columns=["participant", "criterion", "condition", "score"]),
+    )
+
+
+def survey_statistics(tlx, post, ranks, conditions: list[str]) -> dict:
+    """rANOVA (+ Tukey) per TLX subscale and per Q1-Q5; mean rank score, Friedman, Kendall W."""
+    out = {"tlx": {}, "post": {}, "rankings": {}}
+    for scale, sub in tlx.groupby("scale", sort=False):
+        out["tlx"][scale] = _safe(sub, "value", conditions)
+    for q, sub in post.groupby("question", sort=False):
+        if q != "q6":  # Q6 exists only for haptic conditions: described, not tested (paper)
+            out["post"][q] = _safe(sub, "value", conditions)
+    for crit, sub in ranks.groupby("criterion", sort=False):
+        wide = sub.pivot(index="participant", columns="condition", values="score")
+        wide = wide.reindex(columns=conditions).dropna()
+        entry = {
+            "mean_score": {c: float(wide[c].mean()) for c in conditions},
+            "n_subjects": len(wide),
+        }
+        if len(wide) >= 2:
+            entry["friedman"] = stats.friedman_kendall(wide)
+        out["rankings"][crit] = entry
+    return out
+
+
+def _safe(sub, dv, conditions):
+    try:
+        return stats.analyse_measure(sub, dv, "condition", "participant", conditions)
+    except HsaStudyError as exc:
+        return {"error": str(exc)}
+
+
 def analyse(
     root: Path, out: Path, conditions: list[str], progress: Callable[[int, int], None] | None = None
 ) -> dict:
@@ -257,15 +326,26 @@ def analyse(
     means = participant_means(trials)
     means.to_csv(out / "means.csv", index=False)
     results = task_statistics(means, trials, conditions)
+    tlx, post, ranks = survey_tables(root, conditions)
+    tlx.to_csv(out / "tlx.csv", index=False)
+    post.to_csv(out / "post.csv", index=False)
+    ranks.to_csv(out / "rankings.csv", index=False)
+    surveys = survey_statistics(tlx, post, ranks, conditions)
     summary = {
         "measures": results,
+        **surveys,
         "failures": fails[fails["participant"] == "all"].to_dict("records"),
         "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
         "cache": cache_info,
         "conditions": conditions,
     }
     (out / "stats.json").write_text(json.dumps(summary, indent=2, default=_json_default))
-    ok = {k: v for k, v in results.items() if "anova" in v}
+    every = {
+        **results,
+        **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
+        **{k.upper(): v for k, v in surveys["post"].items()},
+    }
+    ok = {k: v for k, v in every.items() if "anova" in v}
     (out / "stats.md").write_text(stats.markdown(ok))
     (out / "stats.tex").write_text(stats.latex(ok))
     return summary

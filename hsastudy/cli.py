@@ -32,6 +32,10 @@ participant_app = typer.Typer(
 app.add_typer(participant_app, name="participant")
 layout_app = typer.Typer(help="Look at a trial's forest layout.", no_args_is_help=True)
 app.add_typer(layout_app, name="layout")
+survey_app = typer.Typer(
+    help="Questionnaires: NASA-TLX, post-condition survey, rankings.", no_args_is_help=True
+)
+app.add_typer(survey_app, name="survey")
 
 out = Console()
 err = Console(stderr=True)
@@ -291,17 +295,23 @@ def status(
     participant: Annotated[
         str | None, typer.Argument(help="One participant (default: all).")
     ] = None,
+    protocol: ProtocolOpt = None,
     root: RootOpt = Path("participants"),
 ):
-    """Trials done / pending / incomplete per participant, with outcomes."""
+    """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
     from . import runner
+    from .surveys import SurveyStore
 
+    p = _load_protocol(protocol)
     ws = Workspace(root)
+    store = SurveyStore(ws)
     ids = [participant] if participant else ws.participants()
-    table = Table("participant", "done", "pending", "kept attempts", "outcomes")
+    table = Table(
+        "participant", "done", "pending", "kept attempts", "outcomes", "questionnaires missing"
+    )
     for pid in ids:
         if not ws.schedule_path(pid).exists():
-            table.add_row(pid, "–", "no schedule", "", "")
+            table.add_row(pid, "–", "no schedule", "", "", "")
             continue
         attempts = runner.scan_attempts(ws, pid)
         rows = runner.trial_status(ws.read_schedule(pid), attempts)
@@ -316,6 +326,7 @@ def status(
             str(len(rows) - len(done)),
             ", ".join(f"t{a.trial}a{a.attempt} {a.status}" for a in kept) or "–",
             ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())) or "–",
+            ", ".join(store.missing(pid, p.condition_names)) or "–",
         )
     out.print(table)
 
@@ -400,9 +411,12 @@ def demo(
             p, root, participants, seed, workers, progress=lambda pid, n: bar.advance(task)
         )
     out.print(f"flew {flown} trials in {time.perf_counter() - t0:.1f} s -> {escape(str(root))}")
-    from .analysis import TASK_MEASURES, analyse
+    from .analysis import TASK_MEASURES, analyse, collect_trials
     from .stats import fmt_p
+    from .study import answer_synthetic_surveys
 
+    trials, _ = collect_trials(root, out_dir / ".cache" / "metrics.json")
+    answer_synthetic_surveys(p, root, trials, seed)
     summary = analyse(root, out_dir, list(p.condition_names))
     _print_summary(summary, TASK_MEASURES, fmt_p)
     out.print(
@@ -469,6 +483,24 @@ def _print_summary(summary, measures, fmt_p):
             pairs or "–",
         )
     out.print(table)
+    surveys = Table(
+        "questionnaire", "F", "p", "n", "significant pairs (Tukey)", title="questionnaires (rANOVA)"
+    )
+    for group, label in (("tlx", "TLX "), ("post", "")):
+        for key, r in summary.get(group, {}).items():
+            if "anova" not in r:
+                continue
+            a = r["anova"]
+            pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
+            surveys.add_row(
+                f"{label}{key}",
+                f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
+                fmt_p(a["p"]),
+                str(a["n_subjects"]),
+                pairs or "–",
+            )
+    if surveys.row_count:
+        out.print(surveys)
     if summary["excluded"]:
         out.print(f"{len(summary['excluded'])} attempt(s) excluded:")
         for e in summary["excluded"][:10]:
@@ -505,6 +537,221 @@ def stats_command(
         print(stats.markdown({dv: result}), end="")
     else:
         print(stats.latex({dv: result}), end="")
+
+
+def _ask(prompt: str, parse):
+    """Ask until `parse` accepts the answer (it raises ValueError with the reason)."""
+    while True:
+        try:
+            answer = input(prompt)
+        except EOFError:
+            raise HsaStudyError(
+                "input ended before the questionnaire was complete; nothing was saved"
+            ) from None
+        try:
+            return parse(answer)
+        except ValueError as exc:
+            err.print(f"[yellow]{escape(str(exc))}[/] — please answer again")
+
+
+def _confirm(shown: str) -> bool:
+    out.print(shown)
+    return _ask(
+        "Save these answers? [y/n] ",
+        lambda a: (
+            {"y": True, "yes": True, "n": False, "no": False}[a.strip().lower()]
+            if a.strip().lower() in ("y", "yes", "n", "no")
+            else _raise("answer y or n")
+        ),
+    )
+
+
+def _raise(msg):
+    raise ValueError(msg)
+
+
+def _store(root: Path):
+    from .surveys import SurveyStore
+
+    return SurveyStore(Workspace(root))
+
+
+def _values(text: str, n: int, parse) -> list:
+    parts = [v.strip() for v in text.split(",")]
+    if len(parts) != n:
+        raise HsaStudyError(f"--values needs {n} comma-separated values, got {len(parts)}")
+    out_values = []
+    for i, v in enumerate(parts, start=1):
+        try:
+            out_values.append(parse(v))
+        except ValueError as exc:
+            raise HsaStudyError(f"--values item {i}: {exc}") from None
+    return out_values
+
+
+ConditionOpt = Annotated[str, typer.Option("--condition", "-c", help="The block's condition.")]
+ValuesOpt = Annotated[str | None, typer.Option(help="Answers without prompts, comma-separated.")]
+ReplaceOpt = Annotated[bool, typer.Option(help="Change an existing answer (kept in history).")]
+
+
+@survey_app.command("tlx")
+def survey_tlx(
+    participant: str,
+    condition: ConditionOpt,
+    values: ValuesOpt = None,
+    weighted: Annotated[
+        bool, typer.Option(help="Also ask the 15 pairwise comparisons (weighted TLX).")
+    ] = False,
+    replace: ReplaceOpt = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """NASA-TLX for one block: six subscales 0-100 (raw TLX unless --weighted)."""
+    import itertools
+
+    from .surveys import TLX_SCALES, TLX_TEXT, parse_score
+
+    p = _load_protocol(protocol)
+    p.condition(condition)
+    if values is not None:
+        answers = dict(zip(TLX_SCALES, _values(values, 6, parse_score), strict=True))
+        weights = None
+    else:
+        while True:
+            answers = {}
+            for key in TLX_SCALES:
+                title, question, lo, hi = TLX_TEXT[key]
+                out.print(f"[bold]{title}[/]: {question} (0 = {lo}, 100 = {hi})")
+                answers[key] = _ask(f"{title} [0-100]: ", parse_score)
+            weights = None
+            if weighted:
+                weights = dict.fromkeys(TLX_SCALES, 0)
+                for a, b in itertools.combinations(TLX_SCALES, 2):
+                    pick = _ask(
+                        f"Which contributed more to workload: 1 = {TLX_TEXT[a][0]}, "
+                        f"2 = {TLX_TEXT[b][0]}? ",
+                        lambda x, a=a, b=b: (
+                            {"1": a, "2": b}[x.strip()]
+                            if x.strip() in "12" and x.strip()
+                            else _raise("answer 1 or 2")
+                        ),
+                    )
+                    weights[pick] += 1
+            shown = ", ".join(f"{k} {v}" for k, v in answers.items())
+            if _confirm(f"{participant} {condition} TLX: {shown}"):
+                break
+    extra = {"variant": "weighted" if weights else "raw"}
+    if weights:
+        extra["weights"] = weights
+    action = _store(root).save(participant, "tlx", condition, answers, p.hash, replace, extra)
+    out.print(f"TLX {participant} {condition}: {action}")
+
+
+@survey_app.command("post")
+def survey_post(
+    participant: str,
+    condition: ConditionOpt,
+    values: ValuesOpt = None,
+    replace: ReplaceOpt = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Post-condition survey Q1-Q6 (0-100; Q6 only where the condition had haptic feedback)."""
+    from .surveys import POST_QUESTIONS, parse_score, validate_post
+
+    p = _load_protocol(protocol)
+    haptic = p.condition(condition).haptic
+    if values is not None:
+        parts = [v.strip() for v in values.split(",")]
+        if len(parts) not in (5, 6):
+            raise HsaStudyError("--values needs 5 values (Q1-Q5) or 6 (with Q6)")
+        try:
+            answers = validate_post(dict(zip(POST_QUESTIONS, parts, strict=False)), haptic)
+        except ValueError as exc:
+            raise HsaStudyError(f"--values: {exc}") from None
+    else:
+        while True:
+            answers = {}
+            for key, question in POST_QUESTIONS.items():
+                if key == "q6" and not haptic:
+                    answers["q6"] = None
+                    continue
+                out.print(
+                    f"[bold]{key.upper()}[/] {question} (0-100"
+                    + (", empty if you did not feel any" if key == "q6" else "")
+                    + ")"
+                )
+                parse = (
+                    parse_score
+                    if key != "q6"
+                    else (lambda a: None if not a.strip() else parse_score(a))
+                )
+                answers[key] = _ask(f"{key.upper()} [0-100]: ", parse)
+            shown = ", ".join(f"{k} {'–' if v is None else v}" for k, v in answers.items())
+            if _confirm(f"{participant} {condition} post-condition: {shown}"):
+                break
+    action = _store(root).save(participant, "post", condition, answers, p.hash, replace)
+    out.print(f"post-condition {participant} {condition}: {action}")
+
+
+@survey_app.command("rank")
+def survey_rank(
+    participant: str,
+    values: Annotated[
+        str | None,
+        typer.Option(help="Five orders best->worst, ';'-separated, e.g. 'HSA,SA,HSC,NA;...'."),
+    ] = None,
+    replace: ReplaceOpt = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Final rankings: for each of five criteria, the conditions from best to worst."""
+    from .surveys import RANK_CRITERIA, RANK_TEXT, validate_ranking
+
+    p = _load_protocol(protocol)
+    conds = p.condition_names
+
+    def parse(text):
+        return validate_ranking(text.split(","), conds)
+
+    if values is not None:
+        orders = [o for o in values.split(";")]
+        if len(orders) != len(RANK_CRITERIA):
+            raise HsaStudyError(f"--values needs {len(RANK_CRITERIA)} orders separated by ';'")
+        try:
+            answers = {c: parse(o) for c, o in zip(RANK_CRITERIA, orders, strict=True)}
+        except ValueError as exc:
+            raise HsaStudyError(f"--values: {exc}") from None
+    else:
+        while True:
+            answers = {}
+            for crit in RANK_CRITERIA:
+                out.print(
+                    f"[bold]{crit}[/]: {RANK_TEXT[crit]} Order {', '.join(conds)} from "
+                    "best to worst, comma-separated."
+                )
+                answers[crit] = _ask(f"{crit}: ", parse)
+            shown = "; ".join(f"{k} {','.join(v)}" for k, v in answers.items())
+            if _confirm(f"{participant} rankings: {shown}"):
+                break
+    action = _store(root).save(participant, "rank", None, answers, p.hash, replace)
+    out.print(f"rankings {participant}: {action}")
+
+
+@survey_app.command("import")
+def survey_import(
+    file: Annotated[Path, typer.Argument(help="CSV in one of the templates.")],
+    replace: ReplaceOpt = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Import a whole study's answers from a CSV (validated all or nothing)."""
+    from .surveys import import_rows, read_import
+
+    p = _load_protocol(protocol)
+    kind, rows = read_import(file, p)
+    counts = import_rows(_store(root), kind, rows, p.hash, replace)
+    out.print(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
 
 
 def main():

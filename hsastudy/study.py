@@ -55,6 +55,48 @@ def _run_participant(args) -> tuple[str, int]:
     return participant, len(todo)
 
 
+def answer_synthetic_surveys(protocol: Protocol, root: Path, trials, study_seed: int) -> int:
+    """Every S.. participant answers TLX, post-condition and rankings from its own trials.
+
+    trials: the analysis's trials table. Returns the number of questionnaires written.
+    """
+    from .inputs.pilot_surveys import answer_surveys
+    from .surveys import SurveyStore
+
+    store = SurveyStore(Workspace(root))
+    haptic = {c.name: c.haptic for c in protocol.conditions}
+    used = trials[trials["used"]]
+    written = 0
+    for pid, mine in used.groupby("participant"):
+        if not str(pid).startswith("S"):
+            continue
+        per = {}
+        for c in protocol.condition_names:
+            sub = mine[mine["condition"] == c]
+            ok = sub[sub["outcome"] == "success"]
+            per[c] = {
+                "crash_rate": float((sub["outcome"] == "crash").mean()) if len(sub) else 0,
+                "disagreement": float(sub["disagreement"].mean()) if len(sub) else 0.0,
+                "t_collision": float(sub["t_collision_s"].mean()) if len(sub) else 0.0,
+                "v_avg": float(ok["v_avg_mps"].mean()) if len(ok) else float("nan"),
+            }
+        rng = np.random.default_rng(
+            np.random.SeedSequence(study_seed, spawn_key=(participant_number(pid), 99))
+        )
+        answers = answer_surveys(per, haptic, rng)
+        extra = {"source": "synthetic (hsastudy.inputs.pilot_surveys)"}
+        for kind in ("tlx", "post"):
+            for c, values in answers[kind].items():
+                if store.save(pid, kind, c, values, protocol.hash, extra=extra) != "unchanged":
+                    written += 1
+        if (
+            store.save(pid, "rank", None, answers["rank"], protocol.hash, extra=extra)
+            != "unchanged"
+        ):
+            written += 1
+    return written
+
+
 def run_synthetic_study(
     protocol: Protocol,
     root: Path,

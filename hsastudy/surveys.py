@@ -1,0 +1,320 @@
+"""Questionnaires: NASA-TLX, the post-condition survey, the final rankings (SPEC §5).
+
+Validation and the stored form live here; the CLI asks the questions. Stored per participant:
+participants/P07/surveys/tlx_HSA.json, post_HSA.json, rank.json, each with the answers, the
+block the schedule puts that condition in, the protocol hash, a timestamp, and the history of
+replaced answers (nothing is ever silently overwritten).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import HsaStudyError
+from .workspace import Workspace, read_json, write_json
+
+TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+TLX_TEXT = {  # NASA Task Load Index (Hart & Staveland 1988), the standard item texts
+    "mental": ("Mental Demand", "How mentally demanding was the task?", "Very Low", "Very High"),
+    "physical": (
+        "Physical Demand",
+        "How physically demanding was the task?",
+        "Very Low",
+        "Very High",
+    ),
+    "temporal": (
+        "Temporal Demand",
+        "How hurried or rushed was the pace of the task?",
+        "Very Low",
+        "Very High",
+    ),
+    "performance": (
+        "Performance",
+        "How successful were you in accomplishing what you were asked to do?",
+        "Perfect",
+        "Failure",
+    ),
+    "effort": (
+        "Effort",
+        "How hard did you have to work to accomplish your level of performance?",
+        "Very Low",
+        "Very High",
+    ),
+    "frustration": (
+        "Frustration",
+        "How insecure, discouraged, irritated, stressed, and annoyed were you?",
+        "Very Low",
+        "Very High",
+    ),
+}
+POST_QUESTIONS = {  # the paper's wording, each answered 0-100
+    "q1": "How easy was it to complete the task?",
+    "q2": "How easy was it to control the robot?",
+    "q3": "How confident were you in your ability to move the robot?",
+    "q4": "How well did the robot's motion match your intended motion?",
+    "q5": "How would you rate your overall experience with this condition?",
+    "q6": "If you felt haptic feedback, how much did the feedback help you navigate the robot?",
+}
+RANK_CRITERIA = ("favourite", "awareness", "immersion", "quickest", "safest")
+RANK_TEXT = {
+    "favourite": "Which method was your favourite?",
+    "awareness": "Which method gave you the best awareness of the robot's environment?",
+    "immersion": "Which method made you feel most immersed in the robot's environment?",
+    "quickest": "Which method would you choose to accomplish a task quickly?",
+    "safest": "Which method would you choose to accomplish a task safely?",
+}
+KINDS = ("tlx", "post", "rank")
+
+
+def parse_score(text) -> int:
+    """A 0-100 rating: an integer in range. Raises ValueError with a reason."""
+    s = str(text).strip()
+    if not s:
+        raise ValueError("empty: a value 0-100 is needed")
+    try:
+        v = float(s)
+    except ValueError:
+        raise ValueError(f"{s!r} is not a number") from None
+    if v != int(v):
+        raise ValueError(f"{s} is not a whole number")
+    if not 0 <= v <= 100:
+        raise ValueError(f"{s} is outside 0-100")
+    return int(v)
+
+
+def validate_tlx(values: dict) -> dict:
+    return {k: parse_score(values[k]) for k in TLX_SCALES}
+
+
+def validate_post(values: dict, haptic: bool) -> dict:
+    out = {k: parse_score(values[k]) for k in ("q1", "q2", "q3", "q4", "q5")}
+    q6 = values.get("q6")
+    if q6 is None or str(q6).strip() == "":
+        out["q6"] = None  # no haptic feedback, or "did not feel any"
+    else:
+        if not haptic:
+            raise ValueError("q6 is only asked where the condition had haptic feedback")
+        out["q6"] = parse_score(q6)
+    return out
+
+
+def validate_ranking(order: list[str], conditions: tuple[str, ...]) -> list[str]:
+    """An order best -> worst that must be a permutation of the conditions."""
+    order = [c.strip() for c in order]
+    if sorted(order) != sorted(conditions):
+        raise ValueError(
+            f"{','.join(order)} is not an order of {', '.join(conditions)} "
+            "(each condition exactly once)"
+        )
+    return order
+
+
+def rank_scores(order: list[str]) -> dict[str, int]:
+    """Best-ranked = k points ... worst = 1 (the paper: 4 for the best of four)."""
+    k = len(order)
+    return {c: k - i for i, c in enumerate(order)}
+
+
+@dataclass(frozen=True)
+class SurveyStore:
+    ws: Workspace
+
+    def path(self, participant: str, kind: str, condition: str | None) -> Path:
+        name = f"{kind}_{condition}.json" if kind != "rank" else "rank.json"
+        return self.ws.participant_dir(participant) / "surveys" / name
+
+    def load(self, participant: str, kind: str, condition: str | None = None) -> dict | None:
+        p = self.path(participant, kind, condition)
+        return read_json(p) if p.exists() else None
+
+    def save(
+        self,
+        participant: str,
+        kind: str,
+        condition: str | None,
+        answers,
+        protocol_hash: str,
+        replace: bool = False,
+        extra: dict | None = None,
+    ) -> str:
+        """Store answers; returns 'written', 'unchanged' or 'replaced'. Refuses a change
+        unless replace (the old answer goes to the history)."""
+        block = None
+        sched_path = self.ws.schedule_path(participant)
+        if condition is not None and sched_path.exists():
+            sched = read_json(sched_path)
+            if condition not in sched["block_order"]:
+                raise HsaStudyError(f"{participant}'s schedule has no condition {condition!r}")
+            block = sched["block_order"].index(condition) + 1
+        old = self.load(participant, kind, condition)
+        record = {
+            "participant": participant,
+            "kind": kind,
+            "condition": condition,
+            "block": block,
+            "answers": answers,
+            "protocol_hash": protocol_hash,
+            **(extra or {}),
+            "entered_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "history": [],
+        }
+        action = "written"
+        if old is not None:
+            if old["answers"] == answers:
+                return "unchanged"
+            if not replace:
+                raise HsaStudyError(
+                    f"{participant} already has a different {kind} answer"
+                    f"{' for ' + condition if condition else ''}; pass --replace to change it "
+                    "(the old answer is kept in the history)"
+                )
+            hist = old.pop("history", [])
+            record["history"] = [*hist, old]
+            action = "replaced"
+        write_json(self.path(participant, kind, condition), record)
+        return action
+
+    def missing(self, participant: str, conditions: tuple[str, ...]) -> list[str]:
+        gaps = [
+            f"{k} {c}"
+            for c in conditions
+            for k in ("tlx", "post")
+            if self.load(participant, k, c) is None
+        ]
+        if self.load(participant, "rank") is None:
+            gaps.append("rank")
+        return gaps
+
+
+# ---- import -------------------------------------------------------------------------------
+TEMPLATES = {
+    "tlx": ("participant", "condition", *TLX_SCALES),
+    "post": ("participant", "condition", "q1", "q2", "q3", "q4", "q5", "q6"),
+    "rank": ("participant", "criterion", "first", "second", "third", "fourth"),
+}
+
+
+def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
+    """Validate a whole import file (all or nothing). Returns (kind, rows ready to save).
+
+    The kind is told by the header (one of TEMPLATES). 'NA' is a condition, never missing.
+    """
+    try:
+        f = open(path, newline="", encoding="utf-8-sig")  # noqa: SIM115
+    except OSError as exc:
+        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
+    with f:
+        reader = csv.DictReader(f)
+        header = tuple(h.strip() for h in (reader.fieldnames or []))
+        kinds = [
+            k
+            for k, cols in TEMPLATES.items()
+            if header == cols[: len(header)] and len(header) == len(cols)
+        ]
+        if not kinds:
+            raise HsaStudyError(
+                f"{path}:1: header {','.join(header)!r} matches no template "
+                f"({'; '.join(','.join(c) for c in TEMPLATES.values())})"
+            )
+        kind = kinds[0]
+        rows, seen = [], set()
+        conds = protocol.condition_names
+        for i, raw in enumerate(reader, start=2):
+            row = {k.strip(): (v or "").strip() for k, v in raw.items() if k}
+
+            def bad(col, why, row_number=i):
+                raise HsaStudyError(
+                    f"{path}: row {row_number}, column {col}: {why}; nothing was imported"
+                )
+
+            pid = row["participant"]
+            try:
+                from .schedule import check_participant_id
+
+                check_participant_id(pid)
+            except HsaStudyError:
+                bad("participant", "not a pseudonymous id like P07")
+            if kind == "rank":
+                crit = row["criterion"]
+                if crit not in RANK_CRITERIA:
+                    bad("criterion", f"{crit!r} is not one of {', '.join(RANK_CRITERIA)}")
+                order = [row[c] for c in ("first", "second", "third", "fourth")]
+                try:
+                    validate_ranking(order, conds)
+                except ValueError as exc:
+                    bad("first..fourth", str(exc))
+                key = (pid, crit)
+                rows.append({"participant": pid, "criterion": crit, "order": order})
+            else:
+                cond = row["condition"]
+                if cond not in conds:
+                    bad("condition", f"{cond!r} is not one of {', '.join(conds)}")
+                cols = TEMPLATES[kind][2:]
+                values = {}
+                for col in cols:
+                    if col == "q6":
+                        if row[col] and not protocol.condition(cond).haptic:
+                            bad(
+                                col,
+                                f"q6 is only asked where there was haptic feedback ({cond} "
+                                "has none)",
+                            )
+                        try:
+                            values[col] = parse_score(row[col]) if row[col] else None
+                        except ValueError as exc:
+                            bad(col, str(exc))
+                        continue
+                    try:
+                        values[col] = parse_score(row[col])
+                    except ValueError as exc:
+                        bad(col, str(exc))
+                key = (pid, cond)
+                rows.append({"participant": pid, "condition": cond, "values": values})
+            if key in seen:
+                bad(TEMPLATES[kind][1], f"a second row for {key[0]} {key[1]}")
+            seen.add(key)
+    return kind, rows
+
+
+def import_rows(
+    store: SurveyStore, kind: str, rows: list[dict], protocol_hash: str, replace: bool
+) -> dict[str, int]:
+    """Save validated rows; a conflicting answer without replace refuses the whole import first."""
+    if kind == "rank":
+        grouped: dict[str, dict] = {}
+        for r in rows:
+            grouped.setdefault(r["participant"], {})[r["criterion"]] = r["order"]
+        items = [(pid, None, orders) for pid, orders in grouped.items()]
+    else:
+        items = [(r["participant"], r["condition"], r["values"]) for r in rows]
+    if not replace:  # check everything before writing anything
+        for pid, cond, answers in items:
+            old = store.load(pid, kind, cond)
+            if old is not None and kind == "rank":
+                answers = {**old["answers"], **answers}
+            if old is not None and old["answers"] != answers:
+                raise HsaStudyError(
+                    f"{pid} already has a different {kind} answer"
+                    f"{' for ' + cond if cond else ''}; pass --replace to change "
+                    "it (the old answer is kept in the history); nothing was "
+                    "imported"
+                )
+    counts = {"written": 0, "unchanged": 0, "replaced": 0}
+    for pid, cond, answers in items:
+        if kind == "rank":
+            old = store.load(pid, "rank")
+            answers = {**(old["answers"] if old else {}), **answers}
+        counts[store.save(pid, kind, cond, answers, protocol_hash, replace=replace)] += 1
+    return counts
+
+
+def write_templates(directory: Path) -> list[Path]:
+    out = []
+    for kind, cols in TEMPLATES.items():
+        p = directory / f"survey_{kind}_template.csv"
+        p.write_text(",".join(cols) + "\n", encoding="utf-8")
+        out.append(p)
+    return out

@@ -23,8 +23,7 @@ demo: install
 	.venv/bin/hsastudy demo
 
 paper-figures: install
-	@echo "make paper-figures: the figures are not there yet (issue 10)." >&2
-	@exit 2
+	.venv/bin/hsastudy figures
 
 bench: install
 	@echo "make bench: the benchmarks are not there yet (issue 11)." >&2

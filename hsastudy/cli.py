@@ -754,6 +754,85 @@ def survey_import(
     out.print(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
 
 
+figures_app = typer.Typer(
+    help="The paper's figures, and trajectory pictures.", invoke_without_command=True
+)
+app.add_typer(figures_app, name="figures")
+
+
+@figures_app.callback()
+def figures_main(
+    ctx: typer.Context,
+    root: RootOpt = Path("participants"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Where the tables go.")] = Path("results"),
+    protocol: ProtocolOpt = None,
+):
+    """Every figure of the paper's results section, as PDF and PNG, in <out>/figures/.
+
+    The data are the lab's participants/ when it holds trials; otherwise the synthetic demo
+    study (flown first if absent), and then every figure says "synthetic data".
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    from .analysis import analyse
+    from .paper import draw_paper_figures, write_report
+    from .workspace import Workspace as W
+
+    p = _load_protocol(protocol)
+    ws = W(root)
+    real = any(ws.has_flown(pid) for pid in ws.participants())
+    if real:
+        tables = out_dir
+        analyse(root, tables, list(p.condition_names))
+    else:
+        tables = out_dir / "demo"
+        if not (tables / "stats.json").exists():
+            out.print("no trials in participants/: running the synthetic demo study first")
+            demo(out_dir=tables, participants=12, seed=2021, workers=None, protocol=protocol)
+    draw_paper_figures(tables, out_dir / "figures", synthetic=not real)
+    write_report(tables, out_dir / "figures", out_dir / "report.html", synthetic=not real)
+    out.print(
+        f"figures ({'lab data' if real else 'synthetic data'}) in "
+        f"{escape(str(out_dir / 'figures'))}/: failures, metrics, tlx, post, rankings "
+        f"(.pdf, .png); report {escape(str(out_dir / 'report.html'))}"
+    )
+
+
+@figures_app.command("trials")
+def figures_trials(
+    participant: str,
+    root: RootOpt = Path("participants"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the pictures.")] = Path(
+        "results/figures/trials"
+    ),
+):
+    """Each of a participant's trials top-down: path coloured by speed, contacts, crash."""
+    from . import runner
+    from .figures import trajectory_figure
+    from .layout import Layout
+    from .mcaplog import read_trial
+
+    ws = Workspace(root)
+    attempts = runner.scan_attempts(ws, participant)
+    if not attempts:
+        raise HsaStudyError(f"{participant} has no trial logs in {root}/")
+    for a in attempts:
+        if a.status == "unreadable":
+            err.print(f"[yellow]skipped[/] {escape(a.path.name)}: {escape(a.problem or '')}")
+            continue
+        log = read_trial(a.path)
+        target = out_dir / participant / a.path.with_suffix(".png").name
+        trajectory_figure(
+            Layout.from_dict(log.trial["layout"]),
+            log.ticks,
+            f"{participant} trial {a.trial} ({a.condition}), attempt {a.attempt}: "
+            f"{log.outcome or a.status}",
+            target,
+            log.events,
+        )
+    out.print(f"{len(attempts)} pictures in {escape(str(out_dir / participant))}/")
+
+
 def main():
     """Console entry point: user errors become one red line and exit code 2, never a traceback."""
     try:

@@ -54,3 +54,212 @@ def layout_figure(layout: Layout, path: Path, title: str, inspect_radius_m: floa
     draw_layout(ax, layout, inspect_radius_m=inspect_radius_m)
     ax.set_title(title)
     save(fig, path)
+
+
+# ---- the paper's results figures ------------------------------------------------------------
+# One colour per condition everywhere (Okabe-Ito, colour-blind safe); unknown names get grey.
+CONDITION_COLORS = {"NA": "#999999", "HSC": "#0072B2", "SA": "#E69F00", "HSA": "#009E73"}
+COLUMN_WIDTH_IN = 3.5  # an IEEE column
+plt.rcParams.update(
+    {
+        "font.size": 8,
+        "axes.titlesize": 8,
+        "axes.labelsize": 8,
+        "xtick.labelsize": 7,
+        "ytick.labelsize": 7,
+        "legend.fontsize": 7,
+        "svg.hashsalt": "hsastudy",
+        "pdf.compression": 6,
+    }
+)
+
+
+def color(condition: str) -> str:
+    return CONDITION_COLORS.get(condition, "#555555")
+
+
+def _mark_synthetic(fig, synthetic: bool) -> None:
+    if synthetic:
+        fig.text(
+            0.99,
+            0.01,
+            "synthetic data",
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="#b00020",
+            style="italic",
+        )
+
+
+def significant_pairs(result: dict) -> list[tuple[str, str]]:
+    """The Tukey pairs a figure brackets: exactly those stats marked significant."""
+    return [(t["a"], t["b"]) for t in result.get("posthoc", []) if t["significant"]]
+
+
+def _brackets(ax, pairs, conditions, top: float, step: float) -> list[tuple[str, str]]:
+    """Draw black significance brackets above the boxes; returns the pairs drawn."""
+    drawn = []
+    pairs = sorted(pairs, key=lambda ab: abs(conditions.index(ab[0]) - conditions.index(ab[1])))
+    for level, (a, b) in enumerate(pairs):
+        i, j = sorted((conditions.index(a), conditions.index(b)))
+        y = top + step * (level + 0.6)
+        ax.plot(
+            [i + 1, i + 1, j + 1, j + 1],
+            [y - step * 0.25, y, y, y - step * 0.25],
+            color="black",
+            lw=0.8,
+        )
+        ax.text((i + j) / 2 + 1, y, "*", ha="center", va="bottom", fontsize=8)
+        drawn.append((a, b))
+    if pairs:
+        ax.set_ylim(top=top + step * (len(pairs) + 1))
+    return drawn
+
+
+def box_panel(
+    ax, values: dict[str, list[float]], conditions: list[str], result: dict, ylabel: str, title: str
+) -> list[tuple[str, str]]:
+    data = [values.get(c, []) for c in conditions]
+    bp = ax.boxplot(
+        data,
+        patch_artist=True,
+        widths=0.6,
+        medianprops={"color": "black"},
+        flierprops={"markersize": 3},
+    )
+    for patch, c in zip(bp["boxes"], conditions, strict=True):
+        patch.set_facecolor(color(c))
+        patch.set_alpha(0.85)
+    ax.set_xticks(range(1, len(conditions) + 1), conditions)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    flat = [v for d in data for v in d]
+    if not flat:
+        return []
+    lo, hi = min(flat), max(flat)
+    step = (hi - lo) * 0.12 or 1.0
+    return _brackets(ax, significant_pairs(result), conditions, hi, step)
+
+
+def failures_figure(
+    fails: list[dict], conditions: list[str], path_stem: Path, synthetic: bool
+) -> None:
+    by = {r["condition"]: r for r in fails}
+    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH_IN, 2.2))
+    counts = [by.get(c, {}).get("failures", 0) for c in conditions]
+    bars = ax.bar(conditions, counts, color=[color(c) for c in conditions])
+    for bar, c in zip(bars, conditions, strict=True):
+        n = by.get(c, {}).get("trials", 0)
+        ax.annotate(
+            f"{bar.get_height():.0f}/{n}",
+            (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
+    ax.set_ylabel("failed trials (crashes)")
+    ax.set_ylim(0, max(counts + [1]) * 1.2)
+    ax.set_title("Number of failures")
+    _mark_synthetic(fig, synthetic)
+    _save_both(fig, path_stem)
+
+
+def metrics_figure(
+    means, stats_measures: dict, conditions: list[str], path_stem: Path, synthetic: bool
+) -> dict[str, list]:
+    panels = [
+        ("v_avg_mps", "V_avg (m/s)", "Average speed"),
+        ("t_collision_s", "T_collision (s)", "Time in contact"),
+        ("disagreement", "Disagreement (m/s²)", "Disagreement"),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(2 * COLUMN_WIDTH_IN, 2.4))
+    drawn = {}
+    for ax, (key, ylabel, title) in zip(axes, panels, strict=True):
+        sub = means[means["measure"] == key]
+        values = {c: sub.loc[sub["condition"] == c, "value"].tolist() for c in conditions}
+        drawn[key] = box_panel(ax, values, conditions, stats_measures.get(key, {}), ylabel, title)
+    fig.tight_layout()
+    _mark_synthetic(fig, synthetic)
+    _save_both(fig, path_stem)
+    return drawn
+
+
+def survey_figure(
+    table,
+    column: str,
+    items: list[tuple[str, str]],
+    results: dict,
+    conditions: list[str],
+    path_stem: Path,
+    synthetic: bool,
+    ncols: int = 3,
+    ylabel: str = "rating (0–100)",
+) -> dict[str, list]:
+    nrows = -(-len(items) // ncols)
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * nrows), squeeze=False
+    )
+    drawn = {}
+    for ax, (key, title) in zip(axes.flat, items, strict=False):
+        sub = table[table[column] == key].dropna(subset=["value"])
+        present = [c for c in conditions if (sub["condition"] == c).any()]
+        values = {
+            c: sub.loc[sub["condition"] == c, "value"].astype(float).tolist() for c in present
+        }
+        drawn[key] = box_panel(ax, values, present, results.get(key, {}), ylabel, title)
+        ax.set_ylim(bottom=-5)
+    for ax in list(axes.flat)[len(items) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    _mark_synthetic(fig, synthetic)
+    _save_both(fig, path_stem)
+    return drawn
+
+
+def rankings_figure(
+    ranks, criteria: list[str], conditions: list[str], path_stem: Path, synthetic: bool
+) -> None:
+    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH_IN * 1.4, 2.4))
+    width = 0.8 / max(1, len(conditions))
+    for k, c in enumerate(conditions):
+        means = [
+            ranks[(ranks["criterion"] == crit) & (ranks["condition"] == c)]["score"].mean()
+            for crit in criteria
+        ]
+        xs = [i + (k - (len(conditions) - 1) / 2) * width for i in range(len(criteria))]
+        ax.bar(xs, means, width, color=color(c), label=c)
+    ax.set_xticks(range(len(criteria)), criteria)
+    ax.set_ylabel("mean score (best = 4)")
+    ax.set_ylim(0, len(conditions) + 0.5)
+    ax.legend(ncols=len(conditions), loc="upper center", frameon=False)
+    ax.set_title("Post-experiment rankings")
+    _mark_synthetic(fig, synthetic)
+    _save_both(fig, path_stem)
+
+
+def _save_both(fig, path_stem: Path) -> None:
+    path_stem.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path_stem.with_suffix(".pdf"), bbox_inches="tight", metadata=PDF_METADATA)
+    save(fig, path_stem.with_suffix(".png"))
+
+
+def trajectory_figure(
+    layout: Layout, ticks: dict, title: str, path: Path, events: list[dict]
+) -> None:
+    """One trial top-down: trees, targets, the path coloured by speed, contacts and crash."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 5.2))
+    draw_layout(ax, layout)
+    pos, vel = ticks["pos_m"], ticks["vel_mps"]
+    speed = np.linalg.norm(vel, axis=1)
+    sc = ax.scatter(pos[:, 0], pos[:, 1], c=speed, s=2, cmap="viridis", vmin=0)
+    fig.colorbar(sc, ax=ax, label="speed (m/s)", shrink=0.8)
+    contact = ticks["contact"].astype(bool)
+    ax.plot(pos[contact, 0], pos[contact, 1], "o", ms=4, mfc="none", mec="#d62728", label="contact")
+    if any(e["kind"] == "crash" for e in events):
+        ax.plot(pos[-1, 0], pos[-1, 1], "X", ms=12, color="black", label="crash")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title)
+    save(fig, path)

@@ -25,13 +25,20 @@ demo: install
 paper-figures: install
 	.venv/bin/hsastudy figures
 
-bench: install
-	@echo "make bench: the benchmarks are not there yet (issue 11)." >&2
-	@exit 2
+# The benchmark's own environment: the package plus cvxpy, the per-tick baseline it compares
+# against (cvxpy is not a dependency of hsastudy).
+.venv-bench/.installed: pyproject.toml
+	test -x .venv-bench/bin/python || python3 -m venv .venv-bench
+	.venv-bench/bin/python -m pip install --quiet --upgrade pip
+	.venv-bench/bin/python -m pip install --quiet -e . cvxpy
+	touch $@
+
+bench: .venv-bench/.installed
+	.venv-bench/bin/python -m hsastudy.bench --out results/bench.json
 
 lint: install
 	$(PY) -m ruff check hsastudy tests
 	$(PY) -m ruff format --check hsastudy tests
 
 clean:
-	rm -rf .venv .pytest_cache .ruff_cache .hypothesis hsastudy.egg-info
+	rm -rf .venv .venv-bench .pytest_cache .ruff_cache .hypothesis hsastudy.egg-info

@@ -9,7 +9,7 @@ TypeScript, C++) decodes it. Topics (field names and units fixed; more may be ad
                device_lost/regained, trial_end (with outcome)
 - /scene (foxglove.SceneUpdate), /tf (foxglove.FrameTransform world -> uav),
   /uav/pose (foxglove.PoseInFrame), /plot/u_ref, /plot/u_cbf, /plot/force (foxglove.Vector3)
-  for Foxglove's 3D and plot panels, at VIZ_RATE_HZ.
+  for Foxglove's 3D and plot panels, at VIZ_RATE_HZ (every tick is in /hsa/tick).
 
 Crash safety: `flush()` closes the chunk in progress at least every `flush_interval_s` of wall
 time, so a killed process loses at most that much; a file without its summary is still read
@@ -35,7 +35,7 @@ from mcap.writer import CompressionType, Writer
 from .errors import HsaStudyError
 
 PROFILE = "hsastudy"
-VIZ_RATE_HZ = 25.0
+VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
 FLUSH_INTERVAL_S = 0.5
 _encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=True).encode
 

@@ -1,0 +1,341 @@
+"""`make bench`: what users wait for, measured (medians over repeats) -> results/bench.json.
+
+    python -m hsastudy.bench [--out results/bench.json] [--quick]
+
+Rows: safety filter back ends per tick (exact, OSQP warm, cvxpy per tick if installed),
+engine without logging, a logged 120 s trial, the whole synthetic study, analyze cold/cached,
+the live loop at 1 kHz (when the live bridge exists), and layout generation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from . import cbf, sim
+from .inputs.pilot import SyntheticPilot, draw_skill
+from .layout import generate_layout
+from .mcaplog import TrialLogWriter
+from .protocol import Protocol, default_protocol_path, load
+
+TARGETS = {
+    "filter_exact_median_us": ("<=", 50.0),
+    "filter_speedup_vs_osqp": (">=", 10.0),
+    "filter_exact_unsolved": ("<=", 0),
+    "logged_trial_rtf": (">=", 100.0),
+    "study_wall_s": ("<=", 180.0),
+    "analyze_cold_s": ("<=", 15.0),
+    "analyze_cached_s": ("<=", 3.0),
+    "layouts_192_s": ("<=", 5.0),
+    "live_1khz_overrun_pct": ("<", 0.1),
+    "live_1khz_p99_ms": ("<=", 0.5),
+}
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def recorded_filter_problems(p: Protocol, dt: float, n: int, seed: int = 0):
+    """(barriers, pos, vel, u_ref) of n ticks from synthetic SA flights (real states/commands)."""
+    problems = []
+    k = 0
+    while len(problems) < n:
+        layout = generate_layout(seed + k, p)
+        engine = sim.Engine(p, layout, p.condition("SA"), dt_s=dt)
+        pilot = SyntheticPilot(p, layout, draw_skill(p, seed + k), seed + k, dt_s=dt)
+        while not engine.done and len(problems) < n:
+            sample = pilot.next_sample(engine)
+            pos, vel = (engine.px, engine.py), (engine.vx, engine.vy)
+            tick, _ = engine.step(sample)
+            pilot.feel(tick.force_n)
+            problems.append((engine.barriers, pos, vel, tick.u_ref))
+        k += 1
+    return problems
+
+
+def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
+    problems = recorded_filter_problems(p, dt, n)
+    exact_filters, osqp_filters = {}, {}
+    rows = {}
+    ref = []
+    times = []
+    for B, pos, vel, u in problems:
+        f = exact_filters.setdefault(id(B), cbf.ExactFilter(B, dt))
+        t0 = time.perf_counter_ns()
+        r = f(pos, vel, u)
+        times.append(time.perf_counter_ns() - t0)
+        ref.append(r)
+    # exactness of the default against the vectorised enumeration, on a sample
+    err = 0.0
+    for (B, pos, vel, u), r in list(zip(problems, ref, strict=True))[:: max(1, n // 500)]:
+        ax, ay, b, _ = B.constraints(pos, vel)
+        e, _ = cbf._enumerate_halfplanes(np.stack([ax, ay], 1), b, np.asarray(u))
+        if e is not None and r.status == cbf.SOLVED:
+            err = max(err, math.hypot(e[0] - r.u[0], e[1] - r.u[1]))
+    rows["exact"] = _timing_row(times, err, sum(r.status != cbf.SOLVED for r in ref))
+    times, err, unsolved = [], 0.0, 0
+    for (B, pos, vel, u), r in zip(problems, ref, strict=True):
+        f = osqp_filters.setdefault(id(B), cbf.OsqpFilter(B, dt))
+        A_b = B.constraints(pos, vel)
+        t0 = time.perf_counter_ns()
+        f._solver.update(q=-np.asarray(u, float), l=A_b[2], Ax=np.concatenate(A_b[:2]))
+        res = f._solver.solve(raise_error=False)
+        times.append(time.perf_counter_ns() - t0)
+        if res.info.status_val != f._solved or res.x is None:
+            unsolved += 1
+        else:
+            err = max(err, math.hypot(res.x[0] - r.u[0], res.x[1] - r.u[1]))
+    rows["osqp_warm"] = _timing_row(times, err, unsolved)
+    rows["cvxpy_per_tick"] = _bench_cvxpy(problems[:cvxpy_n], ref[:cvxpy_n])
+    base = rows["exact"]["median_us"]
+    for r in rows.values():
+        if r.get("median_us"):
+            r["ratio_to_exact"] = r["median_us"] / base
+    return {"ticks": len(problems), "dt_s": dt, **rows}
+
+
+def _timing_row(ns: list[int], max_err: float, unsolved: int) -> dict:
+    us = np.asarray(ns) / 1000.0
+    return {
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_error_mps2": float(max_err),
+        "unsolved": int(unsolved),
+        "n": len(ns),
+    }
+
+
+def _bench_cvxpy(problems, ref) -> dict:
+    try:
+        import cvxpy as cp
+    except ImportError:
+        return {"skipped": "cvxpy is not installed (make bench installs it in .venv-bench)"}
+    times, err, unsolved = [], 0.0, 0
+    for (B, pos, vel, u), r in zip(problems, ref, strict=True):
+        ax, ay, b, _ = B.constraints(pos, vel)
+        A = np.stack([ax, ay], 1)
+        t0 = time.perf_counter_ns()
+        x = cp.Variable(2)  # the one-liner many research codes use: a new problem every tick
+        prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(x - np.asarray(u))), [A @ x >= b])
+        try:
+            prob.solve()
+        except cp.error.SolverError:
+            pass
+        times.append(time.perf_counter_ns() - t0)
+        if x.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+            unsolved += 1
+        else:
+            err = max(err, math.hypot(x.value[0] - r.u[0], x.value[1] - r.u[1]))
+    return _timing_row(times, err, unsolved)
+
+
+def _walk_samples(n: int, dt: float, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    xz = np.zeros(2)
+    out = []
+    for _ in range(n):
+        xz = np.clip(xz + rng.normal(0, 0.0015, 2), -0.025, 0.025)
+        out.append(sim.Sample(float(xz[0]), 0.0, float(xz[1]) - 0.012, 0))
+    return out
+
+
+def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
+    """120 s under SA with a random-walk stylus (never crashes, never finishes early)."""
+    layout = generate_layout(3, p)
+    dt = p.control.dt_s
+    n = round(120.0 / dt)
+    samples = _walk_samples(n, dt)
+    tmp = Path(tempfile.mkdtemp())
+    ticks_done = []
+
+    def run():
+        engine = sim.Engine(p, layout, p.condition("SA"))
+        writer = (
+            TrialLogWriter(
+                tmp / "t.mcap", {"layout": layout.to_dict(), "software_version": "bench"}, dt
+            )
+            if log
+            else None
+        )
+        k = 0
+        for s in samples:
+            tick, events = engine.step(s)
+            if writer:
+                writer.tick(tick)
+                for e in events:
+                    writer.event(e)
+            k += 1
+            if engine.done:
+                break
+        if writer:
+            writer.close()
+        ticks_done.append(k)
+
+    wall = _median_time(run, repeats)
+    shutil.rmtree(tmp)
+    k = ticks_done[-1]
+    return {"ticks": k, "wall_s": wall, "ticks_per_s": k / wall, "rtf": k * dt / wall}
+
+
+def bench_layouts(p: Protocol, repeats: int) -> float:
+    from .schedule import layout_seed, participant_ids
+
+    seeds = [layout_seed(7, pid, t) for pid in participant_ids(12) for t in range(1, 17)]
+    return _median_time(lambda: [generate_layout(s, p) for s in seeds], repeats)
+
+
+def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
+    from .analysis import analyse
+    from .study import run_synthetic_study
+
+    walls, colds, cached = [], [], []
+    for _ in range(repeats):
+        tmp = Path(tempfile.mkdtemp())
+        t0 = time.perf_counter()
+        run_synthetic_study(p, tmp / "participants", 12)
+        walls.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        analyse(tmp / "participants", tmp / "out", list(p.condition_names))
+        colds.append(time.perf_counter() - t0)
+        for _ in range(3):
+            t0 = time.perf_counter()
+            analyse(tmp / "participants", tmp / "out", list(p.condition_names))
+            cached.append(time.perf_counter() - t0)
+        shutil.rmtree(tmp)
+    return {
+        "study_wall_s": statistics.median(walls),
+        "analyze_cold_s": statistics.median(colds),
+        "analyze_cached_s": statistics.median(cached),
+        "study_repeats": repeats,
+    }
+
+
+def bench_live(p: Protocol) -> dict:
+    try:
+        from .live import bench_live_loop
+    except ImportError:
+        return {"skipped": "the live device loop is not built yet (issue 7)"}
+    return bench_live_loop(p, rate_hz=1000.0, seconds=30.0)
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "scipy", "osqp", "mcap", "pandas", "pingouin", "matplotlib", "cvxpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    p = load(default_protocol_path())
+    reps = 1 if quick else 3
+    n = 2_000 if quick else 10_000
+    results = {
+        "machine": {"cores": os.cpu_count(), "platform": platform.platform()},
+        "versions": versions(),
+    }
+    results["filter_dt_0.01"] = bench_filter(p, 0.01, n, 100 if quick else 500)
+    results["filter_dt_0.001"] = bench_filter(p, 0.001, n, 100 if quick else 500)
+    results["engine"] = bench_engine(p, reps, log=False)
+    results["logged_trial"] = bench_engine(p, reps, log=True)
+    results["layouts_192_s"] = bench_layouts(p, reps)
+    results.update(bench_study_and_analyze(p, 1))
+    results["live_1khz"] = bench_live(p)
+    f = results["filter_dt_0.01"]
+    headline = {
+        "filter_exact_median_us": f["exact"]["median_us"],
+        "filter_speedup_vs_osqp": f["osqp_warm"]["median_us"] / f["exact"]["median_us"],
+        "filter_exact_unsolved": f["exact"]["unsolved"],
+        "logged_trial_rtf": results["logged_trial"]["rtf"],
+        "study_wall_s": results["study_wall_s"],
+        "analyze_cold_s": results["analyze_cold_s"],
+        "analyze_cached_s": results["analyze_cached_s"],
+        "layouts_192_s": results["layouts_192_s"],
+    }
+    live = results["live_1khz"]
+    if "overrun_pct" in live:
+        headline["live_1khz_overrun_pct"] = live["overrun_pct"]
+        headline["live_1khz_p99_ms"] = live["p99_tick_ms"]
+    results["targets"] = {
+        k: {"value": v, "target": f"{TARGETS[k][0]} {TARGETS[k][1]}", "met": _meets(v, *TARGETS[k])}
+        for k, v in headline.items()
+    }
+    return results
+
+
+def _meets(value, op, target) -> bool:
+    return {"<=": value <= target, ">=": value >= target, "<": value < target}[op]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("results/bench.json"))
+    ap.add_argument("--quick", action="store_true", help="fewer ticks and repeats")
+    args = ap.parse_args(argv)
+    from rich.console import Console
+    from rich.table import Table
+
+    results = run(args.quick)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2))
+    con = Console()
+    for dt in ("0.01", "0.001"):
+        f = results[f"filter_dt_{dt}"]
+        t = Table(
+            "back end",
+            "median µs",
+            "p99 µs",
+            "max error (m/s²)",
+            "unsolved",
+            "× exact",
+            title=f"safety filter, {f['ticks']} recorded ticks, Δt = {dt} s",
+        )
+        for name in ("exact", "osqp_warm", "cvxpy_per_tick"):
+            r = f[name]
+            if "skipped" in r:
+                t.add_row(name, r["skipped"], "", "", "", "")
+                continue
+            t.add_row(
+                name,
+                f"{r['median_us']:.1f}",
+                f"{r['p99_us']:.1f}",
+                f"{r['max_error_mps2']:.2e}",
+                f"{r['unsolved']} / {r['n']}",
+                f"{r.get('ratio_to_exact', 1):.1f}",
+            )
+        con.print(t)
+    t = Table("what", "value", "target", "met", title="targets (this machine)")
+    for k, v in results["targets"].items():
+        t.add_row(k, f"{v['value']:.4g}", v["target"], "yes" if v["met"] else "[red]no[/]")
+    con.print(t)
+    e = results["engine"]
+    con.print(
+        f"engine without logging: {e['ticks_per_s']:.0f} ticks/s, real-time factor "
+        f"{e['rtf']:.0f} at Δt = 0.01 s; live 1 kHz: {results['live_1khz']}"
+    )
+    con.print(f"wrote {args.out} ({os.cpu_count()} cores)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

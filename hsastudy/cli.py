@@ -244,6 +244,10 @@ def run(
     run_all: Annotated[bool, typer.Option("--all", help="Run every pending trial.")] = False,
     again: Annotated[bool, typer.Option(help="Re-run a complete trial as a new attempt.")] = False,
     seed: Annotated[int, typer.Option(help="Study seed of synthetic participants.")] = 1,
+    device: Annotated[str, typer.Option(help="Live device bridge.")] = "udp://127.0.0.1:9870",
+    allow_remote: Annotated[
+        bool, typer.Option(help="Allow listening on a non-loopback address.")
+    ] = False,
     protocol: ProtocolOpt = None,
     root: RootOpt = Path("participants"),
 ):
@@ -261,7 +265,13 @@ def run(
             raise HsaStudyError("--input recorded needs --recording FILE.csv|FILE.mcap")
         make = study.recorded_source(p, recording)
     elif input_kind == "live":
-        raise HsaStudyError("live device input is not there yet (issue 7); nothing was done")
+        from .live import LiveInput
+
+        source = LiveInput(device, p.control.dt_s, p.live.device_timeout_s, allow_remote)
+
+        def make(layout, row):
+            source.restart()
+            return source
     else:
         raise HsaStudyError(f"--input {input_kind!r}: must be synthetic, recorded or live")
     for a in runner.scan_attempts(ws, participant):
@@ -282,7 +292,23 @@ def run(
     with Progress(console=err, transient=True, disable=len(todo) < 2) as bar:
         task = bar.add_task(f"{participant}", total=len(todo))
         for index in todo:
-            path = runner.run_trial(p, ws, participant, index, make, again=again)
+            path = runner.run_trial(
+                p,
+                ws,
+                participant,
+                index,
+                make,
+                again=again,
+                on_status=lambda m: err.print(f"[yellow]{escape(m)}[/]"),
+            )
+            if input_kind == "live":
+                st = source.stats.summary()
+                out.print(
+                    f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
+                    f"({st['overrun_pct']:.3f} %), p99 tick {st['p99_tick_ms']:.3f} ms, "
+                    f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
+                    f" bad packets, {st['pauses']} pauses"
+                )
             from .mcaplog import read_trial
 
             log = read_trial(path, with_ticks=False)
@@ -831,6 +857,57 @@ def figures_trials(
             log.events,
         )
     out.print(f"{len(attempts)} pictures in {escape(str(out_dir / participant))}/")
+
+
+device_app = typer.Typer(
+    help="A stand-in device, and checks of a device bridge.", no_args_is_help=True
+)
+app.add_typer(device_app, name="device")
+
+
+@device_app.command("fake")
+def device_fake(
+    port: Annotated[int, typer.Option(help="hsastudy's port on 127.0.0.1.")] = 9870,
+    rate: Annotated[float, typer.Option(help="Samples per second.")] = 100.0,
+    recording: Annotated[Path | None, typer.Option(help="CSV to stream (t_s,x_m,...).")] = None,
+    duration: Annotated[float | None, typer.Option(help="Stop after this many seconds.")] = None,
+    forces_out: Annotated[Path | None, typer.Option(help="CSV of the forces received.")] = None,
+):
+    """Stream a recording (or a scripted motion) to hsastudy and record the forces it sends."""
+    from .inputs.recorded import read_csv
+    from .live import run_fake_device
+
+    rec = read_csv(recording) if recording else None
+    try:
+        counts = run_fake_device("127.0.0.1", port, rate, duration, rec, forces_out)
+    except KeyboardInterrupt:
+        return
+    out.print(
+        f"fake device: sent {counts['samples_sent']} samples, received "
+        f"{counts['forces_received']} forces"
+    )
+
+
+@device_app.command("check")
+def device_check(
+    url: Annotated[str, typer.Argument(help="udp://HOST:PORT to listen on.")] = (
+        "udp://127.0.0.1:9870"
+    ),
+    seconds: Annotated[float, typer.Option(help="How long to listen.")] = 3.0,
+    allow_remote: Annotated[bool, typer.Option(help="Allow a non-loopback address.")] = False,
+    protocol: ProtocolOpt = None,
+):
+    """A few seconds of round trips with a device bridge: rate, loss, latency, a verdict."""
+    from .live import check_device
+
+    p = _load_protocol(protocol)
+    r = check_device(url, seconds, p.control.dt_s, allow_remote)
+    out.print(
+        f"{r['samples']} samples, {r['rate_hz']:.1f} Hz, loss {r['loss_pct']:.2f} %, "
+        f"round trip median {r['rtt_median_ms']:.3f} ms, p99 {r['rtt_p99_ms']:.3f} ms, "
+        f"{r['malformed']} bad packets"
+    )
+    out.print(f"verdict: {r['verdict']}")
 
 
 def main():

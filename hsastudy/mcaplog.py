@@ -83,6 +83,11 @@ HSA_SCHEMAS = {
             "contact": {"type": "boolean"},
             "solver_status": {"type": "string"},
             "inspected": {"type": "array", "items": {"type": "integer"}},
+            "wall_s": {"type": "number", "description": "live only: wall-clock tick time"},
+            "sample_age_s": {
+                "type": ["number", "null"],
+                "description": "live only: age of the sample used",
+            },
         },
     },
     "hsa.Event": {
@@ -225,8 +230,11 @@ class TrialLogWriter:
         )
         self._seq += 1
 
-    def tick(self, tick, ns: int | None = None) -> None:
-        """Log one `sim.Tick` (ns: log time; default start + tick index × dt)."""
+    def tick(self, tick, ns: int | None = None, extra: dict | None = None) -> None:
+        """Log one `sim.Tick` (ns: log time; default start + tick index × dt).
+
+        extra: more fields for this tick's message (the live loop's wall_s, sample_age_s).
+        """
         if ns is None:
             ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
         t = tick
@@ -240,7 +248,9 @@ class TrialLogWriter:
             f'"force_n":[{t.force_n[0]!r},{t.force_n[1]!r},{t.force_n[2]!r}],'
             f'"h_min":{_num(t.h_min)},"active":{t.active},'
             f'"contact":{"true" if t.contact else "false"},"solver_status":"{t.solver_status}",'
-            f'"inspected":[{",".join(map(str, t.inspected))}]}}'
+            f'"inspected":[{",".join(map(str, t.inspected))}]'
+            + ("".join(f',"{k}":{_num(v)}' for k, v in extra.items()) if extra else "")
+            + "}"
         ).encode()
         self._put("/hsa/tick", ns, data)
         if self._ticks % self._viz_every == 0:
@@ -279,6 +289,9 @@ class TrialLogWriter:
             ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
         self._put("/hsa/event", ns, {"t_s": event.t_s, "kind": event.kind, **event.data})
 
+    def metadata(self, name: str, data: dict) -> None:
+        self._w.add_metadata(name, {k: json.dumps(v) for k, v in data.items()})
+
     def flush(self) -> None:
         self._w.flush()
         self._last_flush = time.monotonic()
@@ -296,7 +309,10 @@ class TrialLogWriter:
 
 
 def _num(x: float) -> str:
-    return repr(x) if math.isfinite(x) else ("1e999" if x > 0 else "-1e999")
+    """A float as JSON: shortest round-trip repr; ±1e999 for infinities, null for NaN."""
+    if math.isfinite(x):
+        return repr(float(x))
+    return "null" if math.isnan(x) else ("1e999" if x > 0 else "-1e999")
 
 
 # ---- reading ------------------------------------------------------------------------------

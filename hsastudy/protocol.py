@@ -95,6 +95,12 @@ class Trial:
 
 
 @dataclass(frozen=True)
+class Live:
+    device_timeout_s: float
+    abort_after_s: float
+
+
+@dataclass(frozen=True)
 class Design:
     trials_per_condition: int
     participants: int
@@ -140,6 +146,7 @@ class Protocol:
     control: Control
     plant: Plant
     trial: Trial
+    live: Live
     design: Design
     conditions: tuple[Condition, ...]
     layout: Layout
@@ -362,6 +369,8 @@ def validate(p: Protocol) -> list[str]:
         ("trial.crash_speed_mps", p.trial.crash_speed_mps),
         ("trial.timeout_s", p.trial.timeout_s),
         ("layout.reachability_cell_m", p.layout.reachability_cell_m),
+        ("live.device_timeout_s", p.live.device_timeout_s),
+        ("live.abort_after_s", p.live.abort_after_s),
     ]
     for key, value in positive:
         need(value > 0, key, value, "must be > 0")

@@ -15,6 +15,7 @@ import fcntl
 import os
 import re
 import signal
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -157,26 +158,71 @@ def trial_record(
 
 
 def fly(
-    engine: Engine, source: InputSource, log: TrialLogWriter | None, on_tick: Callable | None = None
+    engine: Engine,
+    source: InputSource,
+    log: TrialLogWriter | None,
+    on_tick: Callable | None = None,
+    abort_after_s: float = 30.0,
+    on_status: Callable[[str], None] | None = None,
 ) -> str:
-    """Run the engine against an input source until the trial ends; returns the outcome."""
+    """Run the engine against an input source until the trial ends; returns the outcome.
+
+    A live source may answer PAUSE (device lost): the engine is not stepped (the UAV holds
+    position, trial time stands still), the force is zero, device_lost/device_regained are
+    logged, and a pause longer than abort_after_s ends the attempt as aborted.
+    """
+    from .live import PAUSE
+
+    paused_at = None
+    extra = getattr(source, "tick_extra", None)
     while not engine.done:
         sample = source.next_sample(engine)
         if sample is None:  # the input ended before the trial did
-            ev = engine.abort()
-            ev = Event(ev.t_s, ev.kind, {**ev.data, "reason": "input_ended"})
-            if log:
-                log.event(ev)
+            _end(engine, log, "input_ended")
             break
+        if sample is PAUSE:
+            source.feel((0.0, 0.0, 0.0))
+            now = time.monotonic()
+            if paused_at is None:
+                paused_at = now
+                engine.vx = engine.vy = 0.0  # hover in place while the operator is told
+                if log:
+                    log.event(
+                        Event(
+                            engine.t_s, "device_lost", {"wall_s": getattr(source, "wall_s", None)}
+                        )
+                    )
+                if on_status:
+                    on_status("device lost: trial paused, force zero, UAV holding position")
+            elif now - paused_at > abort_after_s:
+                _end(engine, log, "device_lost")
+                break
+            continue
+        if paused_at is not None:
+            paused_at = None
+            if log:
+                log.event(
+                    Event(
+                        engine.t_s, "device_regained", {"wall_s": getattr(source, "wall_s", None)}
+                    )
+                )
+            if on_status:
+                on_status("device regained: trial resumed")
         tick, events = engine.step(sample)
         source.feel(tick.force_n)
         if log:
-            log.tick(tick)
+            log.tick(tick, extra=extra() if extra else None)
             for ev in events:
                 log.event(ev)
         if on_tick:
             on_tick(tick)
     return engine.outcome
+
+
+def _end(engine: Engine, log: TrialLogWriter | None, reason: str) -> None:
+    ev = engine.abort()
+    if log:
+        log.event(Event(ev.t_s, ev.kind, {**ev.data, "reason": reason}))
 
 
 def run_trial(
@@ -186,6 +232,7 @@ def run_trial(
     index: int,
     make_source: Callable[[Layout, dict], InputSource],
     again: bool = False,
+    on_status: Callable[[str], None] | None = None,
 ) -> Path:
     """Run one scheduled trial as a new attempt and log it. Returns the log's path."""
     schedule = ws.read_schedule(participant)
@@ -217,7 +264,16 @@ def run_trial(
         record = trial_record(protocol, schedule, row, attempt, layout, source)
         with _sigterm_as_interrupt(), TrialLogWriter(path, record, protocol.control.dt_s) as log:
             try:
-                fly(engine, source, log)
+                fly(
+                    engine,
+                    source,
+                    log,
+                    abort_after_s=protocol.live.abort_after_s,
+                    on_status=on_status,
+                )
+                stats = getattr(source, "stats", None)
+                if stats is not None and hasattr(stats, "summary"):
+                    log.metadata("hsa.live", stats.summary())
             except (KeyboardInterrupt, Interrupted):
                 ev = engine.abort()
                 log.event(Event(ev.t_s, ev.kind, {**ev.data, "reason": "interrupted"}))

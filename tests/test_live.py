@@ -1,0 +1,212 @@
+"""The live loop against the fake device on loopback: rates, forces, faults, binding."""
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hsastudy import protocol as protocol_mod
+from hsastudy.errors import HsaStudyError
+from hsastudy.live import FORCE, PAUSE, LiveInput, _free_port, pack_sample
+from hsastudy.mcaplog import read_trial
+from hsastudy.runner import run_trial
+from hsastudy.schedule import participant_schedule
+from hsastudy.workspace import Workspace
+
+from .conftest import PROTOCOL_PATH
+
+
+def _protocol(tmp_path, dt, timeout_s):
+    text = PROTOCOL_PATH.read_text()
+    text = text.replace("timeout_s = 300.0 ", f"timeout_s = {timeout_s} ")
+    text = text.replace("dt_s = 0.01 ", f"dt_s = {dt} ")
+    f = tmp_path / "live.toml"
+    f.write_text(text)
+    return protocol_mod.load(f)
+
+
+def _fake(port, rate, duration, forces_out):
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hsastudy",
+            "device",
+            "fake",
+            "--port",
+            str(port),
+            "--rate",
+            str(rate),
+            "--duration",
+            str(duration),
+            "--forces-out",
+            str(forces_out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _sa_trial(p, ws):
+    s = participant_schedule(p, "P01", 0, 7)
+    ws.save_schedules([s], force=False)
+    return next(t["index"] for t in s["trials"] if t["condition"] == "SA")
+
+
+def _read_forces(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return np.array([[float(r["fx_n"]), float(r["fy_n"]), float(r["fz_n"])] for r in rows])
+
+
+@pytest.mark.parametrize("rate", [100, 1000])
+def test_live_trial_completes_and_forces_match_the_log(tmp_path, rate):
+    p = _protocol(tmp_path, 1.0 / rate, 2.0)
+    ws = Workspace(tmp_path / "participants")
+    index = _sa_trial(p, ws)
+    port = _free_port()
+    forces_csv = tmp_path / "forces.csv"
+    fake = _fake(port, rate, 6.0, forces_csv)
+    try:
+        src = LiveInput(f"udp://127.0.0.1:{port}", p.control.dt_s, p.live.device_timeout_s)
+        path = run_trial(p, ws, "P01", index, lambda layout, row: src)
+        stats = src.stats.summary()
+        src.close()
+    finally:
+        fake.wait(timeout=20)
+    log = read_trial(path)
+    assert log.complete and log.outcome == "timeout"
+    assert log.n_ticks == round(2.0 * rate)
+    print(f"{rate} Hz: {stats}")
+    received = _read_forces(forces_csv)
+    sent = log.ticks["force_n"]
+    # Loopback loses nothing: the device saw the logged forces, in order (minus the last few
+    # still in flight when it stopped listening).
+    assert len(received) >= len(sent) - 5
+    np.testing.assert_array_equal(received[: len(sent)], sent[: len(received)])
+
+
+def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
+    p = _protocol(tmp_path, 0.01, 60.0)
+    port = _free_port()
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
+    dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    dev.bind(("127.0.0.1", 0))
+    dev.setblocking(False)
+
+    class E:  # next_sample only needs an engine-shaped object
+        pass
+
+    seq = 0
+
+    def tick(sending: bool):
+        nonlocal seq
+        if sending:
+            seq += 1
+            dev.sendto(
+                pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0), src.sock.getsockname()
+            )
+        s = src.next_sample(E())
+        src.feel((0.1, 0.0, 0.2))  # what the engine would send
+        return s
+
+    try:
+        for _ in range(30):
+            assert tick(True) is not PAUSE or _ < 2
+        last_sent = time.perf_counter()
+        n = 0
+        while tick(False) is not PAUSE:
+            n += 1
+        paused_after = time.perf_counter() - last_sent
+        assert paused_after <= p.live.device_timeout_s + 0.03
+        for _ in range(10):
+            assert tick(False) is PAUSE
+        forces = []
+        while True:
+            try:
+                forces.append(dev.recv(512))
+            except BlockingIOError:
+                break
+        zero = [FORCE.unpack(f)[4:] for f in forces[-10:]]
+        assert all(f == (0.0, 0.0, 0.0) for f in zero)  # paused: zero force
+        assert tick(True) is not PAUSE  # the device is back: resumed
+        assert src.stats.pauses == 1
+    finally:
+        dev.close()
+        src.close()
+
+
+def test_killing_the_fake_device_mid_trial_pauses_then_resumes(tmp_path):
+    p = _protocol(tmp_path, 0.01, 3.0)
+    ws = Workspace(tmp_path / "participants")
+    index = _sa_trial(p, ws)
+    port = _free_port()
+    fake = _fake(port, 100, 1.0, tmp_path / "f1.csv")  # streams 1 s, then it is gone
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
+    try:
+
+        def restart():
+            time.sleep(2.0)
+            _fake(port, 100, 4.0, tmp_path / "f2.csv").wait(timeout=20)
+
+        t = threading.Thread(target=restart)
+        t.start()
+        path = run_trial(p, ws, "P01", index, lambda layout, row: src)
+        t.join()
+    finally:
+        fake.wait(timeout=10)
+        src.close()
+    log = read_trial(path)
+    kinds = [e["kind"] for e in log.events]
+    assert "device_lost" in kinds and "device_regained" in kinds
+    assert log.outcome == "timeout" and log.complete
+    lost = next(e for e in log.events if e["kind"] == "device_lost")
+    with open(path, "rb") as f:  # the wall clock of the last tick before the loss
+        ticks = [
+            json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/hsa/tick"])
+        ]
+    last = [t for t in ticks if t["t_s"] <= lost["t_s"]][-1]
+    last_rx = last["wall_s"] - last["sample_age_s"]
+    assert lost["wall_s"] - last_rx <= p.live.device_timeout_s + 0.03
+
+
+def test_garbage_datagrams_are_counted_not_raised(tmp_path):
+    port = _free_port()
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.1)
+    dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    addr = src.sock.getsockname()
+    try:
+        good = pack_sample(5, 0, 0.0, 0.0, 0.0, -0.02, 0)
+        dev.sendto(good, addr)
+        dev.sendto(os.urandom(52), addr)  # random bytes of the right size
+        dev.sendto(good[:20], addr)  # truncated
+        dev.sendto(b"XXXX" + good[4:], addr)  # wrong magic
+        dev.sendto(good[:4] + (9).to_bytes(2, "little") + good[6:], addr)  # wrong version
+        dev.sendto(pack_sample(3, 0, 0.0, 0.0, 0.0, -0.02, 0), addr)  # out of order
+        dev.sendto(pack_sample(6, 0, 0.0, float("nan"), 0.0, 0.0, 0), addr)  # not a position
+        time.sleep(0.05)
+        s = src.next_sample(None)
+        st = src.stats
+        assert s is not PAUSE and s.z_m == -0.02
+        assert st.accepted == 1 and st.malformed >= 3 and st.wrong_version == 1
+        assert st.out_of_order == 1
+    finally:
+        dev.close()
+        src.close()
+
+
+def test_only_loopback_by_default():
+    with pytest.raises(HsaStudyError, match="allow-remote"):
+        LiveInput("udp://0.0.0.0:9999", 0.01, 0.1)
+    port = _free_port()
+    src = LiveInput(f"udp://localhost:{port}", 0.01, 0.1)
+    assert src.sock.getsockname()[0] == "127.0.0.1"
+    src.close()

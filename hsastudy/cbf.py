@@ -255,6 +255,9 @@ class ExactFilter:
 class OsqpFilter:
     """OSQP 1.x back end, set up once and warm-started; never trusted unchecked.
 
+    Polishing is off: osqp 1.1 prints "Polishing not needed" from C on ticks with no active
+    constraint even with verbose=False, and a solver loop must not print.
+
     Each answer must have status OSQP_SOLVED and satisfy every constraint to CHECK_TOL (m/s²);
     otherwise the exact answer is used and the tick is flagged `solver_failed`.
     """
@@ -284,7 +287,7 @@ class OsqpFilter:
             verbose=False,
             eps_abs=eps,
             eps_rel=eps,
-            polishing=True,
+            polishing=False,
             warm_starting=True,
             max_iter=max_iter,
         )

@@ -859,6 +859,36 @@ def figures_trials(
     out.print(f"{len(attempts)} pictures in {escape(str(out_dir / participant))}/")
 
 
+@figures_app.command("overlay")
+def figures_overlay(
+    root: RootOpt = Path("participants"),
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path(
+        "results/figures/overlay.png"
+    ),
+    protocol: ProtocolOpt = None,
+):
+    """All paths per condition, overlaid on the common start pose."""
+    from . import runner
+    from .figures import overlay_figure
+    from .mcaplog import read_trial
+
+    p = _load_protocol(protocol)
+    ws = Workspace(root)
+    paths = {c: [] for c in p.condition_names}
+    synthetic = True
+    for pid in ws.participants():
+        for a in runner.scan_attempts(ws, pid):
+            if a.status != "complete" or a.condition not in paths:
+                continue
+            log = read_trial(a.path)
+            synthetic &= log.trial["input"].get("kind") == "synthetic"
+            paths[a.condition].append((log.ticks["pos_m"], log.outcome == "crash"))
+    if not any(paths.values()):
+        raise HsaStudyError(f"no complete trial logs under {root}/")
+    overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, synthetic)
+    out.print(f"wrote {escape(str(output))}")
+
+
 device_app = typer.Typer(
     help="A stand-in device, and checks of a device bridge.", no_args_is_help=True
 )

@@ -263,3 +263,32 @@ def trajectory_figure(
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title)
     save(fig, path)
+
+
+def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic: bool) -> None:
+    """Every trial's path per condition, one panel each, from the common start pose.
+
+    paths: condition -> [(positions (n, 2), crashed: bool), ...]. Trees differ per trial and are
+    not drawn; crashes end in a cross.
+    """
+    conds = list(paths)
+    fig, axes = plt.subplots(
+        1, len(conds), figsize=(2.2 * len(conds), 2.0), squeeze=False, sharey=True
+    )
+    w, h = arena_m
+    for ax, c in zip(axes[0], conds, strict=True):
+        for pos, crashed in paths[c]:
+            ax.plot(pos[:, 0], pos[:, 1], color=color(c), lw=0.6, alpha=0.6)
+            if crashed:
+                ax.plot(pos[-1, 0], pos[-1, 1], "x", color="black", ms=4)
+        ax.plot(start[0], start[1], "o", color="#1565c0", ms=4)
+        ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=0.8, color="black"))
+        ax.set_xlim(-0.5, w + 0.5)
+        ax.set_ylim(-0.5, h + 0.5)
+        ax.set_aspect("equal")
+        ax.set_title(f"{c} ({len(paths[c])} trials)")
+        ax.set_xlabel("x (m)")
+    axes[0][0].set_ylabel("y (m)")
+    fig.tight_layout()
+    _mark_synthetic(fig, synthetic)
+    save(fig, path)

@@ -18,12 +18,15 @@ host binds loopback unless explicitly allowed to bind another address.
 from __future__ import annotations
 
 import csv
+import gc
 import ipaddress
 import math
+import os
 import socket
 import statistics
 import struct
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from urllib.parse import urlparse
 
@@ -34,7 +37,8 @@ SAMPLE = struct.Struct("<4sHHII4dI")
 FORCE = struct.Struct("<4sHHI3d")
 SAMPLE_MAGIC, FORCE_MAGIC, VERSION = b"HSAS", b"HSAF", 1
 PAUSE = object()  # next_sample's answer while the device is lost
-SPIN_S = 0.0004  # the last part of a wait is spun, not slept (sleep overshoots ~50-100 µs)
+SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
+RT_PRIORITY = 10  # SCHED_FIFO priority of the live loop, where permitted
 
 
 def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
@@ -320,18 +324,30 @@ def check_device(url: str, seconds: float, dt_s: float, allow_remote: bool = Fal
     return out
 
 
-def bench_live_loop(protocol, rate_hz: float = 1000.0, seconds: float = 30.0) -> dict:
-    """Overruns and tick latency of the live loop at rate_hz against the fake device."""
+def _spin() -> None:
+    while True:
+        pass
+
+
+def bench_live_loop(
+    protocol, rate_hz: float = 1000.0, seconds: float = 30.0, busy_core: bool = True
+) -> dict:
+    """Overruns and tick latency of the live loop at rate_hz against the fake device (in its own
+    process), with another process keeping a second core busy."""
     import multiprocessing
 
     from .layout import generate_layout
 
+    ctx = multiprocessing.get_context("spawn")
     port = _free_port()
-    fake = multiprocessing.get_context("spawn").Process(
+    fake = ctx.Process(
         target=run_fake_device, args=("127.0.0.1", port, rate_hz, seconds + 5.0), daemon=True
     )
+    busy = ctx.Process(target=_spin, daemon=True) if busy_core else None
     src = LiveInput(f"udp://127.0.0.1:{port}", 1.0 / rate_hz, protocol.live.device_timeout_s)
     fake.start()
+    if busy:
+        busy.start()
     layout = generate_layout(1, protocol)
     engine = Engine(protocol, layout, protocol.condition("HSA"), dt_s=1.0 / rate_hz)
     try:
@@ -339,21 +355,52 @@ def bench_live_loop(protocol, rate_hz: float = 1000.0, seconds: float = 30.0) ->
         while src.last is None and time.perf_counter() < deadline:  # the device is up
             src._drain()
             time.sleep(0.01)
-        n = int(seconds * rate_hz)
-        for _ in range(n):
-            s = src.next_sample(engine)
-            if s is PAUSE:
-                src.feel((0.0, 0.0, 0.0))
-                continue
-            if engine.done:
-                break
-            tick, _ = engine.step(s)
-            src.feel(tick.force_n)
+        with realtime():
+            for _ in range(int(seconds * rate_hz)):
+                s = src.next_sample(engine)
+                if s is PAUSE:
+                    src.feel((0.0, 0.0, 0.0))
+                    continue
+                if engine.done:
+                    break
+                tick, _ = engine.step(s)
+                src.feel(tick.force_n)
     finally:
-        fake.terminate()
-        fake.join(timeout=2)
+        for proc in (fake, busy):
+            if proc is not None:
+                proc.terminate()
+                proc.join(timeout=2)
         src.close()
-    return {"rate_hz": rate_hz, "seconds": seconds, **src.stats.summary()}
+    return {
+        "rate_hz": rate_hz,
+        "seconds": seconds,
+        "busy_second_core": busy_core,
+        **src.stats.summary(),
+    }
+
+
+@contextmanager
+def realtime():
+    """For the length of a live trial: no garbage-collector pauses (collected afterwards), and
+    real-time FIFO scheduling where the OS allows it (root or CAP_SYS_NICE), so a busy machine
+    cannot preempt the control loop. Both are undone afterwards."""
+    gc.collect()
+    gc.disable()
+    old_policy = None
+    try:
+        old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+    except (AttributeError, OSError):
+        old_policy = None  # not permitted: run at normal priority
+    try:
+        yield
+    finally:
+        if old_policy is not None:
+            try:
+                os.sched_setscheduler(0, *old_policy)
+            except OSError:
+                pass
+        gc.enable()
 
 
 def _free_port() -> int:

@@ -17,7 +17,7 @@ import re
 import signal
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ from . import __version__
 from .errors import HsaStudyError
 from .inputs import InputSource
 from .layout import Layout, generate_layout
+from .live import realtime
 from .mcaplog import TrialLogWriter, read_trial
 from .protocol import Protocol
 from .sim import ABORTED, Engine, Event
@@ -264,13 +265,14 @@ def run_trial(
         record = trial_record(protocol, schedule, row, attempt, layout, source)
         with _sigterm_as_interrupt(), TrialLogWriter(path, record, protocol.control.dt_s) as log:
             try:
-                fly(
-                    engine,
-                    source,
-                    log,
-                    abort_after_s=protocol.live.abort_after_s,
-                    on_status=on_status,
-                )
+                with realtime() if source.kind == "live" else nullcontext():
+                    fly(
+                        engine,
+                        source,
+                        log,
+                        abort_after_s=protocol.live.abort_after_s,
+                        on_status=on_status,
+                    )
                 stats = getattr(source, "stats", None)
                 if stats is not None and hasattr(stats, "summary"):
                     log.metadata("hsa.live", stats.summary())

@@ -19,6 +19,7 @@ import statistics
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
@@ -78,7 +79,9 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
     ref = []
     times = []
     for B, pos, vel, u in problems:
-        f = exact_filters.setdefault(id(B), cbf.ExactFilter(B, dt))
+        if id(B) not in exact_filters:
+            exact_filters[id(B)] = cbf.ExactFilter(B, dt)
+        f = exact_filters[id(B)]
         t0 = time.perf_counter_ns()
         r = f(pos, vel, u)
         times.append(time.perf_counter_ns() - t0)
@@ -93,9 +96,11 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
     rows["exact"] = _timing_row(times, err, sum(r.status != cbf.SOLVED for r in ref))
     times, err, unsolved = [], 0.0, 0
     for (B, pos, vel, u), r in zip(problems, ref, strict=True):
-        f = osqp_filters.setdefault(id(B), cbf.OsqpFilter(B, dt))
+        if id(B) not in osqp_filters:
+            osqp_filters[id(B)] = cbf.OsqpFilter(B, dt)
+        f = osqp_filters[id(B)]
+        t0 = time.perf_counter_ns()  # like the exact row: constraints + solve, no fallback
         A_b = B.constraints(pos, vel)
-        t0 = time.perf_counter_ns()
         f._solver.update(q=-np.asarray(u, float), l=A_b[2], Ax=np.concatenate(A_b[:2]))
         res = f._solver.solve(raise_error=False)
         times.append(time.perf_counter_ns() - t0)
@@ -129,22 +134,45 @@ def _bench_cvxpy(problems, ref) -> dict:
     except ImportError:
         return {"skipped": "cvxpy is not installed (make bench installs it in .venv-bench)"}
     times, err, unsolved = [], 0.0, 0
-    for (B, pos, vel, u), r in zip(problems, ref, strict=True):
-        ax, ay, b, _ = B.constraints(pos, vel)
-        A = np.stack([ax, ay], 1)
-        t0 = time.perf_counter_ns()
-        x = cp.Variable(2)  # the one-liner many research codes use: a new problem every tick
-        prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(x - np.asarray(u))), [A @ x >= b])
-        try:
-            prob.solve()
-        except cp.error.SolverError:
-            pass
-        times.append(time.perf_counter_ns() - t0)
-        if x.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
-            unsolved += 1
-        else:
-            err = max(err, math.hypot(x.value[0] - r.u[0], x.value[1] - r.u[1]))
+    with _quiet_stdout():  # cvxpy's OSQP prints "Polishing not needed" from C
+        for (B, pos, vel, u), r in zip(problems, ref, strict=True):
+            e, t = _cvxpy_tick(cp, B, pos, vel, u, r)
+            times.append(t)
+            if e is None:
+                unsolved += 1
+            else:
+                err = max(err, e)
     return _timing_row(times, err, unsolved)
+
+
+def _cvxpy_tick(cp, B, pos, vel, u, r):
+    """One tick the way many research codes do it: a new problem every tick. (error, ns)."""
+    ax, ay, b, _ = B.constraints(pos, vel)
+    A = np.stack([ax, ay], 1)
+    t0 = time.perf_counter_ns()
+    x = cp.Variable(2)
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(x - np.asarray(u))), [A @ x >= b])
+    try:
+        prob.solve()
+    except cp.error.SolverError:
+        pass
+    ns = time.perf_counter_ns() - t0
+    if x.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+        return None, ns
+    return math.hypot(x.value[0] - r.u[0], x.value[1] - r.u[1]), ns
+
+
+@contextmanager
+def _quiet_stdout():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as devnull:
+        os.dup2(devnull.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def _walk_samples(n: int, dt: float, seed: int = 1):

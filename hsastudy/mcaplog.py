@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import IO
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -382,7 +381,7 @@ def _messages(stream: IO[bytes]):
                     complete = True
                 elif isinstance(r, Metadata):
                     pass
-    except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001  (a damaged tail raises many kinds: struct, zstd, ...)
         return False, f"truncated or corrupt after the last complete record ({type(exc).__name__})"
     return complete, None if complete else "no footer"
 

@@ -176,6 +176,13 @@ def fly(
 
     paused_at = None
     extra = getattr(source, "tick_extra", None)
+
+    def note(kind: str, message: str) -> None:
+        if log:
+            log.event(Event(engine.t_s, kind, {"wall_s": getattr(source, "wall_s", None)}))
+        if on_status:
+            on_status(message)
+
     while not engine.done:
         sample = source.next_sample(engine)
         if sample is None:  # the input ended before the trial did
@@ -187,28 +194,14 @@ def fly(
             if paused_at is None:
                 paused_at = now
                 engine.vx = engine.vy = 0.0  # hover in place while the operator is told
-                if log:
-                    log.event(
-                        Event(
-                            engine.t_s, "device_lost", {"wall_s": getattr(source, "wall_s", None)}
-                        )
-                    )
-                if on_status:
-                    on_status("device lost: trial paused, force zero, UAV holding position")
+                note("device_lost", "device lost: trial paused, force zero, UAV holding position")
             elif now - paused_at > abort_after_s:
                 _end(engine, log, "device_lost")
                 break
             continue
         if paused_at is not None:
             paused_at = None
-            if log:
-                log.event(
-                    Event(
-                        engine.t_s, "device_regained", {"wall_s": getattr(source, "wall_s", None)}
-                    )
-                )
-            if on_status:
-                on_status("device regained: trial resumed")
+            note("device_regained", "device regained: trial resumed")
         tick, events = engine.step(sample)
         source.feel(tick.force_n)
         if log:

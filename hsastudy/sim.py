@@ -200,7 +200,6 @@ class Engine:
         res = self.filter((self.px, self.py), vel, u_ref)
         if res.status == INFEASIBLE:
             events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
-        u_ref_t = u_ref
         applied = res.u if self.condition.command == "u_cbf" else u_ref
         # Force on the stylus (device frame): restoring force always, haptic term if the
         # condition has it, saturated at the device's limit.
@@ -208,7 +207,7 @@ class Engine:
         if self.condition.haptic:
             kf = p.control.haptic_gain_n_per_mps2
             hx, hy, hz = world_force_to_device(
-                kf * (res.u[0] - u_ref_t[0]), kf * (res.u[1] - u_ref_t[1]), yaw
+                kf * (res.u[0] - u_ref[0]), kf * (res.u[1] - u_ref[1]), yaw
             )
             fx, fy, fz = fx + hx, fy + hy, fz + hz
         force = saturate((fx, fy, fz), p.control.force_limit_n)
@@ -242,7 +241,7 @@ class Engine:
             pos_m=(self.px, self.py),
             vel_mps=(self.vx, self.vy),
             yaw_rad=self.yaw,
-            u_ref=u_ref_t,
+            u_ref=u_ref,
             u_cbf=res.u,
             u_applied=applied,
             force_n=force,

@@ -74,15 +74,23 @@ class Barriers:
         self._wall_ay = self.wall_normals[:, 1].copy()
 
     @classmethod
-    def from_layout(cls, layout, k1: float, k2: float, walls: bool = True) -> Barriers:
+    def from_layout(
+        cls, layout, k1: float, k2: float, walls: bool = True, margin_m: float = 0.0
+    ) -> Barriers:
+        """Barriers of a layout: trunks at r = tree + UAV radius + margin, walls likewise.
+
+        margin_m keeps the barriers outside the contact surface, so the sampled-data error of a
+        CBF enforced only at the ticks cannot reach the trunk.
+        """
         w, h = layout.arena_m
-        r_uav = layout.uav_radius_m
+        inset = layout.uav_radius_m + margin_m
         if walls:
             normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-            offsets = np.array([r_uav, r_uav - w, r_uav, r_uav - h])
+            offsets = np.array([inset, inset - w, inset, inset - h])
         else:
             normals, offsets = np.zeros((0, 2)), np.zeros(0)
-        return cls(layout.trees, layout.tree_radius_m + r_uav, normals, offsets, k1, k2)
+        r = layout.tree_radius_m + layout.uav_radius_m + margin_m
+        return cls(layout.trees, r, normals, offsets, k1, k2)
 
     @property
     def count(self) -> int:

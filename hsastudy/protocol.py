@@ -76,6 +76,7 @@ class Control:
     cbf_k1: float
     cbf_k2: float
     walls_are_barriers: bool
+    cbf_margin_m: float
     haptic_gain_n_per_mps2: float
     force_limit_n: float
     filter: str
@@ -386,6 +387,7 @@ def validate(p: Protocol) -> list[str]:
         ("stylus.dead_zone_cm", p.stylus.dead_zone_cm),
         ("stylus.restoring_force_n", p.stylus.restoring_force_n),
         ("control.haptic_gain_n_per_mps2", p.control.haptic_gain_n_per_mps2),
+        ("control.cbf_margin_m", p.control.cbf_margin_m),
         ("trial.practice_s", p.trial.practice_s),
     ]
     for key, value in non_negative:

@@ -131,7 +131,9 @@ class Engine:
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
         c = protocol.control
-        self.barriers = Barriers.from_layout(layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers)
+        self.barriers = Barriers.from_layout(
+            layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m
+        )
         self.filter = make_filter(filter_kind or c.filter, self.barriers, self.dt)
         # State as Python floats (2-vectors in numpy cost more than they compute).
         self.px, self.py = float(layout.start[0]), float(layout.start[1])
@@ -145,7 +147,7 @@ class Engine:
         self.inspected: list[int] = []
         self.in_contact = False
         self.outcome: str | None = None
-        self._r = self.barriers.r_m
+        self._r = layout.tree_radius_m + layout.uav_radius_m  # contact: the true surfaces
         self._w, self._h = layout.arena_m
         self._r_uav = layout.uav_radius_m
 

@@ -4,7 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from hsastudy import cbf
@@ -75,6 +75,11 @@ halfplanes = st.integers(1, 8).flatmap(
 @given(halfplanes)
 def test_exact_equals_brute_force_on_random_halfplanes(problem):
     A, b, u_ref = np.array(problem[0]), np.array(problem[1]), np.array(problem[2])
+    n = np.linalg.norm(A, axis=1)
+    cross = np.abs(A[:, None, 0] * A[None, :, 1] - A[:, None, 1] * A[None, :, 0]) / np.outer(n, n)
+    # Nearly parallel lines (0 < angle < 1e-3 rad) make the corner ill-conditioned: a 1e-9
+    # feasibility tolerance then moves the optimum by tol/angle, so neither answer is "the" one.
+    assume(((cross > 1e-3) | (cross == 0) | np.eye(len(b), dtype=bool)).all())
     expected = brute_force_qp(A, b, u_ref)
     got = _solve(A, b, u_ref)
     if expected is None:

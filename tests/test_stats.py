@@ -121,23 +121,27 @@ def test_stats_cli_treats_NA_as_a_condition(tmp_path):
     )
     f = tmp_path / "long.csv"
     long.to_csv(f, index=False)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hsastudy",
-            "stats",
-            str(f),
-            "--dv",
-            "y",
-            "--within",
-            "time",
-            "--subject",
-            "subject",
-        ],
-        capture_output=True,
-        text=True,
-    )
+
+    def stats_cli(dv):
+        return subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "hsastudy",
+                "stats",
+                str(f),
+                "--dv",
+                dv,
+                "--within",
+                "time",
+                "--subject",
+                "subject",
+            ],
+            capture_output=True,
+            text=True,
+        )
+
+    res = stats_cli("y")
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["anova"]["F"] == pytest.approx(5.20065, abs=5e-5)
@@ -161,21 +165,5 @@ def test_stats_cli_treats_NA_as_a_condition(tmp_path):
     assert ("NA", "HSC") in pairs  # levels in order of appearance; NA is a level
     for key in ("a", "b", "diff", "se", "df", "p", "ci_low", "ci_high"):
         assert key in out["posthoc"][0]
-    bad = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hsastudy",
-            "stats",
-            str(f),
-            "--dv",
-            "nope",
-            "--within",
-            "time",
-            "--subject",
-            "subject",
-        ],
-        capture_output=True,
-        text=True,
-    )
+    bad = stats_cli("nope")
     assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr

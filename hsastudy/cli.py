@@ -255,6 +255,7 @@ def run(
     from rich.progress import Progress
 
     from . import runner, study
+    from .mcaplog import read_trial
 
     p = _load_protocol(protocol)
     ws = Workspace(root)
@@ -309,8 +310,6 @@ def run(
                     f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
                     f" bad packets, {st['pauses']} pauses"
                 )
-            from .mcaplog import read_trial
-
             log = read_trial(path, with_ticks=False)
             out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
             bar.advance(task)

@@ -369,23 +369,35 @@ def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):
     integrity = "complete" if log.complete else f"truncated ({log.problem})"
     out.print(f"{escape(str(file))}: {integrity}")
     out.print(
-        f"participant {t['participant']}, condition {t['condition']}, block {t['block']}, "
-        f"trial {t['trial']}, attempt {t['attempt']}, input {t['input'].get('kind')}"
+        ", ".join(
+            f"{k} {escape(str(t.get(k, '?')))}"
+            for k in ("participant", "condition", "block", "trial", "attempt")
+        )
+        + f", input {escape(str((t.get('input') or {}).get('kind', '?')))}"
     )
     out.print(f"outcome {log.outcome or 'none (no trial_end)'}, {log.n_ticks} ticks")
     if log.n_ticks:
-        layout = log.trial["layout"]
-        m = trial_metrics(
-            log.ticks,
-            log.trial["dt_s"],
-            log.solver_status,
-            np.asarray(layout["trees"], dtype=float).reshape(-1, 2),
-            layout["tree_radius_m"] + layout["uav_radius_m"],
-        )
+        try:
+            layout = t["layout"]
+            trees = np.asarray(layout["trees"], dtype=float).reshape(-1, 2)
+            m = trial_metrics(
+                log.ticks,
+                t["dt_s"],
+                log.solver_status,
+                trees,
+                layout["tree_radius_m"] + layout["uav_radius_m"],
+            )
+        except (KeyError, TypeError, ValueError):
+            raise HsaStudyError(f"{file}: the /hsa/trial header is malformed") from None
         table = Table("metric", "value")
         for k, v in m.items():
             table.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
         out.print(table)
+    if not log.complete:  # reported above; still an error for scripts that check the exit code
+        raise HsaStudyError(
+            f"{file}: truncated ({log.problem}); {log.n_ticks} ticks readable up "
+            "to the last complete chunk"
+        )
 
 
 @app.command()

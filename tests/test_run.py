@@ -177,7 +177,7 @@ def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
     assert read_trial(next(trials.glob("t02_*_a2.mcap"))).complete
 
 
-@pytest.mark.parametrize("kind", ["empty", "truncated", "foreign", "text"])
+@pytest.mark.parametrize("kind", ["empty", "truncated", "half", "foreign", "text"])
 def test_bad_files_give_one_line_errors(protocol, tmp_path, kind):
     f = tmp_path / f"{kind}.mcap"
     if kind == "empty":
@@ -197,7 +197,9 @@ def test_bad_files_give_one_line_errors(protocol, tmp_path, kind):
     else:
         ws = _schedule(protocol, tmp_path / "p", "S01")
         good = run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 7))
-        f.write_bytes(good.read_bytes()[:200])  # cut inside the header's chunk
+        data = good.read_bytes()
+        # inside the header's chunk, or half-way: readable ticks, but no summary or footer
+        f.write_bytes(data[:200] if kind == "truncated" else data[: len(data) // 2])
     for command in ("inspect", "replay"):
         res = _cli(command, str(f))
         assert res.returncode == 2, (command, res.stdout, res.stderr)

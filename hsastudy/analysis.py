@@ -25,7 +25,7 @@ from .errors import HsaStudyError
 from .mcaplog import read_trial
 from .metrics import trial_metrics
 from .runner import FINAL_OUTCOMES, TRIAL_FILE
-from .workspace import Workspace
+from .workspace import Workspace, atomic_write_text
 
 TASK_MEASURES = {
     "v_avg_mps": "V_avg (m/s)",
@@ -128,8 +128,9 @@ def collect_trials(
     ]
     if cache_path:
         cache_path.parent.mkdir(parents=True, exist_ok=True)
-        cache_path.write_text(
-            json.dumps({"version": CACHE_VERSION, "entries": seen}, default=_json_default)
+        atomic_write_text(
+            cache_path,
+            json.dumps({"version": CACHE_VERSION, "entries": seen}, default=_json_default),
         )
     table = pd.DataFrame(rows)
     if table.empty:

@@ -1,0 +1,69 @@
+"""analyze end to end on real logs: which attempts count, exclusions, cache, tables."""
+
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from hsastudy.analysis import analyse
+from hsastudy.runner import run_trial
+from hsastudy.schedule import participant_ids, participant_schedule
+from hsastudy.study import synthetic_source
+from hsastudy.workspace import Workspace
+
+
+@pytest.fixture(scope="module")
+def study(protocol, tmp_path_factory):
+    """3 synthetic participants, the first trial of each block (every condition once)."""
+    root = tmp_path_factory.mktemp("study") / "participants"
+    ws = Workspace(root)
+    ids = participant_ids(3, "S")
+    ws.save_schedules(
+        [participant_schedule(protocol, pid, i, 5) for i, pid in enumerate(ids)], force=False
+    )
+    for pid in ids:
+        make = synthetic_source(protocol, pid, 5)
+        for index in (1, 5, 9, 13):
+            run_trial(protocol, ws, pid, index, make)
+    # A re-run of S01 trial 1 supersedes the first attempt; a damaged copy stands beside it.
+    run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 5), again=True)
+    trials = root / "S02" / "trials"
+    first = sorted(trials.glob("t05_*_a1.mcap"))[0]
+    shutil.copy(first, trials / first.name.replace("_a1", "_a2"))
+    damaged = trials / first.name.replace("_a1", "_a2")
+    damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
+    return root
+
+
+def test_tables_and_exclusions(protocol, study, tmp_path):
+    summary = analyse(study, tmp_path, list(protocol.condition_names))
+    trials = pd.read_csv(tmp_path / "trials.csv", keep_default_na=False, na_values=[""])
+    assert len(trials) == 14  # 12 flown + a re-run + a damaged copy
+    used = trials[trials["used"]]
+    assert len(used) == 12 and set(used["condition"]) == {"NA", "HSC", "SA", "HSA"}
+    superseded = trials[(trials["participant"] == "S01") & (trials["trial"] == 1)]
+    assert list(superseded.sort_values("attempt")["used"]) == [False, True]
+    assert "superseded" in superseded.sort_values("attempt")["reason"].iloc[0]
+    damaged = trials[trials["file"].str.contains("t05_.*_a2", regex=True)]
+    assert damaged["status"].iloc[0] == "incomplete" and not damaged["used"].iloc[0]
+    assert {e["status"] for e in summary["excluded"]} == {"complete", "incomplete"}
+    fails = pd.read_csv(tmp_path / "failures.csv", keep_default_na=False, na_values=[""])
+    all_rows = fails[fails["participant"] == "all"].set_index("condition")
+    assert all_rows.loc["NA", "trials"] == 3 and all_rows.loc["SA", "failures"] == 0
+    means = pd.read_csv(tmp_path / "means.csv", keep_default_na=False, na_values=[""])
+    ok = used[used["outcome"] == "success"]
+    assert len(means) == 3 * ok.groupby(["participant", "condition"]).ngroups
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    for key, r in stats["measures"].items():
+        assert "anova" in r or "error" in r, key
+    assert (tmp_path / "stats.md").read_text().startswith("| measure |")
+    assert "\\toprule" in (tmp_path / "stats.tex").read_text()
+
+
+def test_second_run_uses_the_cache(protocol, study, tmp_path):
+    first = analyse(study, tmp_path, list(protocol.condition_names))
+    second = analyse(study, tmp_path, list(protocol.condition_names))
+    assert first["cache"] == {"files": 14, "cached": 0}
+    assert second["cache"] == {"files": 14, "cached": 14}
+    assert first["measures"] == second["measures"]

@@ -38,11 +38,13 @@ def synthetic_source(protocol: Protocol, participant: str, study_seed: int):
 
 
 def recorded_source(protocol: Protocol, recording: Path):
+    """A factory of replays of one recording, read once; each trial replays it from its start."""
+    dt = protocol.control.dt_s
     if recording.suffix.lower() == ".csv":
-        source = RecordedInput.from_csv(recording, protocol.control.dt_s)
+        first = RecordedInput.from_csv(recording, dt)
     else:
-        source = RecordedInput.from_log(read_trial(recording), protocol.control.dt_s)
-    return lambda layout, row: source
+        first = RecordedInput.from_log(read_trial(recording), dt)
+    return lambda layout, row: RecordedInput(first.times, first.samples, dt, first.source)
 
 
 def _run_participant(args) -> tuple[str, int]:

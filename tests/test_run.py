@@ -224,3 +224,18 @@ def test_csv_bad_rows_name_the_line(tmp_path):
         "run", "P01", "--input", "recorded", "--recording", str(f), "--root", str(tmp_path / "none")
     )
     assert res.returncode == 2 and "Traceback" not in res.stderr
+
+
+def test_every_trial_replays_the_whole_recording(protocol, tmp_path):
+    """`run --all --recording`: one factory serves many trials, each from the recording's start."""
+    from hsastudy.study import recorded_source
+
+    ws = _schedule(protocol, tmp_path / "participants")
+    times = np.arange(200) * 0.01
+    ramp = [Sample(0.0, 0.0, -0.011 - 0.00005 * k, 0) for k in range(200)]  # speeds up
+    write_csv(tmp_path / "ramp.csv", times, ramp)
+    make = recorded_source(protocol, tmp_path / "ramp.csv")
+    logs = [read_trial(run_trial(protocol, ws, "P01", i, make)) for i in (1, 2)]
+    for log in logs:
+        n = log.n_ticks
+        assert log.ticks["stylus_m"][:, 2].tolist() == [s.z_m for s in ramp[:n]]

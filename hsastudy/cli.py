@@ -591,20 +591,22 @@ def _ask(prompt: str, parse):
             err.print(f"[yellow]{escape(str(exc))}[/] — please answer again")
 
 
+def _pick(prompt: str, options: dict, hint: str):
+    """Ask until the answer is one of `options` (case-insensitive); returns its value."""
+
+    def parse(answer: str):
+        key = answer.strip().lower()
+        if key not in options:
+            raise ValueError(hint)
+        return options[key]
+
+    return _ask(prompt, parse)
+
+
 def _confirm(shown: str) -> bool:
     out.print(shown)
-    return _ask(
-        "Save these answers? [y/n] ",
-        lambda a: (
-            {"y": True, "yes": True, "n": False, "no": False}[a.strip().lower()]
-            if a.strip().lower() in ("y", "yes", "n", "no")
-            else _raise("answer y or n")
-        ),
-    )
-
-
-def _raise(msg):
-    raise ValueError(msg)
+    yes_no = {"y": True, "yes": True, "n": False, "no": False}
+    return _pick("Save these answers? [y/n] ", yes_no, "answer y or n")
 
 
 def _store(root: Path):
@@ -650,6 +652,11 @@ def survey_tlx(
 
     p = _load_protocol(protocol)
     p.condition(condition)
+    if values is not None and weighted:
+        raise HsaStudyError(
+            "--weighted asks the 15 pairwise comparisons: it needs the "
+            "interactive form, not --values"
+        )
     if values is not None:
         answers = dict(zip(TLX_SCALES, _values(values, 6, parse_score), strict=True))
         weights = None
@@ -664,14 +671,11 @@ def survey_tlx(
             if weighted:
                 weights = dict.fromkeys(TLX_SCALES, 0)
                 for a, b in itertools.combinations(TLX_SCALES, 2):
-                    pick = _ask(
+                    pick = _pick(
                         f"Which contributed more to workload: 1 = {TLX_TEXT[a][0]}, "
                         f"2 = {TLX_TEXT[b][0]}? ",
-                        lambda x, a=a, b=b: (
-                            {"1": a, "2": b}[x.strip()]
-                            if x.strip() in "12" and x.strip()
-                            else _raise("answer 1 or 2")
-                        ),
+                        {"1": a, "2": b},
+                        "answer 1 or 2",
                     )
                     weights[pick] += 1
             shown = ", ".join(f"{k} {v}" for k, v in answers.items())

@@ -13,7 +13,9 @@ $(VENV_OK): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $@
 
-test: install
+# The README's test command, and what CI runs (.ci/run sets CI=1: hypothesis derandomised):
+# lint, format, types of the core, then the tests (strict markers, a time-out per test).
+test: install lint
 	$(PY) -m pytest -q
 
 test-slow: install
@@ -34,11 +36,12 @@ paper-figures: install
 	touch $@
 
 bench: .venv-bench/.installed
-	.venv-bench/bin/python -m hsastudy.bench --out results/bench.json
+	.venv-bench/bin/python benchmarks/run.py --out results/bench.json
 
 lint: install
-	$(PY) -m ruff check hsastudy tests
-	$(PY) -m ruff format --check hsastudy tests
+	$(PY) -m ruff check hsastudy tests benchmarks
+	$(PY) -m ruff format --check hsastudy tests benchmarks
+	$(PY) -m mypy
 
 clean:
 	rm -rf .venv .venv-bench .pytest_cache .ruff_cache .hypothesis hsastudy.egg-info

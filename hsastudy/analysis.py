@@ -1,11 +1,12 @@
 """Trial logs and questionnaires -> tidy tables -> statistics, with a cache keyed by file hash.
 
-Which attempt counts: for each scheduled trial, its latest *complete* attempt (success, crash or
-time-out in a file with its summary). Aborted, truncated and unreadable attempts, and complete
-attempts superseded by a later one (`run --again`), are listed in trials.csv with `used = False`
-and the reason, and excluded. Task metrics (V_avg, T_collision, disagreement) use successful
-trials only, averaged per participant x condition (SPEC §4); a participant without a successful
-trial in some condition drops out of that measure's ANOVA (listwise).
+Which attempt counts: for each scheduled trial, its latest *complete* attempt (`attempts`:
+success, crash or time-out in a file with its summary). Aborted, incomplete and unreadable
+attempts, and complete attempts superseded by a later one (`run --again`), are listed in
+trials.csv with `used = False` and the reason, and excluded. Task metrics (V_avg, T_collision,
+disagreement) use successful trials only, averaged per participant x condition (SPEC §4); a
+participant without a successful trial in some condition drops out of that measure's ANOVA
+(listwise).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import numpy as np
 import pandas as pd
 
 from . import stats
+from .attempts import COMPLETE, UNREADABLE, attempt_status, parse_trial_file_name
 from .errors import HsaStudyError
-from .mcaplog import read_trial
+from .mcaplog import TrialLog, read_trial
 from .metrics import trial_metrics
-from .runner import FINAL_OUTCOMES, TRIAL_FILE
 from .workspace import Workspace, atomic_write_text
 
 TASK_MEASURES = {
@@ -32,7 +33,7 @@ TASK_MEASURES = {
     "t_collision_s": "T_collision (s)",
     "disagreement": "Disagreement (m/s²)",
 }
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: one attempt status for runner and analysis (attempts.py)
 
 
 def _file_hash(path: Path) -> str:
@@ -43,38 +44,34 @@ def _file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def log_metrics(log: TrialLog) -> dict:
+    """The metrics row of a trial log (`metrics.trial_metrics` on its ticks and layout)."""
+    t = log.trial
+    try:
+        lay = t["layout"]
+        trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
+        radius = lay["tree_radius_m"] + lay["uav_radius_m"]
+        dt = t["dt_s"]
+    except (KeyError, TypeError, ValueError):
+        raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
+    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius)
+
+
 def _row_from_log(path: Path) -> dict:
     try:
         log = read_trial(path)
+        m = log_metrics(log) if log.n_ticks else {}
     except HsaStudyError as exc:
-        return {"status": "unreadable", "reason": str(exc)}
+        return {"status": UNREADABLE, "reason": str(exc)}
     t = log.trial
-    lay = t["layout"]
-    m = (
-        trial_metrics(
-            log.ticks,
-            t["dt_s"],
-            log.solver_status,
-            np.asarray(lay["trees"], dtype=float).reshape(-1, 2),
-            lay["tree_radius_m"] + lay["uav_radius_m"],
-        )
-        if log.n_ticks
-        else {}
-    )
-    outcome = log.outcome
-    if not log.complete:
-        status, reason = "incomplete", f"truncated: {log.problem}"
-    elif outcome in FINAL_OUTCOMES:
-        status, reason = "complete", ""
-    else:
-        status, reason = "aborted", "aborted" if outcome else "no trial_end event"
+    status, reason = attempt_status(log.complete, log.outcome, log.problem)
     return {
         "participant": t["participant"],
         "condition": t["condition"],
         "block": t["block"],
         "trial": t["trial"],
         "attempt": t["attempt"],
-        "outcome": outcome or "",
+        "outcome": log.outcome or "",
         "status": status,
         "reason": reason,
         **m,
@@ -91,7 +88,7 @@ def collect_trials(
         for pid in ws.participants()
         if ws.trials_dir(pid).is_dir()
         for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
-        if TRIAL_FILE.match(p.name)
+        if parse_trial_file_name(p.name)
     ]
     cache = {}
     if cache_path and cache_path.exists():
@@ -145,10 +142,10 @@ def collect_trials(
 def _mark_used(table: pd.DataFrame) -> pd.DataFrame:
     table = table.copy()
     table["used"] = False
-    complete = table[table["status"] == "complete"]
+    complete = table[table["status"] == COMPLETE]
     latest = complete.sort_values("attempt").groupby(["participant", "trial"]).tail(1).index
     table.loc[latest, "used"] = True
-    superseded = (table["status"] == "complete") & ~table["used"]
+    superseded = (table["status"] == COMPLETE) & ~table["used"]
     table.loc[superseded, "reason"] = "superseded by a later complete attempt"
     return table
 

@@ -10,10 +10,12 @@ For the double integrator x1' = x2, x2' = u, each barrier h gives one half-plane
 u_CBF = argmin ½|u − u_ref|² s.t. every constraint. Two back ends share one interface:
 
 - `ExactFilter` (default): in 2-D the optimum has at most two active constraints, so it is the
-  projection of u_ref onto one violated half-plane or onto the corner of two, found by enumerating
-  those candidates vectorised in numpy and keeping the one that satisfies every constraint (KKT
-  conditions are sufficient for this convex QP, so the first feasible candidate with non-negative
-  multipliers is the unique optimum). If no candidate is feasible, the constraint set is empty.
+  projection of u_ref onto one half-plane or onto the corner of two. A dual active-set method
+  finds it (`solve_halfplanes`): start at u_ref, add the most violated constraint to a working set
+  of at most two, solve that small QP in closed form, repeat until every constraint holds (KKT
+  conditions are sufficient for this convex QP, so that point is the unique optimum). If a small
+  QP is empty, so is the whole constraint set. `enumerate_halfplanes` finds the same optimum by
+  trying every 1- and 2-constraint candidate: the fallback, and a reference for tests.
 - `OsqpFilter`: OSQP 1.x, set up once, updated and warm-started each tick, its status and the
   constraints checked; an unsolved or inaccurate answer is replaced by the exact one.
 
@@ -134,7 +136,7 @@ def _small_qp(r0: float, r1: float, cons: list[tuple[float, float, float]]):
     non-negative multipliers is the optimum (KKT is sufficient for this convex QP).
     """
     tol = FEAS_TOL * (1.0 + abs(r0) + abs(r1))
-    best = None
+    best: tuple[float, float, float, tuple[int, ...]] | None = None
     n = len(cons)
     for i in range(n):
         a0, a1, b = cons[i]
@@ -202,13 +204,15 @@ def solve_halfplanes(ax: np.ndarray, ay: np.ndarray, b: np.ndarray, u_ref):
             return None, 0
         u0, u1 = sol[0], sol[1]
         working = [idx[k] for k in sol[2]]
-    return _enumerate_halfplanes(np.stack([ax, ay], axis=1), b, np.array([r0, r1]))
+    return enumerate_halfplanes(np.stack([ax, ay], axis=1), b, np.array([r0, r1]))
 
 
-def _enumerate_halfplanes(An: np.ndarray, bn: np.ndarray, u_ref: np.ndarray):
-    """The same optimum by vectorised enumeration of every 1- and 2-constraint candidate.
+def enumerate_halfplanes(An: np.ndarray, bn: np.ndarray, u_ref: np.ndarray):
+    """The same optimum by enumeration of every 1- and 2-constraint candidate.
 
-    Slower (O(m²) candidates) but without iteration; used if the active-set loop ever runs out.
+    An (m, 2) unit normals, bn (m,), u_ref (2,). Slower (O(m²) candidates) but without
+    iteration; used if the active-set loop ever runs out, and as a reference. Returns
+    ((u0, u1), n_active), or (None, 0) when no u satisfies every constraint.
     """
     tol = FEAS_TOL * (1.0 + float(np.abs(u_ref).sum()))
     slack = An @ u_ref - bn

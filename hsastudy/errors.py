@@ -2,7 +2,15 @@
 
 
 class HsaStudyError(Exception):
-    """A user-facing error: bad input, a refused operation, an infeasible request."""
+    """A user-facing error: bad input, a refused operation, an infeasible request.
+
+    remedy: the name of the library parameter that would let the operation go ahead (for
+    example "again", "force", "replace", "allow_remote"); the CLI turns it into its flag.
+    """
+
+    def __init__(self, message: str, remedy: str | None = None):
+        super().__init__(message)
+        self.remedy = remedy
 
 
 class ProtocolError(HsaStudyError):

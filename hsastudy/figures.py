@@ -1,28 +1,59 @@
-"""Every picture hsastudy draws; the only module that imports matplotlib (Agg, no display)."""
+"""Every picture hsastudy draws; the only module that imports matplotlib.
+
+Importing it changes nothing global: figures are `matplotlib.figure.Figure` objects (no pyplot,
+no backend, no open windows), and the house style is applied inside each drawing function with
+`matplotlib.rc_context`, never by editing `rcParams`. Each function writes its file(s) and returns
+the Figure, so a test can look at what was drawn.
+"""
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
 import matplotlib
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
-
-from .layout import Layout  # noqa: E402
+from .layout import Layout
 
 # Fixed metadata so the same data always gives byte-identical files.
 PNG_METADATA = {"Software": None}
 PDF_METADATA = {"Creator": None, "Producer": None, "CreationDate": None}
+STYLE = {
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
+    "legend.fontsize": 7,
+    "svg.hashsalt": "hsastudy",
+    "pdf.compression": 6,
+}
 
 
-def save(fig, path: Path) -> None:
+def _styled(draw):
+    """Run a drawing function (creation, drawing and saving) inside the house style."""
+
+    @functools.wraps(draw)
+    def wrapper(*args, **kwargs):
+        with matplotlib.rc_context(STYLE):
+            return draw(*args, **kwargs)
+
+    return wrapper
+
+
+def _figure(nrows: int = 1, ncols: int = 1, **kwargs):
+    """(Figure, axes) like pyplot.subplots, without pyplot's global figure registry."""
+    fig = Figure(figsize=kwargs.pop("figsize", None))
+    return fig, fig.subplots(nrows, ncols, **kwargs)
+
+
+def save(fig: Figure, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = PDF_METADATA if path.suffix == ".pdf" else PNG_METADATA
     fig.savefig(path, dpi=150, bbox_inches="tight", metadata=meta)
-    plt.close(fig)
 
 
 def draw_layout(ax, layout: Layout, *, inspect_radius_m: float | None = None) -> None:
@@ -49,29 +80,21 @@ def draw_layout(ax, layout: Layout, *, inspect_radius_m: float | None = None) ->
     ax.set_ylabel("y (m)")
 
 
-def layout_figure(layout: Layout, path: Path, title: str, inspect_radius_m: float | None = None):
-    fig, ax = plt.subplots(figsize=(8, 5.2))
+@_styled
+def layout_figure(
+    layout: Layout, path: Path, title: str, inspect_radius_m: float | None = None
+) -> Figure:
+    fig, ax = _figure(figsize=(8, 5.2))
     draw_layout(ax, layout, inspect_radius_m=inspect_radius_m)
     ax.set_title(title)
     save(fig, path)
+    return fig
 
 
 # ---- the paper's results figures ------------------------------------------------------------
 # One colour per condition everywhere (Okabe-Ito, colour-blind safe); unknown names get grey.
 CONDITION_COLORS = {"NA": "#999999", "HSC": "#0072B2", "SA": "#E69F00", "HSA": "#009E73"}
 COLUMN_WIDTH_IN = 3.5  # an IEEE column
-plt.rcParams.update(
-    {
-        "font.size": 8,
-        "axes.titlesize": 8,
-        "axes.labelsize": 8,
-        "xtick.labelsize": 7,
-        "ytick.labelsize": 7,
-        "legend.fontsize": 7,
-        "svg.hashsalt": "hsastudy",
-        "pdf.compression": 6,
-    }
-)
 
 
 def color(condition: str) -> str:
@@ -97,9 +120,8 @@ def significant_pairs(result: dict) -> list[tuple[str, str]]:
     return [(t["a"], t["b"]) for t in result.get("posthoc", []) if t["significant"]]
 
 
-def _brackets(ax, pairs, conditions, top: float, step: float) -> list[tuple[str, str]]:
-    """Draw black significance brackets above the boxes; returns the pairs drawn."""
-    drawn = []
+def _brackets(ax, pairs, conditions, top: float, step: float) -> None:
+    """Draw black significance brackets above the boxes (one 4-point line per pair)."""
     pairs = sorted(pairs, key=lambda ab: abs(conditions.index(ab[0]) - conditions.index(ab[1])))
     for level, (a, b) in enumerate(pairs):
         i, j = sorted((conditions.index(a), conditions.index(b)))
@@ -111,15 +133,14 @@ def _brackets(ax, pairs, conditions, top: float, step: float) -> list[tuple[str,
             lw=0.8,
         )
         ax.text((i + j) / 2 + 1, y, "*", ha="center", va="bottom", fontsize=8)
-        drawn.append((a, b))
     if pairs:
         ax.set_ylim(top=top + step * (len(pairs) + 1))
-    return drawn
 
 
 def box_panel(
     ax, values: dict[str, list[float]], conditions: list[str], result: dict, ylabel: str, title: str
-) -> list[tuple[str, str]]:
+) -> None:
+    """One box per condition (in order), brackets over stats' significant pairs."""
     data = [values.get(c, []) for c in conditions]
     bp = ax.boxplot(
         data,
@@ -136,17 +157,18 @@ def box_panel(
     ax.set_title(title)
     flat = [v for d in data for v in d]
     if not flat:
-        return []
+        return
     lo, hi = min(flat), max(flat)
     step = (hi - lo) * 0.12 or 1.0
-    return _brackets(ax, significant_pairs(result), conditions, hi, step)
+    _brackets(ax, significant_pairs(result), conditions, hi, step)
 
 
+@_styled
 def failures_figure(
     fails: list[dict], conditions: list[str], path_stem: Path, synthetic: bool
-) -> None:
+) -> Figure:
     by = {r["condition"]: r for r in fails}
-    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH_IN, 2.2))
+    fig, ax = _figure(figsize=(COLUMN_WIDTH_IN, 2.2))
     counts = [by.get(c, {}).get("failures", 0) for c in conditions]
     bars = ax.bar(conditions, counts, color=[color(c) for c in conditions])
     for bar, c in zip(bars, conditions, strict=True):
@@ -163,28 +185,30 @@ def failures_figure(
     ax.set_title("Number of failures")
     _mark_synthetic(fig, synthetic)
     _save_both(fig, path_stem)
+    return fig
 
 
+@_styled
 def metrics_figure(
     means, stats_measures: dict, conditions: list[str], path_stem: Path, synthetic: bool
-) -> dict[str, list]:
+) -> Figure:
     panels = [
         ("v_avg_mps", "V_avg (m/s)", "Average speed"),
         ("t_collision_s", "T_collision (s)", "Time in contact"),
         ("disagreement", "Disagreement (m/s²)", "Disagreement"),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(2 * COLUMN_WIDTH_IN, 2.4))
-    drawn = {}
+    fig, axes = _figure(1, 3, figsize=(2 * COLUMN_WIDTH_IN, 2.4))
     for ax, (key, ylabel, title) in zip(axes, panels, strict=True):
         sub = means[means["measure"] == key]
         values = {c: sub.loc[sub["condition"] == c, "value"].tolist() for c in conditions}
-        drawn[key] = box_panel(ax, values, conditions, stats_measures.get(key, {}), ylabel, title)
+        box_panel(ax, values, conditions, stats_measures.get(key, {}), ylabel, title)
     fig.tight_layout()
     _mark_synthetic(fig, synthetic)
     _save_both(fig, path_stem)
-    return drawn
+    return fig
 
 
+@_styled
 def survey_figure(
     table,
     column: str,
@@ -195,32 +219,30 @@ def survey_figure(
     synthetic: bool,
     ncols: int = 3,
     ylabel: str = "rating (0–100)",
-) -> dict[str, list]:
+) -> Figure:
     nrows = -(-len(items) // ncols)
-    fig, axes = plt.subplots(
-        nrows, ncols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * nrows), squeeze=False
-    )
-    drawn = {}
+    fig, axes = _figure(nrows, ncols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * nrows), squeeze=False)
     for ax, (key, title) in zip(axes.flat, items, strict=False):
         sub = table[table[column] == key].dropna(subset=["value"])
         present = [c for c in conditions if (sub["condition"] == c).any()]
         values = {
             c: sub.loc[sub["condition"] == c, "value"].astype(float).tolist() for c in present
         }
-        drawn[key] = box_panel(ax, values, present, results.get(key, {}), ylabel, title)
+        box_panel(ax, values, present, results.get(key, {}), ylabel, title)
         ax.set_ylim(bottom=-5)
     for ax in list(axes.flat)[len(items) :]:
         ax.axis("off")
     fig.tight_layout()
     _mark_synthetic(fig, synthetic)
     _save_both(fig, path_stem)
-    return drawn
+    return fig
 
 
+@_styled
 def rankings_figure(
     ranks, criteria: list[str], conditions: list[str], path_stem: Path, synthetic: bool
-) -> None:
-    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH_IN * 1.4, 2.4))
+) -> Figure:
+    fig, ax = _figure(figsize=(COLUMN_WIDTH_IN * 1.4, 2.4))
     width = 0.8 / max(1, len(conditions))
     for k, c in enumerate(conditions):
         means = [
@@ -230,12 +252,13 @@ def rankings_figure(
         xs = [i + (k - (len(conditions) - 1) / 2) * width for i in range(len(criteria))]
         ax.bar(xs, means, width, color=color(c), label=c)
     ax.set_xticks(range(len(criteria)), criteria)
-    ax.set_ylabel("mean score (best = 4)")
+    ax.set_ylabel(f"mean score (best = {len(conditions)})")
     ax.set_ylim(0, len(conditions) + 0.5)
     ax.legend(ncols=len(conditions), loc="upper center", frameon=False)
     ax.set_title("Post-experiment rankings")
     _mark_synthetic(fig, synthetic)
     _save_both(fig, path_stem)
+    return fig
 
 
 def _save_both(fig, path_stem: Path) -> None:
@@ -244,13 +267,14 @@ def _save_both(fig, path_stem: Path) -> None:
     save(fig, path_stem.with_suffix(".png"))
 
 
+@_styled
 def trajectory_figure(
     layout: Layout, ticks: dict, title: str, path: Path, events: list[dict]
-) -> None:
+) -> Figure:
     """One trial top-down: trees, targets, the path coloured by speed, contacts and crash."""
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(8, 5.2))
+    fig, ax = _figure(figsize=(8, 5.2))
     draw_layout(ax, layout)
     pos, vel = ticks["pos_m"], ticks["vel_mps"]
     speed = np.linalg.norm(vel, axis=1)
@@ -263,18 +287,18 @@ def trajectory_figure(
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title)
     save(fig, path)
+    return fig
 
 
-def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic: bool) -> None:
+@_styled
+def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic: bool) -> Figure:
     """Every trial's path per condition, one panel each, from the common start pose.
 
     paths: condition -> [(positions (n, 2), crashed: bool), ...]. Trees differ per trial and are
     not drawn; crashes end in a cross.
     """
     conds = list(paths)
-    fig, axes = plt.subplots(
-        1, len(conds), figsize=(2.2 * len(conds), 2.0), squeeze=False, sharey=True
-    )
+    fig, axes = _figure(1, len(conds), figsize=(2.2 * len(conds), 2.0), squeeze=False, sharey=True)
     w, h = arena_m
     for ax, c in zip(axes[0], conds, strict=True):
         for pos, crashed in paths[c]:
@@ -292,3 +316,4 @@ def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic
     fig.tight_layout()
     _mark_synthetic(fig, synthetic)
     save(fig, path)
+    return fig

@@ -43,13 +43,14 @@ class Layout:
 
     @classmethod
     def from_dict(cls, d: dict) -> Layout:
+        (w, h), (sx, sy, yaw) = d["arena_m"], d["start"]
         return cls(
-            arena_m=tuple(float(v) for v in d["arena_m"]),
+            arena_m=(float(w), float(h)),
             trees=np.asarray(d["trees"], dtype=float).reshape(-1, 2),
             tree_radius_m=float(d["tree_radius_m"]),
             uav_radius_m=float(d["uav_radius_m"]),
             targets=np.asarray(d["targets"], dtype=float).reshape(-1, 2),
-            start=tuple(float(v) for v in d["start"]),
+            start=(float(sx), float(sy), float(yaw)),
         )
 
     def __eq__(self, other) -> bool:
@@ -187,7 +188,8 @@ def _far_from(points: np.ndarray, others: np.ndarray, dist: float) -> np.ndarray
     return (d2 >= dist * dist).all(axis=1)
 
 
-def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str | None]:
+def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
+    """One draw: (layout, "") if it meets every rule, else (None, the first rule it broke)."""
     w, h = p.arena.width_m, p.arena.height_m
     start = np.asarray(p.uav.start_xy_m)
     clear = p.uav.start_clear_radius_m
@@ -226,7 +228,7 @@ def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str | N
         start=(float(start[0]), float(start[1]), p.uav.start_yaw_rad),
     )
     broken = check_layout(layout, p)
-    return (layout, None) if not broken else (None, broken[0])
+    return (layout, "") if not broken else (None, broken[0])
 
 
 def generate_layout(seed: int, p: Protocol) -> Layout:

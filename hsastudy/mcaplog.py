@@ -4,16 +4,17 @@ Every message is JSON with a JSON-Schema schema embedded in the file, so any MCA
 TypeScript, C++) decodes it. Topics (field names and units fixed; more may be added, none renamed):
 
 - /hsa/trial   one message at the start: who, what, the layout, the protocol, the software
-- /hsa/tick    every control tick (see `sim.Tick`)
+- /hsa/tick    every control tick: the fields of `records.Tick` (and `records.TICK_EXTRAS`)
 - /hsa/event   trial_start, inspect, contact_begin/end, crash, filter_infeasible,
                device_lost/regained, trial_end (with outcome)
 - /scene (foxglove.SceneUpdate), /tf (foxglove.FrameTransform world -> uav),
   /uav/pose (foxglove.PoseInFrame), /plot/u_ref, /plot/u_cbf, /plot/force (foxglove.Vector3)
   for Foxglove's 3D and plot panels, at VIZ_RATE_HZ (every tick is in /hsa/tick).
 
-Crash safety: `flush()` closes the chunk in progress at least every `flush_interval_s` of wall
-time, so a killed process loses at most that much; a file without its summary is still read
-record by record (`read_trial` marks it incomplete).
+The tick message's JSON Schema, its encoder and its decoder are all made from the one table of
+tick fields, `records.TICK_FIELDS`. Crash safety: `flush()` closes the chunk in progress at least
+every `flush_interval_s` of wall time, so a killed process loses at most that much; a file
+without its summary is still read record by record (`read_trial` marks it incomplete).
 """
 
 from __future__ import annotations
@@ -32,14 +33,14 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from .errors import HsaStudyError
+from .records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField
 
 PROFILE = "hsastudy"
 VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
 FLUSH_INTERVAL_S = 0.5
-_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=True).encode
+_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=False).encode
+_encode_nan = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=True).encode
 
-_VEC2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
-_VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 HSA_SCHEMAS = {
     "hsa.Trial": {
         "type": "object",
@@ -61,34 +62,6 @@ HSA_SCHEMAS = {
             "dt_s": {"type": "number"},
         },
     },
-    "hsa.Tick": {
-        "type": "object",
-        "title": "hsa.Tick",
-        "description": "One control tick; world frame unless named device; SI units.",
-        "properties": {
-            "t_s": {"type": "number", "description": "trial time, negative before the start"},
-            "stylus_m": {**_VEC3, "description": "device frame: x right, y up, z to the user"},
-            "buttons": {"type": "integer", "description": "1 yaw ccw, 2 yaw cw, 4 inspect"},
-            "x2d_mps": _VEC2,
-            "pos_m": _VEC2,
-            "vel_mps": _VEC2,
-            "yaw_rad": {"type": "number"},
-            "u_ref": _VEC2,
-            "u_cbf": _VEC2,
-            "u_applied": _VEC2,
-            "force_n": {**_VEC3, "description": "device frame, after saturation"},
-            "h_min": {"type": "number"},
-            "active": {"type": "integer"},
-            "contact": {"type": "boolean"},
-            "solver_status": {"type": "string"},
-            "inspected": {"type": "array", "items": {"type": "integer"}},
-            "wall_s": {"type": "number", "description": "live only: wall-clock tick time"},
-            "sample_age_s": {
-                "type": ["number", "null"],
-                "description": "live only: age of the sample used",
-            },
-        },
-    },
     "hsa.Event": {
         "type": "object",
         "title": "hsa.Event",
@@ -100,6 +73,27 @@ HSA_SCHEMAS = {
         },
         "required": ["t_s", "kind"],
     },
+}
+_JSON_TYPES = {"float": "number", "int": "integer", "bool": "boolean", "str": "string"}
+
+
+def _field_schema(f: TickField) -> dict:
+    if f.kind == "int_list":
+        out: dict = {"type": "array", "items": {"type": "integer"}}
+    elif f.width > 1:
+        out = {"type": "array", "items": {"type": _JSON_TYPES[f.kind]}}
+        out |= {"minItems": f.width, "maxItems": f.width}
+    else:
+        out = {"type": [_JSON_TYPES[f.kind], "null"] if f.nullable else _JSON_TYPES[f.kind]}
+    return {**out, "description": f.description}
+
+
+HSA_SCHEMAS["hsa.Tick"] = {
+    "type": "object",
+    "title": "hsa.Tick",
+    "description": "One control tick; world frame unless named device; SI units.",
+    "properties": {f.name: _field_schema(f) for f in (*TICK_FIELDS, *TICK_EXTRAS)},
+    "required": [f.name for f in TICK_FIELDS],
 }
 TOPICS = {
     "/hsa/trial": "hsa.Trial",
@@ -229,31 +223,17 @@ class TrialLogWriter:
         )
         self._seq += 1
 
-    def tick(self, tick, ns: int | None = None, extra: dict | None = None) -> None:
-        """Log one `sim.Tick` (ns: log time; default start + tick index × dt).
+    def tick(self, tick: Tick, extra: dict | None = None, ns: int | None = None) -> None:
+        """Log one tick (ns: log time; default start + tick index × dt).
 
-        extra: more fields for this tick's message (the live loop's wall_s, sample_age_s).
+        extra: more fields for this tick's message (`records.TICK_EXTRAS`: the live loop's
+        wall_s, sample_age_s).
         """
         if ns is None:
             ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
-        t = tick
-        data = (
-            f'{{"t_s":{t.t_s!r},"stylus_m":[{t.stylus_m[0]!r},{t.stylus_m[1]!r},{t.stylus_m[2]!r}],'
-            f'"buttons":{t.buttons},"x2d_mps":[{t.x2d_mps[0]!r},{t.x2d_mps[1]!r}],'
-            f'"pos_m":[{t.pos_m[0]!r},{t.pos_m[1]!r}],"vel_mps":[{t.vel_mps[0]!r},{t.vel_mps[1]!r}],'
-            f'"yaw_rad":{t.yaw_rad!r},"u_ref":[{t.u_ref[0]!r},{t.u_ref[1]!r}],'
-            f'"u_cbf":[{t.u_cbf[0]!r},{t.u_cbf[1]!r}],'
-            f'"u_applied":[{t.u_applied[0]!r},{t.u_applied[1]!r}],'
-            f'"force_n":[{t.force_n[0]!r},{t.force_n[1]!r},{t.force_n[2]!r}],'
-            f'"h_min":{_num(t.h_min)},"active":{t.active},'
-            f'"contact":{"true" if t.contact else "false"},"solver_status":"{t.solver_status}",'
-            f'"inspected":[{",".join(map(str, t.inspected))}]'
-            + ("".join(f',"{k}":{_num(v)}' for k, v in extra.items()) if extra else "")
-            + "}"
-        ).encode()
-        self._put("/hsa/tick", ns, data)
+        self._put("/hsa/tick", ns, encode_tick(tick, extra))
         if self._ticks % self._viz_every == 0:
-            self._viz(t, ns)
+            self._viz(tick, ns)
         self._ticks += 1
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
@@ -283,10 +263,11 @@ class TrialLogWriter:
         f = t.force_n
         self._put("/plot/force", ns, {"x": f[0], "y": f[1], "z": f[2]})
 
-    def event(self, event, ns: int | None = None) -> None:
+    def event(self, event: Event, ns: int | None = None) -> None:
         if ns is None:
             ns = self.start_ns + round(self._ticks * self.dt_s * 1e9)
-        self._put("/hsa/event", ns, {"t_s": event.t_s, "kind": event.kind, **event.data})
+        data = {k: _finite_or_none(v) for k, v in event.data.items()}
+        self._put("/hsa/event", ns, {"t_s": event.t_s, "kind": event.kind, **data})
 
     def metadata(self, name: str, data: dict) -> None:
         self._w.add_metadata(name, {k: json.dumps(v) for k, v in data.items()})
@@ -307,29 +288,32 @@ class TrialLogWriter:
         self.close()
 
 
-def _num(x: float) -> str:
-    """A float as JSON: shortest round-trip repr; ±1e999 for infinities, null for NaN."""
-    if math.isfinite(x):
-        return repr(float(x))
-    return "null" if math.isnan(x) else ("1e999" if x > 0 else "-1e999")
+_TICK_NAMES = tuple(f.name for f in TICK_FIELDS)
+
+
+def _finite_or_none(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def encode_tick(tick: Tick, extra: dict | None = None) -> bytes:
+    """The /hsa/tick message of a tick: JSON, fields in table order, then the extras.
+
+    Floats are written as their shortest round-trip repr; an infinity as ±1e999 (what every JSON
+    reader parses back to an infinity) and NaN as null, so the bytes are always valid JSON.
+    """
+    d = {name: getattr(tick, name) for name in _TICK_NAMES}
+    if extra:
+        d.update(extra)
+    text = _encode_nan(d)
+    if "Infinity" in text or "NaN" in text:
+        text = text.replace("Infinity", "1e999").replace("NaN", "null")
+    return text.encode()
 
 
 # ---- reading ------------------------------------------------------------------------------
-TICK_ARRAYS = {  # field -> (dtype, width)
-    "t_s": (float, 1),
-    "stylus_m": (float, 3),
-    "buttons": (int, 1),
-    "x2d_mps": (float, 2),
-    "pos_m": (float, 2),
-    "vel_mps": (float, 2),
-    "yaw_rad": (float, 1),
-    "u_ref": (float, 2),
-    "u_cbf": (float, 2),
-    "u_applied": (float, 2),
-    "force_n": (float, 3),
-    "h_min": (float, 1),
-    "active": (int, 1),
-    "contact": (bool, 1),
+_DTYPES = {"float": float, "int": int, "bool": bool}
+TICK_ARRAYS = {  # field -> (dtype, width): the numeric fields of the tick table, as arrays
+    f.name: (_DTYPES[f.kind], f.width) for f in TICK_FIELDS if f.kind in _DTYPES
 }
 
 
@@ -357,9 +341,9 @@ class TrialLog:
 
 
 def _messages(stream: IO[bytes]):
-    """Yield (channel topic, schema name, Message) record by record; a truncated tail stops it.
+    """Yield (channel topic, Message) record by record; a truncated tail stops it.
 
-    Returns via StopIteration value: (complete, problem).
+    The generator's return value (StopIteration.value) is (complete, problem).
     """
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -431,10 +415,14 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
 
 
 def _tick_arrays(raw: list[bytes]):
+    """The decoded ticks: arrays of TICK_ARRAYS (and of each TICK_EXTRAS field the ticks carry;
+    null becomes NaN), n_inspected, and the list of solver statuses."""
     decoded = [json.loads(b) for b in raw]
+    columns = dict(TICK_ARRAYS)
+    columns |= {f.name: (float, 1) for f in TICK_EXTRAS if any(f.name in d for d in decoded)}
     arrays = {}
-    for name, (dtype, width) in TICK_ARRAYS.items():
-        values = [d[name] for d in decoded]
+    for name, (dtype, width) in columns.items():
+        values = [d.get(name) for d in decoded]
         shape = (len(values),) if width == 1 else (len(values), width)
         arrays[name] = np.array(values, dtype=dtype).reshape(shape)
     arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)

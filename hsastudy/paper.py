@@ -24,14 +24,16 @@ def _read(tables: Path, name: str) -> pd.DataFrame:
 
 
 def draw_paper_figures(tables: Path, out: Path, synthetic: bool) -> dict:
-    """Write the five figure groups (PDF + PNG). Returns the brackets drawn per panel."""
+    """Write the five figure groups (PDF + PNG). Returns each group's matplotlib Figure."""
     summary = json.loads((tables / "stats.json").read_text())
     conditions = summary["conditions"]
-    figures.failures_figure(summary["failures"], conditions, out / "failures", synthetic)
     drawn = {
+        "failures": figures.failures_figure(
+            summary["failures"], conditions, out / "failures", synthetic
+        ),
         "metrics": figures.metrics_figure(
             _read(tables, "means.csv"), summary["measures"], conditions, out / "metrics", synthetic
-        )
+        ),
     }
     tlx_items = [(k, TLX_TEXT[k][0]) for k in TLX_SCALES]
     drawn["tlx"] = figures.survey_figure(
@@ -53,7 +55,7 @@ def draw_paper_figures(tables: Path, out: Path, synthetic: bool) -> dict:
         out / "post",
         synthetic,
     )
-    figures.rankings_figure(
+    drawn["rankings"] = figures.rankings_figure(
         _read(tables, "rankings.csv"), list(RANK_CRITERIA), conditions, out / "rankings", synthetic
     )
     return drawn

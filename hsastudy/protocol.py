@@ -21,6 +21,7 @@ COMMANDS = ("u_ref", "u_cbf")
 FILTERS = ("exact", "osqp")
 PLANTS = ("ideal", "lag")
 SQUARES = ("williams", "cyclic")
+MAX_CONDITIONS = 10  # the rankings template names its places first .. tenth
 
 
 @dataclass(frozen=True)
@@ -187,7 +188,7 @@ class Protocol:
 
     def to_dict(self) -> dict:
         """The resolved protocol as plain JSON-able data, in file form (conditions as a table)."""
-        out = {}
+        out: dict[str, typing.Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "conditions":
@@ -203,9 +204,27 @@ class Protocol:
 
     @property
     def hash(self) -> str:
-        """sha256 of the canonical JSON form: identifies a protocol whatever its file layout."""
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()
+        """sha256 of the canonical JSON form of every section but [pilot]: identifies the study a
+        real participant takes part in, whatever the file's layout. Schedules record it and
+        `run` checks it. The synthetic pilot's parameters have their own hash (`pilot_hash`),
+        so tuning the pilot never locks real participants out of their schedules."""
+        study = {k: v for k, v in self.to_dict().items() if k != "pilot"}
+        return _sha256(study)
+
+    def matches(self, recorded_hash: str) -> bool:
+        """Whether a schedule's recorded hash is this protocol's. Schedules written before the
+        pilot got its own hash (hsastudy 0.1) recorded the hash of the whole file: accepted."""
+        return recorded_hash in (self.hash, _sha256(self.to_dict()))
+
+    @property
+    def pilot_hash(self) -> str:
+        """sha256 of the canonical JSON form of the [pilot] section (synthetic participants)."""
+        return _sha256(self.to_dict()["pilot"])
+
+
+def _sha256(data) -> str:
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 SECTIONS: dict[str, type] = {
@@ -237,7 +256,7 @@ def loads(text: str, source: str = "<protocol>") -> Protocol:
 def from_dict(data: dict, source: str = "<protocol>") -> Protocol:
     """Build a Protocol from parsed TOML (or `Protocol.to_dict()` output) and validate it."""
     issues: list[str] = []
-    built: dict[str, object] = {}
+    built: dict[str, typing.Any] = {}
     hints = typing.get_type_hints(Protocol)
     for name in data:
         if name not in hints:
@@ -436,10 +455,10 @@ def validate(p: Protocol) -> list[str]:
         f"must be one of {', '.join(SQUARES)}",
     )
     need(
-        len(p.conditions) >= 2,
+        2 <= len(p.conditions) <= MAX_CONDITIONS,
         "conditions",
         [c.name for c in p.conditions],
-        "at least two conditions are needed",
+        f"between 2 and {MAX_CONDITIONS} conditions are needed",
     )
     for c in p.conditions:
         need(

@@ -11,8 +11,21 @@ from .errors import HsaStudyError
 from .inputs.recorded import RecordedInput
 from .layout import Layout
 from .mcaplog import TrialLogWriter, read_trial
-from .runner import fly
-from .sim import Engine
+from .records import Event, Tick
+from .sim import Engine, fly
+
+
+class _Positions:
+    """A sink that keeps every tick's position."""
+
+    def __init__(self):
+        self.positions: list[tuple[float, float]] = []
+
+    def tick(self, tick: Tick, extra: dict | None = None) -> None:
+        self.positions.append(tick.pos_m)
+
+    def event(self, event: Event) -> None:
+        pass
 
 
 def replay_log(path: Path, condition: str | None = None, output: Path | None = None) -> dict:
@@ -37,7 +50,7 @@ def replay_log(path: Path, condition: str | None = None, output: Path | None = N
     cond = condition or t["condition"]
     engine = Engine(p, layout, p.condition(cond), dt_s=t["dt_s"])
     source = RecordedInput.from_log(log, t["dt_s"])
-    positions = []
+    kept = _Positions()
     if output is not None:
         if output.exists():
             raise HsaStudyError(f"{output} exists; nothing was overwritten")
@@ -51,10 +64,10 @@ def replay_log(path: Path, condition: str | None = None, output: Path | None = N
             },
         }
         with TrialLogWriter(output, header, t["dt_s"]) as w:
-            fly(engine, source, w, on_tick=lambda tick: positions.append(tick.pos_m))
+            fly(engine, source, (w, kept))
     else:
-        fly(engine, source, None, on_tick=lambda tick: positions.append(tick.pos_m))
-    positions = np.array(positions).reshape(-1, 2)
+        fly(engine, source, (kept,))
+    positions = np.array(kept.positions).reshape(-1, 2)
     logged = log.ticks["pos_m"]
     identical = positions.shape == logged.shape and bool(
         (positions.view(np.uint64) == logged.view(np.uint64)).all()

@@ -1,11 +1,10 @@
-"""One trial attempt end to end: schedule row + input source + engine + log; resume and locking.
+"""One trial attempt end to end: schedule row + input source + the trial loop + log; locking.
 
-Files: participants/P07/trials/t05_HSA_a1.mcap — trial index, condition, attempt. A trial is
-*done* when an attempt ended with a final outcome (success, crash, timeout) and its file is
-complete; an aborted or truncated attempt is kept, reported, and the trial runs again as a new
-attempt. A complete trial is re-run only on request (`again`), as a new attempt: nothing is ever
-overwritten or deleted. One run per participant at a time (an flock on participants/P07/.lock,
-released by the kernel even if the process is killed).
+A trial is *done* when it has a complete attempt (`attempts`); an aborted, truncated or
+unreadable attempt is kept, reported, and the trial runs again as a new attempt. A complete trial
+is re-run only on request (`again`), as a new attempt: nothing is ever overwritten or deleted.
+One run per participant at a time (an flock on participants/P07/.lock, released by the kernel
+even if the process is killed).
 """
 
 from __future__ import annotations
@@ -13,26 +12,20 @@ from __future__ import annotations
 import datetime as _dt
 import fcntl
 import os
-import re
 import signal
-import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
+from .attempts import COMPLETE, UNREADABLE, attempt_status, parse_trial_file_name, trial_file_name
 from .errors import HsaStudyError
-from .inputs import InputSource
 from .layout import Layout, generate_layout
-from .live import realtime
 from .mcaplog import TrialLogWriter, read_trial
 from .protocol import Protocol
-from .sim import ABORTED, Engine, Event
+from .sim import Engine, InputSource, TickSink, fly
 from .workspace import Workspace
-
-FINAL_OUTCOMES = ("success", "crash", "timeout")
-TRIAL_FILE = re.compile(r"^t(\d{2})_([A-Za-z0-9_]+)_a(\d+)\.mcap$")
 
 
 @dataclass(frozen=True)
@@ -41,7 +34,7 @@ class Attempt:
     trial: int
     condition: str
     attempt: int
-    status: str  # "complete" | "aborted" | "incomplete" | "unreadable"
+    status: str  # one of attempts.STATUSES
     outcome: str | None
     problem: str | None = None
 
@@ -53,23 +46,17 @@ def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
         return []
     found = []
     for path in d.glob("*.mcap"):
-        m = TRIAL_FILE.match(path.name)
-        if not m:
+        parsed = parse_trial_file_name(path.name)
+        if parsed is None:
             continue
-        trial, condition, attempt = int(m[1]), m[2], int(m[3])
+        trial, condition, attempt = parsed
         try:
             log = read_trial(path, with_ticks=False)
         except HsaStudyError as exc:
-            found.append(Attempt(path, trial, condition, attempt, "unreadable", None, str(exc)))
+            found.append(Attempt(path, trial, condition, attempt, UNREADABLE, None, str(exc)))
             continue
-        outcome = log.outcome
-        if log.complete and outcome in FINAL_OUTCOMES:
-            status = "complete"
-        elif outcome == ABORTED:
-            status = "aborted"
-        else:
-            status = "incomplete"
-        found.append(Attempt(path, trial, condition, attempt, status, outcome, log.problem))
+        status, _ = attempt_status(log.complete, log.outcome, log.problem)
+        found.append(Attempt(path, trial, condition, attempt, status, log.outcome, log.problem))
     return sorted(found, key=lambda a: (a.trial, a.attempt))
 
 
@@ -78,7 +65,7 @@ def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
     rows = []
     for t in schedule["trials"]:
         mine = [a for a in attempts if a.trial == t["index"]]
-        done = [a for a in mine if a.status == "complete"]
+        done = [a for a in mine if a.status == COMPLETE]
         rows.append(
             {
                 **t,
@@ -109,14 +96,12 @@ def participant_lock(ws: Workspace, participant: str) -> Iterator[None]:
         os.close(fd)
 
 
-class Interrupted(Exception):
-    """SIGTERM during a trial (treated like Ctrl-C)."""
-
-
 @contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM during a trial is treated like Ctrl-C: the attempt ends aborted, file closed."""
+
     def handler(signum, frame):
-        raise Interrupted()
+        raise KeyboardInterrupt
 
     try:
         old = signal.signal(signal.SIGTERM, handler)
@@ -150,73 +135,13 @@ def trial_record(
         "layout": layout.to_dict(),
         "protocol": protocol.to_dict(),
         "protocol_hash": protocol.hash,
+        "pilot_hash": protocol.pilot_hash,
         "software_version": __version__,
         "input": source.describe(),
         "wall_clock_start": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "dt_s": protocol.control.dt_s,
         "schedule_hash": schedule["schedule_hash"],
     }
-
-
-def fly(
-    engine: Engine,
-    source: InputSource,
-    log: TrialLogWriter | None,
-    on_tick: Callable | None = None,
-    abort_after_s: float = 30.0,
-    on_status: Callable[[str], None] | None = None,
-) -> str:
-    """Run the engine against an input source until the trial ends; returns the outcome.
-
-    A live source may answer PAUSE (device lost): the engine is not stepped (the UAV holds
-    position, trial time stands still), the force is zero, device_lost/device_regained are
-    logged, and a pause longer than abort_after_s ends the attempt as aborted.
-    """
-    from .live import PAUSE
-
-    paused_at = None
-    extra = getattr(source, "tick_extra", None)
-
-    def note(kind: str, message: str) -> None:
-        if log:
-            log.event(Event(engine.t_s, kind, {"wall_s": getattr(source, "wall_s", None)}))
-        if on_status:
-            on_status(message)
-
-    while not engine.done:
-        sample = source.next_sample(engine)
-        if sample is None:  # the input ended before the trial did
-            _end(engine, log, "input_ended")
-            break
-        if sample is PAUSE:
-            source.feel((0.0, 0.0, 0.0))
-            now = time.monotonic()
-            if paused_at is None:
-                paused_at = now
-                engine.vx = engine.vy = 0.0  # hover in place while the operator is told
-                note("device_lost", "device lost: trial paused, force zero, UAV holding position")
-            elif now - paused_at > abort_after_s:
-                _end(engine, log, "device_lost")
-                break
-            continue
-        if paused_at is not None:
-            paused_at = None
-            note("device_regained", "device regained: trial resumed")
-        tick, events = engine.step(sample)
-        source.feel(tick.force_n)
-        if log:
-            log.tick(tick, extra=extra() if extra else None)
-            for ev in events:
-                log.event(ev)
-        if on_tick:
-            on_tick(tick)
-    return engine.outcome
-
-
-def _end(engine: Engine, log: TrialLogWriter | None, reason: str) -> None:
-    ev = engine.abort()
-    if log:
-        log.event(Event(ev.t_s, ev.kind, {**ev.data, "reason": reason}))
 
 
 def run_trial(
@@ -226,11 +151,14 @@ def run_trial(
     index: int,
     make_source: Callable[[Layout, dict], InputSource],
     again: bool = False,
-    on_status: Callable[[str], None] | None = None,
+    observers: Iterable[TickSink] = (),
 ) -> Path:
-    """Run one scheduled trial as a new attempt and log it. Returns the log's path."""
+    """Run one scheduled trial as a new attempt and log it. Returns the log's path.
+
+    observers: more sinks that see every tick and event (a status console, a view).
+    """
     schedule = ws.read_schedule(participant)
-    if schedule["protocol_hash"] != protocol.hash:
+    if not protocol.matches(schedule["protocol_hash"]):
         raise HsaStudyError(
             f"{participant}'s schedule was made with protocol "
             f"{schedule['protocol_hash'][:12]}, not this one "
@@ -242,37 +170,27 @@ def run_trial(
     row = rows[0]
     with participant_lock(ws, participant):
         attempts = [a for a in scan_attempts(ws, participant) if a.trial == index]
-        if any(a.status == "complete" for a in attempts) and not again:
+        if any(a.status == COMPLETE for a in attempts) and not again:
             raise HsaStudyError(
-                f"{participant} trial {index} is already complete; pass --again "
-                "to run it once more as a new attempt (the earlier one is kept)"
+                f"{participant} trial {index} is already complete; it runs again only on "
+                "request, as a new attempt (the earlier one is kept)",
+                remedy="again",
             )
         attempt = max((a.attempt for a in attempts), default=0) + 1
         layout = generate_layout(row["layout_seed"], protocol)
         source = make_source(layout, row)
         engine = Engine(protocol, layout, protocol.condition(row["condition"]))
-        path = ws.trials_dir(participant) / f"t{index:02d}_{row['condition']}_a{attempt}.mcap"
+        path = ws.trials_dir(participant) / trial_file_name(index, row["condition"], attempt)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.exists():  # never overwrite
             raise HsaStudyError(f"{path} exists already; nothing was overwritten")
         record = trial_record(protocol, schedule, row, attempt, layout, source)
         with _sigterm_as_interrupt(), TrialLogWriter(path, record, protocol.control.dt_s) as log:
-            try:
-                with realtime() if source.kind == "live" else nullcontext():
-                    fly(
-                        engine,
-                        source,
-                        log,
-                        abort_after_s=protocol.live.abort_after_s,
-                        on_status=on_status,
-                    )
-                stats = getattr(source, "stats", None)
-                if stats is not None and hasattr(stats, "summary"):
-                    log.metadata("hsa.live", stats.summary())
-            except (KeyboardInterrupt, Interrupted):
-                ev = engine.abort()
-                log.event(Event(ev.t_s, ev.kind, {**ev.data, "reason": "interrupted"}))
-                raise
+            with source.pacing():
+                fly(engine, source, (log, *observers), abort_after_s=protocol.live.abort_after_s)
+            link = source.link_summary()
+            if link is not None:
+                log.metadata("hsa.live", link)
     return path
 
 

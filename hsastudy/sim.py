@@ -1,24 +1,46 @@
-"""The trial engine: stylus mapping, plant, safety filter, contact/crash, targets, force.
+"""The trial engine and the one trial loop.
 
-Pure library code: no file or terminal I/O. One `Engine` advances one trial tick by tick; each
-`step(sample)` returns a `Tick` (everything the metrics and the log need) and the events of that
-tick. Frames: world x along the arena's long side; body x forward (the camera), body y left;
-device x right, y up, z toward the user (metres). The flying plane of the stylus is
-(forward, left) = (−z, −x).
+Pure library code: no file or terminal I/O. One `Engine` advances one trial tick by tick: stylus
+mapping, plant, safety filter, contact/crash, targets, force; each `step(sample)` returns a
+`Tick` (everything the metrics and the log need) and the events of that tick. `fly` runs an
+engine against an input source until the trial ends, handing every tick and event to sinks (the
+log, a status console, a view): every caller (runner, replay, benchmarks, the live loop) uses it.
+Frames: world x along the arena's long side; body x forward (the camera), body y left; device x
+right, y up, z toward the user (metres). The flying plane of the stylus is (forward, left) =
+(−z, −x).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Iterable
+from contextlib import AbstractContextManager
+from typing import Protocol as _Protocol
 
 import numpy as np
 
 from .cbf import INFEASIBLE, Barriers, make_filter
 from .layout import Layout
 from .protocol import Condition, Protocol
+from .records import INSPECT, YAW_CCW, YAW_CW, Event, Pause, Sample, Tick
 
-YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
+__all__ = [
+    "ABORTED",
+    "CRASH",
+    "INSPECT",
+    "SUCCESS",
+    "TIMEOUT",
+    "YAW_CCW",
+    "YAW_CW",
+    "Engine",
+    "Event",
+    "InputSource",
+    "Pause",
+    "Sample",
+    "Tick",
+    "TickSink",
+    "fly",
+]
 
 # An overlap shallower than this is floating-point rounding on the surface (a UAV that the
 # filter holds against a trunk approaches it asymptotically), not contact.
@@ -26,45 +48,6 @@ CONTACT_TOL_M = 1e-9
 
 # Outcomes of a trial
 SUCCESS, CRASH, TIMEOUT, ABORTED = "success", "crash", "timeout", "aborted"
-
-
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One device sample: stylus position in the device frame (m) and the button bit mask."""
-
-    x_m: float
-    y_m: float
-    z_m: float
-    buttons: int = 0
-
-
-@dataclass(slots=True)
-class Tick:
-    """One control tick. Vectors are world frame unless named device; SI units."""
-
-    t_s: float  # trial time; negative before the trial starts
-    stylus_m: tuple[float, float, float]
-    buttons: int
-    x2d_mps: tuple[float, float]
-    pos_m: tuple[float, float]
-    vel_mps: tuple[float, float]
-    yaw_rad: float
-    u_ref: tuple[float, float]
-    u_cbf: tuple[float, float]
-    u_applied: tuple[float, float]
-    force_n: tuple[float, float, float]  # device frame, after saturation
-    h_min: float
-    active: int
-    contact: bool
-    solver_status: str
-    inspected: tuple[int, ...]
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    t_s: float
-    kind: str  # trial_start, inspect, contact_begin, contact_end, crash, filter_infeasible, ...
-    data: dict = field(default_factory=dict)
 
 
 def stylus_to_body_velocity(
@@ -114,7 +97,11 @@ def saturate(f: tuple[float, float, float], limit: float) -> tuple[float, float,
 
 
 class Engine:
-    """One trial: state, filter and lifecycle. Deterministic: same inputs, same ticks."""
+    """One trial: state, filter and lifecycle. Deterministic: same inputs, same ticks.
+
+    State (world frame, SI): px, py (m), vx, vy (m/s), yaw (rad); tick_index counts steps, and
+    t_s is the trial time of the next tick. Only the engine's own methods change it.
+    """
 
     def __init__(
         self,
@@ -256,10 +243,15 @@ class Engine:
         self.tick_index += 1
         return tick, events
 
-    def abort(self) -> Event:
-        """End the trial as aborted (device lost too long, operator stop)."""
+    def hover(self) -> None:
+        """Hold the UAV in place (the device is lost): velocity and lag acceleration zero."""
+        self.vx = self.vy = 0.0
+        self.ax = self.ay = 0.0
+
+    def abort(self, reason: str) -> Event:
+        """End the trial as aborted (input ended, device lost too long, operator stop)."""
         self.outcome = ABORTED
-        return Event(self.t_s, "trial_end", {"outcome": ABORTED})
+        return Event(self.t_s, "trial_end", {"outcome": ABORTED, "reason": reason})
 
     # ---- internals ------------------------------------------------------------------------
     def _advance_plant(self, u) -> None:
@@ -350,3 +342,101 @@ class Engine:
             if int(k) not in self.inspected:
                 self.inspected.append(int(k))
                 events.append(Event(t, "inspect", {"target": int(k)}))
+
+
+# ---- the trial loop ---------------------------------------------------------------------------
+class InputSource(_Protocol):
+    """Where a trial's stylus samples come from; every member the trial loop uses.
+
+    `inputs.SourceBase` gives the defaults of the optional parts (no extras, no link, no pacing).
+    """
+
+    kind: str  # "recorded" | "synthetic" | "live"
+
+    def describe(self) -> dict:
+        """What the log records about this input (no personal data)."""
+        ...
+
+    def next_sample(self, engine: Engine) -> Sample | Pause | None:
+        """The sample for the tick about to run; a Pause while the device is lost; None when the
+        input has ended."""
+        ...
+
+    def feel(self, force_n: tuple[float, float, float]) -> None:
+        """The force (device frame, N) to put on the stylus after this tick (zero while paused)."""
+        ...
+
+    def tick_extra(self) -> dict | None:
+        """More fields for this tick's log message (`records.TICK_EXTRAS`), or None."""
+        ...
+
+    def link_summary(self) -> dict | None:
+        """The device link's statistics after a trial, for the log's metadata, or None."""
+        ...
+
+    def pacing(self) -> AbstractContextManager:
+        """A context held for the length of the trial (the live loop's real-time scheduling)."""
+        ...
+
+
+class TickSink(_Protocol):
+    """Receives every tick and event of a trial: the log, a status console, a view."""
+
+    def tick(self, tick: Tick, extra: dict | None = None) -> None: ...
+
+    def event(self, event: Event) -> None: ...
+
+
+def fly(
+    engine: Engine,
+    source: InputSource,
+    sinks: Iterable[TickSink] = (),
+    abort_after_s: float = 30.0,
+) -> str:
+    """Run the engine against an input source until the trial ends; returns the outcome.
+
+    Every tick and event goes to every sink, in order. A source may answer `Pause` (device
+    lost): the engine is not stepped (the UAV hovers, trial time stands still), the force is zero,
+    device_lost/device_regained are events, and a pause longer than abort_after_s (by the source's
+    wall clock) ends the attempt as aborted. An input that ends early, and Ctrl-C
+    (KeyboardInterrupt, re-raised), end it as aborted too, with the reason in the trial_end event.
+    """
+    sinks = tuple(sinks)
+
+    def emit(event: Event) -> None:
+        for s in sinks:
+            s.event(event)
+
+    paused_at: float | None = None
+    try:
+        while not engine.done:
+            sample = source.next_sample(engine)
+            if sample is None:  # the input ended before the trial did
+                emit(engine.abort("input_ended"))
+                break
+            if isinstance(sample, Pause):
+                source.feel((0.0, 0.0, 0.0))
+                if paused_at is None:
+                    paused_at = sample.wall_s
+                    engine.hover()
+                    emit(Event(engine.t_s, "device_lost", {"wall_s": sample.wall_s}))
+                elif sample.wall_s - paused_at > abort_after_s:
+                    emit(engine.abort(sample.reason))
+                    break
+                continue
+            if paused_at is not None:
+                paused_at = None
+                now = source.tick_extra() or {}
+                emit(Event(engine.t_s, "device_regained", {"wall_s": now.get("wall_s")}))
+            tick, events = engine.step(sample)
+            source.feel(tick.force_n)
+            extra = source.tick_extra()
+            for s in sinks:
+                s.tick(tick, extra)
+            for ev in events:
+                emit(ev)
+    except KeyboardInterrupt:
+        if not engine.done:
+            emit(engine.abort("interrupted"))
+        raise
+    return engine.outcome or ABORTED

@@ -4,8 +4,10 @@ Long (tidy) table in, plain dicts out (JSON-able). One within factor.
 
 rANOVA (`rm_anova`): F, df1 = k − 1, df2 = (k − 1)(n − 1), uncorrected p; Mauchly's W and its p;
 Greenhouse-Geisser ε and p; Huynh-Feldt ε = min(1, (n(k−1)ε_GG − 2)/((k−1)(n − 1 − (k−1)ε_GG)))
-and p; lower-bound ε = 1/(k − 1) and p; partial η² = F·df1 / (F·df1 + df2). Subjects without
-a value in every condition are dropped (listwise) and reported.
+and p; lower-bound ε = 1/(k − 1) and p; partial η² = F·df1 / (F·df1 + df2). F, p, Mauchly, both
+ε and the GG-corrected p come from pingouin (`rm_anova(correction=True)`, `epsilon`); the HF and
+lower-bound p are the F tail at the ε-scaled degrees of freedom. Subjects without a value in every
+condition are dropped (listwise) and reported.
 
 Tukey (`tukey_rm`), as MATLAB's repeated-measures `multcompare` (Tukey-Kramer): for each pair
 (i, j) of the k conditions with n complete subjects, d = mean(y_i − y_j), SE = sd(y_i − y_j)/√n,
@@ -78,15 +80,14 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
     with warnings.catch_warnings():  # pingouin 0.7 on pandas 3 warns about its own internals
         warnings.filterwarnings("ignore", message="The inplace keyword")
         res = pg.rm_anova(wide, correction=True).iloc[0]
+        eps_hf = float(pg.epsilon(wide, correction="hf"))
     F, df1, df2 = float(res["F"]), int(res["ddof1"]), int(res["ddof2"])
     p = float(res["p_unc"])
-    if k > 2:
-        spher = pg.sphericity(wide)
-        W, p_spher = float(spher.W), float(spher.pval)
-        eps_gg = float(pg.epsilon(wide, correction="gg"))
-    else:  # two levels: sphericity holds trivially
-        W, p_spher, eps_gg = 1.0, 1.0, 1.0
-    eps_hf = min(1.0, (n * (k - 1) * eps_gg - 2) / ((k - 1) * (n - 1 - (k - 1) * eps_gg)))
+    eps_gg = float(res["eps"])
+    # Two levels: sphericity holds trivially, and pingouin reports no test or correction.
+    p_gg = float(res["p_GG_corr"]) if "p_GG_corr" in res else p
+    W = float(res["W_spher"]) if "W_spher" in res else 1.0
+    p_spher = float(res["p_spher"]) if "p_spher" in res else 1.0
     eps_lb = 1.0 / (k - 1)
 
     def corrected(eps):
@@ -97,7 +98,7 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
         "df1": df1,
         "df2": df2,
         "p": p,
-        "p_gg": corrected(eps_gg),
+        "p_gg": p_gg,
         "eps_gg": eps_gg,
         "p_hf": corrected(eps_hf),
         "eps_hf": eps_hf,

@@ -125,3 +125,29 @@ def run_synthetic_study(
             if progress:
                 progress(pid, n)
     return flown
+
+
+def run_demo(
+    protocol: Protocol,
+    out_dir: Path,
+    participants: int = 12,
+    seed: int = DEMO_SEED,
+    workers: int | None = None,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict:
+    """The whole synthetic study in out_dir: fly (resuming), questionnaires, analysis, figures.
+
+    Logs go to out_dir/participants/, tables to out_dir/, the paper's figures to
+    out_dir/figures/ and the report to out_dir/report.html. Returns {"flown", "summary"}.
+    """
+    from .analysis import analyse, collect_trials
+    from .paper import draw_paper_figures, write_report
+
+    root = out_dir / "participants"
+    flown = run_synthetic_study(protocol, root, participants, seed, workers, progress)
+    trials, _ = collect_trials(root, out_dir / ".cache" / "metrics.json")
+    answer_synthetic_surveys(protocol, root, trials, seed)
+    summary = analyse(root, out_dir, list(protocol.condition_names))
+    draw_paper_figures(out_dir, out_dir / "figures", synthetic=True)
+    write_report(out_dir, out_dir / "figures", out_dir / "report.html", synthetic=True)
+    return {"flown": flown, "summary": summary}

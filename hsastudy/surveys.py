@@ -190,18 +190,26 @@ class SurveyStore:
 
 
 # ---- import -------------------------------------------------------------------------------
-TEMPLATES = {
-    "tlx": ("participant", "condition", *TLX_SCALES),
-    "post": ("participant", "condition", "q1", "q2", "q3", "q4", "q5", "q6"),
-    "rank": ("participant", "criterion", "first", "second", "third", "fourth"),
-}
+ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth")
+ORDINALS += ("tenth",)  # as many as a protocol may have conditions (protocol.MAX_CONDITIONS)
+
+
+def templates(conditions: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """The import templates' columns for a protocol's conditions (rankings: one per place)."""
+    return {
+        "tlx": ("participant", "condition", *TLX_SCALES),
+        "post": ("participant", "condition", *POST_QUESTIONS),
+        "rank": ("participant", "criterion", *ORDINALS[: len(conditions)]),
+    }
 
 
 def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
     """Validate a whole import file (all or nothing). Returns (kind, rows ready to save).
 
-    The kind is told by the header (one of TEMPLATES). 'NA' is a condition, never missing.
+    The kind is told by the header (one of `templates`). 'NA' is a condition, never missing.
     """
+    conds = protocol.condition_names
+    tpl = templates(conds)
     try:
         f = open(path, newline="", encoding="utf-8-sig")  # noqa: SIM115
     except OSError as exc:
@@ -211,17 +219,17 @@ def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
         header = tuple(h.strip() for h in (reader.fieldnames or []))
         kinds = [
             k
-            for k, cols in TEMPLATES.items()
+            for k, cols in tpl.items()
             if header == cols[: len(header)] and len(header) == len(cols)
         ]
         if not kinds:
             raise HsaStudyError(
                 f"{path}:1: header {','.join(header)!r} matches no template "
-                f"({'; '.join(','.join(c) for c in TEMPLATES.values())})"
+                f"({'; '.join(','.join(c) for c in tpl.values())})"
             )
         kind = kinds[0]
         rows, seen = [], set()
-        conds = protocol.condition_names
+        places = tpl["rank"][2:]
         for i, raw in enumerate(reader, start=2):
             row = {k.strip(): (v or "").strip() for k, v in raw.items() if k}
 
@@ -241,18 +249,18 @@ def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
                 crit = row["criterion"]
                 if crit not in RANK_CRITERIA:
                     bad("criterion", f"{crit!r} is not one of {', '.join(RANK_CRITERIA)}")
-                order = [row[c] for c in ("first", "second", "third", "fourth")]
+                order = [row[c] for c in places]
                 try:
                     validate_ranking(order, conds)
                 except ValueError as exc:
-                    bad("first..fourth", str(exc))
+                    bad(f"{places[0]}..{places[-1]}", str(exc))
                 key = (pid, crit)
                 rows.append({"participant": pid, "criterion": crit, "order": order})
             else:
                 cond = row["condition"]
                 if cond not in conds:
                     bad("condition", f"{cond!r} is not one of {', '.join(conds)}")
-                cols = TEMPLATES[kind][2:]
+                cols = tpl[kind][2:]
                 values = {}
                 for col in cols:
                     if col == "q6":
@@ -274,7 +282,7 @@ def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
                 key = (pid, cond)
                 rows.append({"participant": pid, "condition": cond, "values": values})
             if key in seen:
-                bad(TEMPLATES[kind][1], f"a second row for {key[0]} {key[1]}")
+                bad(tpl[kind][1], f"a second row for {key[0]} {key[1]}")
             seen.add(key)
     return kind, rows
 
@@ -311,9 +319,10 @@ def import_rows(
     return counts
 
 
-def write_templates(directory: Path) -> list[Path]:
+def write_templates(directory: Path, conditions: tuple[str, ...]) -> list[Path]:
+    """The three import templates (header rows) for a protocol's conditions, in directory."""
     out = []
-    for kind, cols in TEMPLATES.items():
+    for kind, cols in templates(conditions).items():
         p = directory / f"survey_{kind}_template.csv"
         p.write_text(",".join(cols) + "\n", encoding="utf-8")
         out.append(p)

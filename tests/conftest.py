@@ -1,3 +1,4 @@
+import socket
 from pathlib import Path
 
 import pytest
@@ -21,3 +22,22 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True, deadline=None)
 settings.register_profile("dev", deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
+
+
+def free_port() -> int:
+    """A UDP port on loopback that nothing listens on now."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def run_cli(*args, input: str | None = None):
+    """The hsastudy command line in this process (typer's CliRunner): .exit_code, .stdout,
+    .stderr. The root group turns user errors into one line and exit 2, as the console does."""
+    from typer.testing import CliRunner
+
+    from hsastudy.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], input=input)

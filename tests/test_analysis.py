@@ -55,8 +55,14 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
     ok = used[used["outcome"] == "success"]
     assert len(means) == 3 * ok.groupby(["participant", "condition"]).ngroups
     stats = json.loads((tmp_path / "stats.json").read_text())
+    # Listwise: a participant counts only with a successful trial in every condition; three
+    # participants with one trial per condition leave fewer than an rANOVA needs.
+    complete = (ok.groupby("participant")["condition"].nunique() == 4).sum()
+    assert complete < 3
     for key, r in stats["measures"].items():
-        assert "anova" in r or "error" in r, key
+        assert r == {
+            "error": f"a repeated-measures ANOVA needs at least 3 complete subjects, got {complete}"
+        }, key
     assert (tmp_path / "stats.md").read_text().startswith("| measure |")
     assert "\\toprule" in (tmp_path / "stats.tex").read_text()
 

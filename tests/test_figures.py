@@ -1,6 +1,8 @@
 """The paper's figures: all five groups, brackets exactly where stats says, byte-identical."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -9,7 +11,7 @@ import pytest
 from hsastudy import stats
 from hsastudy.analysis import survey_statistics
 from hsastudy.paper import draw_paper_figures
-from hsastudy.surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES
+from hsastudy.surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, TLX_TEXT
 
 CONDS = ["NA", "HSC", "SA", "HSA"]
 
@@ -93,8 +95,27 @@ def tables(tmp_path_factory):
     return d
 
 
+def _brackets_drawn(ax) -> list[tuple[str, str]]:
+    """The condition pairs an axes brackets, read off its artists: a bracket is a 4-point line
+    up, across and down (x = i, i, j, j; y rises then holds), at box positions 1..k."""
+    names = {
+        round(t): lab.get_text()
+        for t, lab in zip(ax.get_xticks(), ax.get_xticklabels(), strict=True)
+    }
+    pairs = []
+    for line in ax.get_lines():
+        x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+        if len(x) == 4 and x[0] == x[1] != x[2] == x[3] and y[1] == y[2] > y[0] == y[3]:
+            pairs.append(tuple(sorted((names[round(x[0])], names[round(x[2])]))))
+    return sorted(pairs)
+
+
+def _panels(fig) -> dict:
+    return {ax.get_title(): ax for ax in fig.axes if ax.get_title()}
+
+
 def test_all_groups_written_with_brackets_exactly_where_significant(tables, tmp_path):
-    drawn = draw_paper_figures(tables, tmp_path, synthetic=True)
+    figs = draw_paper_figures(tables, tmp_path, synthetic=True)
     for group in ("failures", "metrics", "tlx", "post", "rankings"):
         for ext in ("pdf", "png"):
             f = tmp_path / f"{group}.{ext}"
@@ -102,15 +123,37 @@ def test_all_groups_written_with_brackets_exactly_where_significant(tables, tmp_
     summary = json.loads((tables / "stats.json").read_text())
 
     def expected(result):
-        return sorted((t["a"], t["b"]) for t in result.get("posthoc", []) if t["significant"])
+        return sorted(
+            tuple(sorted((t["a"], t["b"]))) for t in result.get("posthoc", []) if t["significant"]
+        )
 
+    metrics = _panels(figs["metrics"])
+    titles = {"v_avg_mps": "Average speed", "t_collision_s": "Time in contact"}
     for key, result in summary["measures"].items():
-        assert sorted(drawn["metrics"][key]) == expected(result)
+        assert _brackets_drawn(metrics[titles.get(key, "Disagreement")]) == expected(result), key
+    tlx = _panels(figs["tlx"])
     for key, result in summary["tlx"].items():
-        assert sorted(drawn["tlx"][key]) == expected(result)
+        assert _brackets_drawn(tlx[TLX_TEXT[key][0]]) == expected(result), key
+    post = _panels(figs["post"])
     for key, result in summary["post"].items():
-        assert sorted(drawn["post"][key]) == expected(result)
-    assert any(drawn["metrics"].values())  # the made-up effects are there to be bracketed
+        assert _brackets_drawn(post[key.upper()]) == expected(result), key
+    drawn = [_brackets_drawn(ax) for ax in metrics.values()]
+    assert any(drawn)  # the made-up effects are there to be bracketed
+    assert sum(map(len, drawn)) == sum(len(expected(r)) for r in summary["measures"].values())
+
+
+def test_importing_figures_changes_no_global_state():
+    """Importing hsastudy.figures (in a fresh interpreter) leaves rcParams and the backend."""
+    code = (
+        "import matplotlib; before = dict(matplotlib.rcParams); "
+        "backend = matplotlib.rcParams._get_backend_or_none(); "
+        "import hsastudy.figures; "
+        "after = dict(matplotlib.rcParams); "
+        "assert before == after, {k for k in before if before[k] != after[k]}; "
+        "assert matplotlib.rcParams._get_backend_or_none() == backend"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
 
 
 def test_same_tables_give_byte_identical_files(tables, tmp_path):

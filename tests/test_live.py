@@ -15,13 +15,15 @@ from mcap.reader import make_reader
 
 from hsastudy import protocol as protocol_mod
 from hsastudy.errors import HsaStudyError
-from hsastudy.live import FORCE, PAUSE, LiveInput, _free_port, pack_sample
+from hsastudy.inputs.live import LiveInput
+from hsastudy.inputs.live.wire import FORCE, pack_sample
 from hsastudy.mcaplog import read_trial
+from hsastudy.records import Pause
 from hsastudy.runner import run_trial
 from hsastudy.schedule import participant_schedule
 from hsastudy.workspace import Workspace
 
-from .conftest import PROTOCOL_PATH
+from .conftest import PROTOCOL_PATH, free_port
 
 
 def _protocol(tmp_path, dt, timeout_s):
@@ -72,7 +74,7 @@ def test_live_trial_completes_and_forces_match_the_log(tmp_path, rate):
     p = _protocol(tmp_path, 1.0 / rate, 2.0)
     ws = Workspace(tmp_path / "participants")
     index = _sa_trial(p, ws)
-    port = _free_port()
+    port = free_port()
     forces_csv = tmp_path / "forces.csv"
     fake = _fake(port, rate, 6.0, forces_csv)
     try:
@@ -96,7 +98,7 @@ def test_live_trial_completes_and_forces_match_the_log(tmp_path, rate):
 
 def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
     p = _protocol(tmp_path, 0.01, 60.0)
-    port = _free_port()
+    port = free_port()
     src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
     dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     dev.bind(("127.0.0.1", 0))
@@ -111,24 +113,22 @@ def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
         nonlocal seq
         if sending:
             seq += 1
-            dev.sendto(
-                pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0), src.sock.getsockname()
-            )
+            dev.sendto(pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0), src.address)
         s = src.next_sample(E())
         src.feel((0.1, 0.0, 0.2))  # what the engine would send
         return s
 
     try:
         for _ in range(30):
-            assert tick(True) is not PAUSE or _ < 2
-        last_sent = time.perf_counter()
-        n = 0
-        while tick(False) is not PAUSE:
-            n += 1
-        paused_after = time.perf_counter() - last_sent
-        assert paused_after <= p.live.device_timeout_s + 0.03
+            assert not isinstance(tick(True), Pause) or _ < 2
+        # The pause comes at the first tick whose newest sample is older than the time-out:
+        # judged on the source's own clock, so a loaded machine's late ticks cannot fail it.
+        age_before = src.sample_age_s
+        while not isinstance(tick(False), Pause):
+            age_before = src.sample_age_s
+        assert age_before <= p.live.device_timeout_s < src.sample_age_s
         for _ in range(10):
-            assert tick(False) is PAUSE
+            assert isinstance(tick(False), Pause)
         forces = []
         while True:
             try:
@@ -137,7 +137,7 @@ def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
                 break
         zero = [FORCE.unpack(f)[4:] for f in forces[-10:]]
         assert all(f == (0.0, 0.0, 0.0) for f in zero)  # paused: zero force
-        assert tick(True) is not PAUSE  # the device is back: resumed
+        assert not isinstance(tick(True), Pause)  # the device is back: resumed
         assert src.stats.pauses == 1
     finally:
         dev.close()
@@ -148,7 +148,7 @@ def test_killing_the_fake_device_mid_trial_pauses_then_resumes(tmp_path):
     p = _protocol(tmp_path, 0.01, 3.0)
     ws = Workspace(tmp_path / "participants")
     index = _sa_trial(p, ws)
-    port = _free_port()
+    port = free_port()
     fake = _fake(port, 100, 1.0, tmp_path / "f1.csv")  # streams 1 s, then it is gone
     src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
     try:
@@ -168,21 +168,25 @@ def test_killing_the_fake_device_mid_trial_pauses_then_resumes(tmp_path):
     kinds = [e["kind"] for e in log.events]
     assert "device_lost" in kinds and "device_regained" in kinds
     assert log.outcome == "timeout" and log.complete
-    lost = next(e for e in log.events if e["kind"] == "device_lost")
     with open(path, "rb") as f:  # the wall clock of the last tick before the loss
         ticks = [
             json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/hsa/tick"])
         ]
-    last = [t for t in ticks if t["t_s"] <= lost["t_s"]][-1]
+    # (the trial may open paused, before the device's first sample: take the loss mid-trial)
+    lost = next(
+        e for e in log.events if e["kind"] == "device_lost" and e["wall_s"] > ticks[0]["wall_s"]
+    )
+    last = [t for t in ticks if t["wall_s"] < lost["wall_s"]][-1]
     last_rx = last["wall_s"] - last["sample_age_s"]
-    assert lost["wall_s"] - last_rx <= p.live.device_timeout_s + 0.03
+    # paused at the first tick after the time-out (on the loop's own clock: load-proof)
+    assert last["sample_age_s"] <= p.live.device_timeout_s < lost["wall_s"] - last_rx
 
 
 def test_garbage_datagrams_are_counted_not_raised(tmp_path):
-    port = _free_port()
+    port = free_port()
     src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.1)
     dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    addr = src.sock.getsockname()
+    addr = src.address
     try:
         good = pack_sample(5, 0, 0.0, 0.0, 0.0, -0.02, 0)
         dev.sendto(good, addr)
@@ -195,7 +199,7 @@ def test_garbage_datagrams_are_counted_not_raised(tmp_path):
         time.sleep(0.05)
         s = src.next_sample(None)
         st = src.stats
-        assert s is not PAUSE and s.z_m == -0.02
+        assert not isinstance(s, Pause) and s.z_m == -0.02
         assert st.accepted == 1 and st.malformed >= 3 and st.wrong_version == 1
         assert st.out_of_order == 1
     finally:
@@ -204,9 +208,10 @@ def test_garbage_datagrams_are_counted_not_raised(tmp_path):
 
 
 def test_only_loopback_by_default():
-    with pytest.raises(HsaStudyError, match="allow-remote"):
+    with pytest.raises(HsaStudyError, match="not a loopback address") as info:
         LiveInput("udp://0.0.0.0:9999", 0.01, 0.1)
-    port = _free_port()
+    assert info.value.remedy == "allow_remote"  # the CLI turns it into --allow-remote
+    port = free_port()
     src = LiveInput(f"udp://localhost:{port}", 0.01, 0.1)
-    assert src.sock.getsockname()[0] == "127.0.0.1"
+    assert src.address[0] == "127.0.0.1"
     src.close()

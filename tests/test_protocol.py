@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hsastudy import protocol as protocol_mod
 from hsastudy.errors import ProtocolError
 
-from .conftest import PROTOCOL_PATH
+from .conftest import PROTOCOL_PATH, run_cli
 
 
 def test_values_equal_the_paper(protocol):
@@ -111,13 +111,9 @@ def test_gain_rule_is_exactly_hurwitz(k1, k2):
     assert accepted == is_hurwitz
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "hsastudy", *args], capture_output=True, text=True)
-
-
 def test_cli_check_exit_codes(tmp_path):
-    ok = _cli("protocol", "check", str(PROTOCOL_PATH))
-    assert ok.returncode == 0, ok.stderr
+    ok = run_cli("protocol", "check", PROTOCOL_PATH)
+    assert ok.exit_code == 0, ok.stderr
     text = PROTOCOL_PATH.read_text()
     cases = {
         "unknown": (text.replace("[trees]\n", "[trees]\nheight_m = 10.0\n"), "trees.height_m"),
@@ -127,13 +123,37 @@ def test_cli_check_exit_codes(tmp_path):
     for name, (body, key) in cases.items():
         f = tmp_path / f"{name}.toml"
         f.write_text(body)
-        res = _cli("protocol", "check", str(f))
-        assert res.returncode == 2, (name, res.stdout, res.stderr)
+        res = run_cli("protocol", "check", f)
+        assert res.exit_code == 2, (name, res.stdout, res.stderr)
         assert key in res.stderr
         assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def test_cli_help_lists_commands():
-    res = _cli("--help")
+    res = subprocess.run(  # the installed entry point, end to end
+        [sys.executable, "-m", "hsastudy", "--help"], capture_output=True, text=True
+    )
+    assert res.returncode == 0
     for command in ("schedule", "run", "analyze", "protocol"):
         assert command in res.stdout
+
+
+def test_pilot_parameters_do_not_change_the_hash_that_guards_participants(protocol, tmp_path):
+    """Tuning the synthetic pilot leaves real participants' schedules runnable."""
+    from hsastudy.mcaplog import read_trial
+    from hsastudy.runner import run_trial
+    from hsastudy.schedule import participant_schedule
+    from hsastudy.study import synthetic_source
+    from hsastudy.workspace import Workspace
+
+    text = PROTOCOL_PATH.read_text()
+    tuned = protocol_mod.loads(text.replace("speed_mps = [2.2, 0.3]", "speed_mps = [1.5, 0.2]"))
+    assert tuned.pilot.speed_mps == (1.5, 0.2)
+    assert tuned.hash == protocol.hash and tuned.pilot_hash != protocol.pilot_hash
+    retuned = protocol_mod.loads(text.replace("cbf_k1 = 4.0", "cbf_k1 = 5.0"))
+    assert retuned.hash != protocol.hash and retuned.pilot_hash == protocol.pilot_hash
+    ws = Workspace(tmp_path)
+    ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], force=False)
+    path = run_trial(tuned, ws, "S01", 1, synthetic_source(tuned, "S01", 7))
+    header = read_trial(path, with_ticks=False).trial
+    assert header["protocol_hash"] == protocol.hash and header["pilot_hash"] == tuned.pilot_hash

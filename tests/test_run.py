@@ -23,7 +23,7 @@ from hsastudy.sim import Sample
 from hsastudy.study import synthetic_source
 from hsastudy.workspace import Workspace
 
-from .conftest import PROTOCOL_PATH, ROOT
+from .conftest import PROTOCOL_PATH, ROOT, run_cli
 
 INTEROP = ROOT / "tests" / "interop"
 
@@ -56,7 +56,14 @@ def test_recorded_csv_trial_end_to_end(protocol, tmp_path):
     path = run_trial(protocol, ws, "P01", 1, lambda layout, row: source)
     assert path.name.startswith("t01_") and path.name.endswith("_a1.mcap")
     log = read_trial(path)
-    assert log.complete and log.outcome in ("crash", "aborted")
+    # 6 m straight ahead clears every trunk of this layout; then the recording ends mid-trial.
+    assert log.complete and log.outcome == "aborted"
+    assert log.events[-1] == {
+        "t_s": 20.0,
+        "kind": "trial_end",
+        "outcome": "aborted",
+        "reason": "input_ended",
+    }
     assert log.trial["participant"] == "P01" and log.trial["protocol_hash"] == protocol.hash
     assert log.trial["input"]["kind"] == "recorded" and len(log.trial["layout"]["trees"]) == 45
     with open(path, "rb") as f:
@@ -113,8 +120,9 @@ def test_complete_trial_is_not_rerun_unless_again(protocol, tmp_path):
     ws = _schedule(protocol, tmp_path, "S01")
     make = synthetic_source(protocol, "S01", 7)
     first = run_trial(protocol, ws, "S01", 1, make)
-    with pytest.raises(HsaStudyError, match="--again"):
+    with pytest.raises(HsaStudyError, match="already complete") as info:
         run_trial(protocol, ws, "S01", 1, make)
+    assert info.value.remedy == "again"  # the CLI turns it into --again
     second = run_trial(protocol, ws, "S01", 1, make, again=True)
     assert first.exists() and second.name.endswith("_a2.mcap")
     assert [a.attempt for a in scan_attempts(ws, "S01")] == [1, 2]
@@ -201,8 +209,8 @@ def test_bad_files_give_one_line_errors(protocol, tmp_path, kind):
         # inside the header's chunk, or half-way: readable ticks, but no summary or footer
         f.write_bytes(data[:200] if kind == "truncated" else data[: len(data) // 2])
     for command in ("inspect", "replay"):
-        res = _cli(command, str(f))
-        assert res.returncode == 2, (command, res.stdout, res.stderr)
+        res = run_cli(command, f)
+        assert res.exit_code == 2, (command, res.stdout, res.stderr)
         assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
@@ -220,10 +228,10 @@ def test_csv_bad_rows_name_the_line(tmp_path):
         f.write_text(text)
         with pytest.raises(HsaStudyError, match=needle):
             read_csv(f)
-    res = _cli(
-        "run", "P01", "--input", "recorded", "--recording", str(f), "--root", str(tmp_path / "none")
+    res = run_cli(
+        "run", "P01", "--input", "recorded", "--recording", f, "--root", tmp_path / "none"
     )
-    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.exit_code == 2 and "Traceback" not in res.stderr
 
 
 def test_every_trial_replays_the_whole_recording(protocol, tmp_path):

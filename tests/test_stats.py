@@ -2,8 +2,6 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
@@ -12,6 +10,8 @@ import pytest
 from scipy import stats as sps
 
 from hsastudy import stats
+
+from .conftest import run_cli
 
 
 def _rm_anova_wide_long():
@@ -123,26 +123,10 @@ def test_stats_cli_treats_NA_as_a_condition(tmp_path):
     long.to_csv(f, index=False)
 
     def stats_cli(dv):
-        return subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "hsastudy",
-                "stats",
-                str(f),
-                "--dv",
-                dv,
-                "--within",
-                "time",
-                "--subject",
-                "subject",
-            ],
-            capture_output=True,
-            text=True,
-        )
+        return run_cli("stats", f, "--dv", dv, "--within", "time", "--subject", "subject")
 
     res = stats_cli("y")
-    assert res.returncode == 0, res.stderr
+    assert res.exit_code == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["anova"]["F"] == pytest.approx(5.20065, abs=5e-5)
     assert set(out["anova"]) >= {
@@ -166,4 +150,40 @@ def test_stats_cli_treats_NA_as_a_condition(tmp_path):
     for key in ("a", "b", "diff", "se", "df", "p", "ci_low", "ci_high"):
         assert key in out["posthoc"][0]
     bad = stats_cli("nope")
-    assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.exit_code == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def _textbook_sphericity(wide: np.ndarray):
+    """Greenhouse-Geisser ε, Huynh-Feldt ε and Mauchly's W with its p, written out from the
+    textbook formulas (Greenhouse & Geisser 1959; Huynh & Feldt 1976; Mauchly 1940, with the
+    second-order chi-square term of R's mauchly.test, as hsastudy has reported it so far)."""
+    n, k = wide.shape
+    S = np.cov(wide, rowvar=False)
+    Sc = S - S.mean(0)[None] - S.mean(1)[:, None] + S.mean()
+    gg = np.trace(Sc) ** 2 / ((k - 1) * (Sc**2).sum())
+    hf = min(1.0, (n * (k - 1) * gg - 2) / ((k - 1) * (n - 1 - (k - 1) * gg)))
+    C = np.linalg.qr(np.vstack([np.ones(k), np.eye(k)[:-1]]).T)[0][:, 1:]  # orthonormal contrasts
+    M = C.T @ S @ C
+    W = np.linalg.det(M) / (np.trace(M) / (k - 1)) ** (k - 1)
+    d, m = k - 1, n - 1
+    f = 1 - (2 * d**2 + d + 2) / (6 * d * m)
+    w2 = (d + 2) * (d - 1) * (d - 2) * (2 * d**3 + 6 * d**2 + 3 * k + 2) / (288 * (m * d * f) ** 2)
+    chi2 = -m * f * np.log(W)
+    p1, p2 = sps.chi2.sf(chi2, d * (d + 1) / 2 - 1), sps.chi2.sf(chi2, d * (d + 1) / 2 + 3)
+    return gg, hf, W, p1 + w2 * (p2 - p1)
+
+
+@pytest.mark.parametrize(("n", "k", "seed"), [(12, 4, 0), (10, 4, 1), (9, 3, 2), (15, 5, 3)])
+def test_sphericity_and_corrections_equal_the_textbook_formulas(n, k, seed):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(0, 2, (n, 1))
+    wide = base + rng.normal(0, 1, (n, k)) * rng.uniform(0.5, 2.0, k) + np.arange(k) * 0.4
+    a = stats.rm_anova(pd.DataFrame(wide, columns=[f"c{i}" for i in range(k)]))
+    gg, hf, W, p_w = _textbook_sphericity(wide)
+    assert a["eps_gg"] == pytest.approx(gg, rel=1e-10)
+    assert a["eps_hf"] == pytest.approx(hf, rel=1e-10)
+    assert a["W"] == pytest.approx(W, rel=1e-8) and a["p_spher"] == pytest.approx(p_w, rel=1e-6)
+    df1, df2 = k - 1, (k - 1) * (n - 1)
+    assert a["p_gg"] == pytest.approx(sps.f.sf(a["F"], df1 * gg, df2 * gg), rel=1e-10)
+    assert a["p_hf"] == pytest.approx(sps.f.sf(a["F"], df1 * hf, df2 * hf), rel=1e-10)
+    assert a["p_lb"] == pytest.approx(sps.f.sf(a["F"], 1, df2 / df1), rel=1e-10)

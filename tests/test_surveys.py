@@ -15,7 +15,7 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.surveys import SurveyStore, import_rows, read_import, validate_ranking
 from hsastudy.workspace import Workspace
 
-from .conftest import PROTOCOL_PATH
+from .conftest import PROTOCOL_PATH, run_cli
 
 
 def _pty_session(args, answers, timeout=30):
@@ -158,25 +158,18 @@ def test_ranking_must_be_a_permutation(protocol, tmp_path):
     )
     with pytest.raises(HsaStudyError, match="row 2, column first..fourth"):
         read_import(f, protocol)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hsastudy",
-            "survey",
-            "rank",
-            "P01",
-            "--values",
-            "HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,HSA,SA,NA",
-            "--root",
-            str(tmp_path),
-            "--protocol",
-            str(PROTOCOL_PATH),
-        ],
-        capture_output=True,
-        text=True,
+    res = run_cli(
+        "survey",
+        "rank",
+        "P01",
+        "--values",
+        "HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,HSA,SA,NA",
+        "--root",
+        tmp_path,
+        "--protocol",
+        PROTOCOL_PATH,
     )
-    assert res.returncode == 2 and "not an order" in res.stderr and "Traceback" not in res.stderr
+    assert res.exit_code == 2 and "not an order" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_q6_only_with_haptic_feedback(protocol, tmp_path):

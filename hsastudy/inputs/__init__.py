@@ -1,24 +1,30 @@
 """Input sources: where the stylus samples of a trial come from (one interface).
 
-An input source gives the engine one `sim.Sample` per tick and feels the force the engine sends
-back. Implementations: `recorded` (CSV or a trial log), `pilot` (synthetic participant).
+An input source gives the engine one `records.Sample` per tick and feels the force the engine
+sends back; `sim.InputSource` declares every member the trial loop uses, and `SourceBase` gives
+the optional ones their defaults. Implementations: `recorded` (CSV or a trial log), `pilot`
+(synthetic participant), `live` (a device bridge over UDP).
 """
 
 from __future__ import annotations
 
-from typing import Protocol as _Protocol
+from contextlib import AbstractContextManager, nullcontext
 
-from ..sim import Engine, Sample
+from ..sim import InputSource
+
+__all__ = ["InputSource", "SourceBase"]
 
 
-class InputSource(_Protocol):
-    kind: str  # "recorded" | "synthetic" | "live"
+class SourceBase:
+    """Defaults for a source that adds nothing to the ticks, has no link and needs no pacing."""
 
-    def describe(self) -> dict:
-        """What the log records about this input (no personal data)."""
+    kind = "base"
 
-    def next_sample(self, engine: Engine) -> Sample | None:
-        """The sample for the tick about to run, or None when the input has ended."""
+    def tick_extra(self) -> dict | None:
+        return None
 
-    def feel(self, force_n: tuple[float, float, float]) -> None:
-        """The force (device frame, N) the engine sends to the stylus after this tick."""
+    def link_summary(self) -> dict | None:
+        return None
+
+    def pacing(self) -> AbstractContextManager:
+        return nullcontext()

@@ -23,7 +23,9 @@ from scipy.sparse.csgraph import dijkstra
 
 from ..layout import Layout
 from ..protocol import Protocol
-from ..sim import INSPECT, YAW_CCW, YAW_CW, Engine, Sample
+from ..records import INSPECT, YAW_CCW, YAW_CW, Sample
+from ..sim import Engine
+from . import SourceBase
 
 GRID_M = 0.2  # planning grid cell
 YAW_DEADBAND_RAD = math.radians(15)  # heading error the pilot tolerates before turning
@@ -80,8 +82,9 @@ def _segment_clear(a, b, trees: np.ndarray, clearance: float) -> bool:
     return bool((np.hypot(*(trees - closest).T) >= clearance).all())
 
 
-def plan_route(layout: Layout, margin_m: float) -> list[np.ndarray]:
-    """One polyline (k, 2) per leg: start -> target, target -> next target, in visiting order."""
+def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
+    """The legs in visiting order: (target index, polyline (k, 2) in m) from the start to the
+    first target, then from each target to the next."""
     w, h = layout.arena_m
     trees = layout.trees
     clear = layout.tree_radius_m + layout.uav_radius_m + margin_m
@@ -157,7 +160,7 @@ def plan_route(layout: Layout, margin_m: float) -> list[np.ndarray]:
 
 
 # ---- the hand -----------------------------------------------------------------------------
-class SyntheticPilot:
+class SyntheticPilot(SourceBase):
     """An input source that flies the trial like a person would (see module docstring)."""
 
     kind = "synthetic"

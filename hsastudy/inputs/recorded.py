@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HsaStudyError
-from ..sim import Engine, Sample
+from ..records import Sample
+from ..sim import Engine
+from . import SourceBase
 
 CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
@@ -79,7 +81,7 @@ def write_csv(path: str | Path, times, samples) -> None:
             w.writerow([repr(float(t)), repr(s.x_m), repr(s.y_m), repr(s.z_m), s.buttons])
 
 
-class RecordedInput:
+class RecordedInput(SourceBase):
     """Replays samples against the engine's clock (zero-order hold). Force-blind."""
 
     kind = "recorded"

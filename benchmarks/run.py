@@ -1,15 +1,17 @@
 """`make bench`: what users wait for, measured (medians over repeats) -> results/bench.json.
 
-    python -m hsastudy.bench [--out results/bench.json] [--quick]
+    python benchmarks/run.py [--out results/bench.json] [--quick]
 
-Rows: safety filter back ends per tick (exact, OSQP warm, cvxpy per tick if installed),
-engine without logging, a logged 120 s trial, the whole synthetic study, analyze cold/cached,
-the live loop at 1 kHz (when the live bridge exists), and layout generation.
+Uses hsastudy's public API only (it is not part of the package). Rows: the safety filter's back
+ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
+logged 120 s trial, the whole synthetic study, analyze cold/cached, the live loop at 1 kHz
+against the fake device, and layout generation. Non-finite values are written as null.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -25,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cbf, sim
-from .inputs.pilot import SyntheticPilot, draw_skill
-from .layout import generate_layout
-from .mcaplog import TrialLogWriter
-from .protocol import Protocol, default_protocol_path, load
+from hsastudy import cbf, sim
+from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
+from hsastudy.inputs.recorded import RecordedInput
+from hsastudy.layout import generate_layout
+from hsastudy.mcaplog import TrialLogWriter
+from hsastudy.protocol import Protocol, default_protocol_path, load
 
 TARGETS = {
     "filter_exact_median_us": ("<=", 50.0),
@@ -86,28 +89,28 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
         r = f(pos, vel, u)
         times.append(time.perf_counter_ns() - t0)
         ref.append(r)
-    # exactness of the default against the vectorised enumeration, on a sample
+    # exactness of the default against the enumeration of every candidate, on a sample
     err = 0.0
     for (B, pos, vel, u), r in list(zip(problems, ref, strict=True))[:: max(1, n // 500)]:
         ax, ay, b, _ = B.constraints(pos, vel)
-        e, _ = cbf._enumerate_halfplanes(np.stack([ax, ay], 1), b, np.asarray(u))
+        e, _ = cbf.enumerate_halfplanes(np.stack([ax, ay], 1), b, np.asarray(u))
         if e is not None and r.status == cbf.SOLVED:
             err = max(err, math.hypot(e[0] - r.u[0], e[1] - r.u[1]))
     rows["exact"] = _timing_row(times, err, sum(r.status != cbf.SOLVED for r in ref))
+    # OSQP as users get it: constraints, warm-started solve, the check, and the exact answer
+    # where OSQP did not solve (counted as unsolved).
     times, err, unsolved = [], 0.0, 0
     for (B, pos, vel, u), r in zip(problems, ref, strict=True):
         if id(B) not in osqp_filters:
             osqp_filters[id(B)] = cbf.OsqpFilter(B, dt)
         f = osqp_filters[id(B)]
-        t0 = time.perf_counter_ns()  # like the exact row: constraints + solve, no fallback
-        A_b = B.constraints(pos, vel)
-        f._solver.update(q=-np.asarray(u, float), l=A_b[2], Ax=np.concatenate(A_b[:2]))
-        res = f._solver.solve(raise_error=False)
+        t0 = time.perf_counter_ns()
+        res = f(pos, vel, u)
         times.append(time.perf_counter_ns() - t0)
-        if res.info.status_val != f._solved or res.x is None:
+        if res.status == cbf.SOLVER_FAILED:
             unsolved += 1
-        else:
-            err = max(err, math.hypot(res.x[0] - r.u[0], res.x[1] - r.u[1]))
+        elif res.status == cbf.SOLVED:
+            err = max(err, math.hypot(res.u[0] - r.u[0], res.u[1] - r.u[1]))
     rows["osqp_warm"] = _timing_row(times, err, unsolved)
     rows["cvxpy_per_tick"] = _bench_cvxpy(problems[:cvxpy_n], ref[:cvxpy_n])
     base = rows["exact"]["median_us"]
@@ -191,31 +194,20 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
     dt = p.control.dt_s
     n = round(120.0 / dt)
     samples = _walk_samples(n, dt)
+    times = np.arange(n) * dt
     tmp = Path(tempfile.mkdtemp())
     ticks_done = []
 
     def run():
         engine = sim.Engine(p, layout, p.condition("SA"))
-        writer = (
-            TrialLogWriter(
-                tmp / "t.mcap", {"layout": layout.to_dict(), "software_version": "bench"}, dt
-            )
-            if log
-            else None
-        )
-        k = 0
-        for s in samples:
-            tick, events = engine.step(s)
-            if writer:
-                writer.tick(tick)
-                for e in events:
-                    writer.event(e)
-            k += 1
-            if engine.done:
-                break
-        if writer:
-            writer.close()
-        ticks_done.append(k)
+        source = RecordedInput(times, samples, dt, "random walk")
+        if log:
+            header = {"layout": layout.to_dict(), "software_version": "bench"}
+            with TrialLogWriter(tmp / "t.mcap", header, dt) as writer:
+                sim.fly(engine, source, (writer,))
+        else:
+            sim.fly(engine, source)
+        ticks_done.append(engine.tick_index)
 
     wall = _median_time(run, repeats)
     shutil.rmtree(tmp)
@@ -224,15 +216,15 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
 
 
 def bench_layouts(p: Protocol, repeats: int) -> float:
-    from .schedule import layout_seed, participant_ids
+    from hsastudy.schedule import layout_seed, participant_ids
 
     seeds = [layout_seed(7, pid, t) for pid in participant_ids(12) for t in range(1, 17)]
     return _median_time(lambda: [generate_layout(s, p) for s in seeds], repeats)
 
 
 def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
-    from .analysis import analyse
-    from .study import run_synthetic_study
+    from hsastudy.analysis import analyse
+    from hsastudy.study import run_synthetic_study
 
     walls, colds, cached = [], [], []
     for _ in range(repeats):
@@ -256,12 +248,56 @@ def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
     }
 
 
-def bench_live(p: Protocol) -> dict:
+def _spin() -> None:
+    while True:
+        pass
+
+
+def _free_port() -> int:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def bench_live(p: Protocol, rate_hz: float = 1000.0, seconds: float = 30.0) -> dict:
+    """Overruns and tick latency of the live loop at rate_hz against the fake device (in its own
+    process), with another process keeping the second core busy."""
+    import multiprocessing
+
+    from hsastudy.inputs.live import LiveInput
+    from hsastudy.inputs.live.fake import run_fake_device
+
+    ctx = multiprocessing.get_context("spawn")
+    port = _free_port()
+    fake = ctx.Process(
+        target=run_fake_device, args=("127.0.0.1", port, rate_hz, seconds + 5.0), daemon=True
+    )
+    busy = ctx.Process(target=_spin, daemon=True)
+    src = LiveInput(f"udp://127.0.0.1:{port}", 1.0 / rate_hz, p.live.device_timeout_s)
+    fake.start()
+    busy.start()
+    layout = generate_layout(1, p)
+    # The trial lasts `seconds`: a time-out that long (the pilot-free stylus never finishes).
+    timed = dataclasses.replace(p, trial=dataclasses.replace(p.trial, timeout_s=seconds))
+    engine = sim.Engine(timed, layout, p.condition("HSA"), dt_s=1.0 / rate_hz)
     try:
-        from .live import bench_live_loop
-    except ImportError:
-        return {"skipped": "the live device loop is not built yet (issue 7)"}
-    return bench_live_loop(p, rate_hz=1000.0, seconds=30.0)
+        deadline = time.perf_counter() + 10.0
+        while src.last is None and time.perf_counter() < deadline:  # the device is up
+            src.poll()
+            time.sleep(0.01)
+        src.restart()
+        with src.pacing():
+            sim.fly(engine, src)
+    finally:
+        for proc in (fake, busy):
+            proc.terminate()
+            proc.join(timeout=2)
+        src.close()
+    return {"rate_hz": rate_hz, "seconds": seconds, "busy_second_core": True, **src.stats.summary()}
 
 
 def versions() -> dict:
@@ -288,7 +324,7 @@ def run(quick: bool = False) -> dict:
     results["logged_trial"] = bench_engine(p, reps, log=True)
     results["layouts_192_s"] = bench_layouts(p, reps)
     results.update(bench_study_and_analyze(p, 1))
-    results["live_1khz"] = bench_live(p)
+    results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
     f = results["filter_dt_0.01"]
     headline = {
         "filter_exact_median_us": f["exact"]["median_us"],
@@ -311,6 +347,17 @@ def run(quick: bool = False) -> dict:
     return results
 
 
+def _finite(o):
+    """The results with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
 def _meets(value, op, target) -> bool:
     return {"<=": value <= target, ">=": value >= target, "<": value < target}[op]
 
@@ -325,7 +372,7 @@ def main(argv=None) -> int:
 
     results = run(args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2))
+    args.out.write_text(json.dumps(_finite(results), indent=2, allow_nan=False))
     con = Console()
     for dt in ("0.01", "0.001"):
         f = results[f"filter_dt_{dt}"]

@@ -1,0 +1,98 @@
+"""The `hsastudy` command line: parse, call the library, print. Nothing imports this package.
+
+One module per command group; this one puts them together and turns every user error
+(`HsaStudyError`, a bad option) into one red line and exit code 2 — never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from typer.core import TyperGroup
+
+from .. import __version__
+from ..errors import HsaStudyError
+from . import analysis, demo, device, figures, participants, protocol, surveys, trials
+from .common import err, error_message, out
+
+
+def _fail(message: str) -> None:
+    for line in message.splitlines() or ["error"]:
+        err.print(f"[red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
+
+
+class _Commands(TyperGroup):
+    """The root group: every way a command can fail on bad input ends as one red line per
+    problem and exit code 2 (1 for an abort), whoever calls it (the console entry point, or
+    typer's CliRunner in the tests)."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except HsaStudyError as exc:
+            _fail(error_message(exc))
+            code = 2
+        except typer.TyperException as exc:  # a bad option or argument (typer's usage errors)
+            message = exc.format_message()
+            if message:  # (empty when typer has already shown the help of a bare group)
+                _fail(message)
+            code = getattr(exc, "exit_code", 2)
+        except typer.Abort:
+            _fail("aborted")
+            code = 1
+        code = code if isinstance(code, int) else 0
+        if not standalone_mode:
+            return code
+        sys.exit(code)
+
+
+app = typer.Typer(
+    cls=_Commands,
+    help="Run, log and analyse a haptic shared-autonomy teleoperation study.",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,  # a traceback must never dump participant data
+    add_completion=False,
+)
+
+
+def _version(value: bool):
+    if value:
+        out.print(f"hsastudy {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+):
+    """Run, log and analyse a haptic shared-autonomy teleoperation study."""
+
+
+app.add_typer(protocol.app, name="protocol")
+app.command()(participants.schedule)
+app.add_typer(participants.participant_app, name="participant")
+app.add_typer(participants.layout_app, name="layout")
+app.command()(trials.run)
+app.command()(trials.status)
+app.command()(trials.inspect)
+app.command()(trials.replay)
+app.add_typer(surveys.app, name="survey")
+app.command()(analysis.analyze)
+app.command("stats")(analysis.stats_command)
+app.add_typer(figures.app, name="figures")
+app.add_typer(device.app, name="device")
+app.command()(demo.demo)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: user errors become one red line and exit code 2, never a traceback."""
+    app(args=list(argv) if argv is not None else None)

@@ -1,0 +1,124 @@
+"""`hsastudy analyze` and `hsastudy stats`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.progress import Progress
+from rich.table import Table
+
+from ..errors import HsaStudyError
+from .common import OutDirOpt, ProtocolOpt, RootOpt, TableFormat, err, load_protocol, out
+
+
+def analyze(
+    root: RootOpt = Path("participants"),
+    out_dir: OutDirOpt = Path("results"),
+    protocol: ProtocolOpt = None,
+):
+    """Metrics and statistics from every trial log: tables, rANOVA, Tukey."""
+    from ..analysis import analyse
+
+    p = load_protocol(protocol)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("reading trial logs", total=None)
+        summary = analyse(
+            root,
+            out_dir,
+            list(p.condition_names),
+            progress=lambda i, n: bar.update(task, completed=i, total=n),
+        )
+    print_summary(summary)
+    out.print(
+        f"tables in {escape(str(out_dir))}/: trials.csv failures.csv means.csv "
+        f"stats.json stats.md stats.tex ({summary['cache']['cached']} of "
+        f"{summary['cache']['files']} logs from the cache)"
+    )
+
+
+def print_summary(summary: dict) -> None:
+    """Failures, the task measures' rANOVA and the questionnaires', as rich tables."""
+    from ..analysis import TASK_MEASURES
+    from ..stats import fmt_p
+
+    fails = Table("condition", "trials", "failures", title="failures (crashes)")
+    for r in summary["failures"]:
+        fails.add_row(r["condition"], str(r["trials"]), str(r["failures"]))
+    out.print(fails)
+    table = Table(
+        "measure",
+        "F",
+        "p",
+        "p (GG)",
+        "n",
+        "significant pairs (Tukey)",
+        title="repeated-measures ANOVA, successful trials",
+    )
+    for key, r in summary["measures"].items():
+        if "anova" not in r:
+            table.add_row(TASK_MEASURES.get(key, key), "–", "–", "–", "–", escape(r["error"]))
+            continue
+        a = r["anova"]
+        pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
+        table.add_row(
+            TASK_MEASURES.get(key, key),
+            f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
+            fmt_p(a["p"]),
+            fmt_p(a["p_gg"]),
+            str(a["n_subjects"]),
+            pairs or "–",
+        )
+    out.print(table)
+    surveys = Table(
+        "questionnaire", "F", "p", "n", "significant pairs (Tukey)", title="questionnaires (rANOVA)"
+    )
+    for group, label in (("tlx", "TLX "), ("post", "")):
+        for key, r in summary.get(group, {}).items():
+            if "anova" not in r:
+                continue
+            a = r["anova"]
+            pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
+            surveys.add_row(
+                f"{label}{key}",
+                f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
+                fmt_p(a["p"]),
+                str(a["n_subjects"]),
+                pairs or "–",
+            )
+    if surveys.row_count:
+        out.print(surveys)
+    if summary["excluded"]:
+        out.print(f"{len(summary['excluded'])} attempt(s) excluded:")
+        for e in summary["excluded"][:10]:
+            out.print(f"  {escape(e['file'])}: {e['status']} — {escape(str(e['reason']))}")
+
+
+def stats_command(
+    file: Annotated[Path, typer.Argument(help="A tidy (long) CSV table.")],
+    dv: Annotated[str, typer.Option(help="Column of the measure.")],
+    within: Annotated[str, typer.Option(help="Column of the within-subject factor.")],
+    subject: Annotated[str, typer.Option(help="Column of the subject id.")],
+    fmt: Annotated[TableFormat, typer.Option("--format", help="Output format.")] = TableFormat.json,
+):
+    """rANOVA + Tukey (as MATLAB's repeated-measures multcompare) on any long table."""
+    import pandas as pd
+
+    from .. import stats
+
+    try:  # "NA" is a condition name, not a missing value: only empty cells are missing
+        data = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=str)
+    except FileNotFoundError:
+        raise HsaStudyError(f"{file}: no such file") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
+        raise HsaStudyError(f"{file}: not a readable CSV ({type(exc).__name__})") from None
+    result = stats.analyse_measure(data, dv, within, subject)
+    if fmt is TableFormat.json:
+        print(json.dumps(result, indent=2))
+    elif fmt is TableFormat.md:
+        print(stats.markdown({dv: result}), end="")
+    else:
+        print(stats.latex({dv: result}), end="")

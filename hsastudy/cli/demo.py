@@ -1,0 +1,44 @@
+"""`hsastudy demo`: the whole synthetic study on the bundled protocol."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.progress import Progress
+
+from .analysis import print_summary
+from .common import ProtocolOpt, err, load_protocol, out
+
+
+def demo(
+    out_dir: Annotated[Path, typer.Option("--out", help="Workspace of the demo study.")] = Path(
+        "results/demo"
+    ),
+    participants: Annotated[int, typer.Option(min=1, max=999, help="Synthetic participants.")] = 12,
+    seed: Annotated[int, typer.Option(min=0, help="Study seed.")] = 2021,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="Processes (default: every core).")
+    ] = None,
+    protocol: ProtocolOpt = None,
+):
+    """The whole synthetic study: schedule, fly every trial in parallel, analyse, draw."""
+    from ..study import run_demo
+
+    p = load_protocol(protocol)
+    t0 = time.perf_counter()
+    with Progress(console=err) as bar:
+        task = bar.add_task("synthetic participants", total=participants)
+        result = run_demo(
+            p, out_dir, participants, seed, workers, progress=lambda pid, n: bar.advance(task)
+        )
+    print_summary(result["summary"])
+    out.print(
+        f"synthetic study done in {time.perf_counter() - t0:.1f} s ({result['flown']} trials "
+        f"flown): logs in {escape(str(out_dir / 'participants'))}/, tables in "
+        f"{escape(str(out_dir))}/, figures in {escape(str(out_dir / 'figures'))}/, report "
+        f"{escape(str(out_dir / 'report.html'))}"
+    )

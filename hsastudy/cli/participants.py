@@ -1,0 +1,167 @@
+"""`hsastudy schedule`, `participant add|list|show`, `layout show`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from .. import schedule as schedule_mod
+from ..errors import HsaStudyError
+from ..layout import generate_layout
+from ..workspace import Workspace
+from .common import (
+    Handedness,
+    IdPrefix,
+    ProtocolOpt,
+    RootOpt,
+    Sex,
+    SquareKind,
+    load_protocol,
+    out,
+)
+
+participant_app = typer.Typer(
+    help="Add, list or show pseudonymous participants.", no_args_is_help=True
+)
+layout_app = typer.Typer(help="Look at a trial's forest layout.", no_args_is_help=True)
+
+
+def schedule(
+    participants: Annotated[int, typer.Option(min=1, max=999, help="Number of participants.")] = 12,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Study seed: the same seed gives the same files.")
+    ] = 1,
+    protocol: ProtocolOpt = None,
+    square: Annotated[
+        SquareKind | None, typer.Option(help="Latin square (default: the protocol's).")
+    ] = None,
+    randomize_square: Annotated[
+        bool,
+        typer.Option(
+            "--randomize-square", help="Seeded permutation of the square's rows and labels."
+        ),
+    ] = False,
+    prefix: Annotated[
+        IdPrefix, typer.Option(help="P for people, S for synthetic participants.")
+    ] = IdPrefix.P,
+    force: Annotated[
+        bool,
+        typer.Option(
+            help="Replace different schedules (never those of participants who have flown)."
+        ),
+    ] = False,
+    root: RootOpt = Path("participants"),
+):
+    """Write counterbalanced schedules: condition order and one layout seed per trial."""
+    p = load_protocol(protocol)
+    ids = schedule_mod.participant_ids(participants, prefix.value)
+    kind = square.value if square else None
+    schedules = [
+        schedule_mod.participant_schedule(p, pid, i, seed, kind, randomize_square)
+        for i, pid in enumerate(ids)
+    ]
+    actions = Workspace(root).save_schedules(schedules, force=force)
+    table = Table(title=f"study plan — protocol {escape(p.protocol.name)}, seed {seed}")
+    table.add_column("participant")
+    table.add_column("row", justify="right")
+    for b in range(1, len(p.conditions) + 1):
+        table.add_column(f"block {b}")
+    table.add_column("file")
+    for s in schedules:
+        table.add_row(
+            s["participant"], str(s["square_row"]), *s["block_order"], actions[s["participant"]]
+        )
+    out.print(table)
+    out.print(
+        f"{len(schedules)} schedules in {escape(str(root))}/ "
+        f"({sum(a == 'written' for a in actions.values())} written); "
+        f"study plan {escape(str(root / 'schedule.csv'))}"
+    )
+
+
+@participant_app.command("add")
+def participant_add(
+    participant: Annotated[str, typer.Argument(help="Pseudonymous id, e.g. P13.")],
+    age: Annotated[int | None, typer.Option(min=18, max=100, help="Age in years.")] = None,
+    sex: Annotated[Sex | None, typer.Option(help="F, M or X (another answer, or none).")] = None,
+    handedness: Annotated[Handedness | None, typer.Option(help="Dominant hand.")] = None,
+    root: RootOpt = Path("participants"),
+):
+    """Register a participant (pseudonymous id, optional demographics)."""
+    Workspace(root).add_participant(
+        participant, age, sex.value if sex else None, handedness.value if handedness else None
+    )
+    out.print(f"added {participant}")
+
+
+@participant_app.command("list")
+def participant_list(root: RootOpt = Path("participants")):
+    """List the participants of the study folder."""
+    ws = Workspace(root)
+    table = Table("participant", "age", "sex", "handedness", "schedule", "flown")
+    for pid in ws.participants():
+        info = ws.participant_info(pid)
+        table.add_row(
+            pid,
+            *(str(info.get(k) or "–") for k in ("age", "sex", "handedness")),
+            "yes" if ws.schedule_path(pid).exists() else "no",
+            "yes" if ws.has_flown(pid) else "no",
+        )
+    out.print(table)
+
+
+@participant_app.command("show")
+def participant_show(participant: str, root: RootOpt = Path("participants")):
+    """Show a participant's details and schedule."""
+    ws = Workspace(root)
+    info = ws.participant_info(participant)
+    out.print(", ".join(f"{k}: {v if v is not None else '–'}" for k, v in info.items()))
+    s = ws.read_schedule(participant)
+    table = Table("trial", "block", "condition", "in block", "layout seed")
+    for t in s["trials"]:
+        table.add_row(
+            str(t["index"]),
+            str(t["block"]),
+            t["condition"],
+            str(t["trial_in_block"]),
+            str(t["layout_seed"]),
+        )
+    out.print(table)
+
+
+@layout_app.command("show")
+def layout_show(
+    participant: str,
+    trial: Annotated[int, typer.Argument(help="Trial index (1-based, as in the schedule).")],
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="PNG or PDF to write.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the layout as JSON.")] = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Draw (or print) the forest, targets and start pose of one scheduled trial."""
+    p = load_protocol(protocol)
+    s = Workspace(root).read_schedule(participant)
+    rows = [t for t in s["trials"] if t["index"] == trial]
+    if not rows:
+        raise HsaStudyError(f"{participant} has no trial {trial} (1..{len(s['trials'])})")
+    layout = generate_layout(rows[0]["layout_seed"], p)
+    if as_json:
+        out.print_json(json.dumps(layout.to_dict()))
+    if output is not None or not as_json:
+        from ..figures import layout_figure
+
+        output = output or Path(f"{participant}_trial{trial:02d}_layout.png")
+        layout_figure(
+            layout,
+            output,
+            f"{participant} trial {trial} ({rows[0]['condition']}), seed {rows[0]['layout_seed']}",
+            p.targets.inspect_radius_m,
+        )
+        out.print(f"wrote {escape(str(output))}")

@@ -1,0 +1,201 @@
+"""`hsastudy run`, `status`, `inspect`, `replay`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.progress import Progress
+from rich.table import Table
+
+from ..attempts import COMPLETE, attempt_status
+from ..errors import HsaStudyError
+from ..records import Event, Tick
+from ..workspace import Workspace
+from .common import InputKind, ProtocolOpt, RootOpt, err, load_protocol, out
+
+PAUSE_MESSAGES = {
+    "device_lost": "device lost: trial paused, force zero, UAV holding position",
+    "device_regained": "device regained: trial resumed",
+}
+
+
+class _PauseNotices:
+    """A sink that tells the operator when the live loop pauses and resumes."""
+
+    def tick(self, tick: Tick, extra: dict | None = None) -> None:
+        pass
+
+    def event(self, event: Event) -> None:
+        if event.kind in PAUSE_MESSAGES:
+            err.print(f"[yellow]{PAUSE_MESSAGES[event.kind]}[/]")
+
+
+def run(
+    participant: Annotated[str, typer.Argument(help="Participant id (S.. for synthetic).")],
+    input_kind: Annotated[
+        InputKind, typer.Option("--input", help="Where the stylus samples come from.")
+    ] = InputKind.synthetic,
+    recording: Annotated[Path | None, typer.Option(help="CSV or MCAP to replay.")] = None,
+    trial: Annotated[
+        int | None, typer.Option("--trial", min=1, help="Run this trial index.")
+    ] = None,
+    run_all: Annotated[bool, typer.Option("--all", help="Run every pending trial.")] = False,
+    again: Annotated[bool, typer.Option(help="Re-run a complete trial as a new attempt.")] = False,
+    seed: Annotated[int, typer.Option(min=0, help="Study seed of synthetic participants.")] = 1,
+    device: Annotated[str, typer.Option(help="Live device bridge.")] = "udp://127.0.0.1:9870",
+    allow_remote: Annotated[
+        bool, typer.Option(help="Allow listening on a non-loopback address.")
+    ] = False,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP."""
+    from .. import runner, study
+    from ..mcaplog import read_trial
+
+    p = load_protocol(protocol)
+    ws = Workspace(root)
+    live = None
+    if input_kind is InputKind.synthetic:
+        make = study.synthetic_source(p, participant, seed)
+    elif input_kind is InputKind.recorded:
+        if recording is None:
+            raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
+        make = study.recorded_source(p, recording)
+    else:
+        from ..inputs.live import LiveInput
+
+        live = LiveInput(device, p.control.dt_s, p.live.device_timeout_s, allow_remote)
+
+        def make(layout, row):
+            live.restart()
+            return live
+
+    for a in runner.scan_attempts(ws, participant):
+        if a.status != COMPLETE:
+            err.print(
+                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
+                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
+                "the trial runs again as a new attempt"
+            )
+    if trial is not None:
+        todo = [trial]
+    else:
+        todo = runner.pending_trials(ws, participant)
+        if not todo:
+            out.print(f"{participant}: every scheduled trial is complete")
+            return
+        todo = todo if run_all else todo[:1]
+    with Progress(console=err, transient=True, disable=len(todo) < 2) as bar:
+        task = bar.add_task(f"{participant}", total=len(todo))
+        for index in todo:
+            path = runner.run_trial(
+                p, ws, participant, index, make, again=again, observers=(_PauseNotices(),)
+            )
+            if live is not None:
+                st = live.link_summary()
+                p99 = st["p99_tick_ms"]
+                out.print(
+                    f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
+                    f"({st['overrun_pct']:.3f} %), p99 tick "
+                    f"{'–' if p99 is None else f'{p99:.3f}'} ms, "
+                    f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
+                    f" bad packets, {st['pauses']} pauses"
+                )
+            log = read_trial(path, with_ticks=False)
+            out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
+            bar.advance(task)
+
+
+def status(
+    participant: Annotated[
+        str | None, typer.Argument(help="One participant (default: all).")
+    ] = None,
+    protocol: ProtocolOpt = None,
+    root: RootOpt = Path("participants"),
+):
+    """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
+    from .. import runner
+    from ..surveys import SurveyStore
+
+    p = load_protocol(protocol)
+    ws = Workspace(root)
+    store = SurveyStore(ws)
+    ids = [participant] if participant else ws.participants()
+    table = Table(
+        "participant", "done", "pending", "kept attempts", "outcomes", "questionnaires missing"
+    )
+    for pid in ids:
+        if not ws.schedule_path(pid).exists():
+            table.add_row(pid, "–", "no schedule", "", "", "")
+            continue
+        attempts = runner.scan_attempts(ws, pid)
+        rows = runner.trial_status(ws.read_schedule(pid), attempts)
+        done = [r for r in rows if r["done"]]
+        kept = [a for a in attempts if a.status != COMPLETE]
+        outcomes: dict[str, int] = {}
+        for r in done:
+            outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+        table.add_row(
+            pid,
+            str(len(done)),
+            str(len(rows) - len(done)),
+            ", ".join(f"t{a.trial}a{a.attempt} {a.status}" for a in kept) or "–",
+            ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())) or "–",
+            ", ".join(store.missing(pid, p.condition_names)) or "–",
+        )
+    out.print(table)
+
+
+def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):
+    """Integrity, who, which condition, outcome, duration, metrics and tick count of a log."""
+    from ..analysis import log_metrics
+    from ..mcaplog import read_trial
+
+    log = read_trial(file)
+    t = log.trial
+    status, reason = attempt_status(log.complete, log.outcome, log.problem)
+    out.print(f"{escape(str(file))}: {status}{' (' + escape(reason) + ')' if reason else ''}")
+    out.print(
+        ", ".join(
+            f"{k} {escape(str(t.get(k, '?')))}"
+            for k in ("participant", "condition", "block", "trial", "attempt")
+        )
+        + f", input {escape(str((t.get('input') or {}).get('kind', '?')))}"
+    )
+    out.print(f"outcome {log.outcome or 'none (no trial_end)'}, {log.n_ticks} ticks")
+    if log.n_ticks:
+        m = log_metrics(log)
+        table = Table("metric", "value")
+        for k, v in m.items():
+            table.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
+        out.print(table)
+    if not log.complete:  # reported above; still an error for scripts that check the exit code
+        raise HsaStudyError(
+            f"{file}: truncated ({log.problem}); {log.n_ticks} ticks readable up "
+            "to the last complete chunk"
+        )
+
+
+def replay(
+    file: Annotated[Path, typer.Argument(help="A trial log (.mcap) to re-simulate.")],
+    condition: Annotated[
+        str | None, typer.Option(help="Another condition (counterfactual).")
+    ] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write a new log.")] = None,
+):
+    """Re-simulate a log's recorded device input under its own or another condition."""
+    from ..replay import replay_log
+
+    result = replay_log(file, condition, output)
+    line = f"replayed {result['ticks']} ticks under {result['condition']}: {result['outcome']}"
+    if result["own_condition"]:
+        line += (
+            "; every logged position reproduced bit for bit"
+            if result["identical"]
+            else "; [red]positions differ from the log[/]"
+        )
+    out.print(line + (f"; wrote {escape(str(output))}" if output else ""))

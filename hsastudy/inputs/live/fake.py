@@ -1,0 +1,89 @@
+"""A stand-in device: the reference bridge, for rehearsals and tests.
+
+It streams a recording or a scripted stylus motion to hsastudy at a fixed rate and records the
+forces it receives (a CSV of t_s, seq, fx_n, fy_n, fz_n).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import socket
+import time
+
+from .wire import FORCE, FORCE_MAGIC, pack_sample
+
+
+def scripted_motion(t: float) -> tuple[float, float, float, int]:
+    """A slow forward-and-weave stylus motion at t (s): x, y, z (m, device frame), buttons."""
+    return 0.006 * math.sin(0.7 * t), 0.0, -0.016 - 0.004 * math.sin(0.3 * t), 0
+
+
+def run_fake_device(
+    host: str,
+    port: int,
+    rate_hz: float,
+    duration_s: float | None = None,
+    recording=None,
+    forces_out=None,
+    stop=None,
+) -> dict:
+    """Stream samples to host:port at rate_hz and record the forces that come back.
+
+    recording: (times, samples) to stream instead of the scripted motion (ends with it).
+    forces_out: a CSV path for (t_s, seq, fx_n, fy_n, fz_n) as received. stop: a callable that
+    returns True to end early. Returns {"samples_sent", "forces_received"}.
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    dt = 1.0 / rate_hz
+    t0 = time.perf_counter()
+    seq, ack, k = 0, 0, 0
+    forces = []
+    index = 0
+    try:
+        while True:
+            t = k * dt
+            if duration_s is not None and t >= duration_s:
+                break
+            if stop is not None and stop():
+                break
+            if recording is not None:
+                times, samples = recording
+                while index + 1 < len(times) and times[index + 1] <= t:
+                    index += 1
+                if t > times[-1] + dt:
+                    break
+                s = samples[index]
+                x, y, z, b = s.x_m, s.y_m, s.z_m, s.buttons
+            else:
+                x, y, z, b = scripted_motion(t)
+            seq += 1
+            try:
+                sock.sendto(pack_sample(seq, ack, time.monotonic(), x, y, z, b), (host, port))
+            except OSError:
+                pass
+            while True:
+                try:
+                    data = sock.recv(512)
+                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                    break
+                except OSError:
+                    break
+                if len(data) == FORCE.size and data[:4] == FORCE_MAGIC:
+                    _, _, _, fseq, fx, fy, fz = FORCE.unpack(data)
+                    ack = max(ack, fseq)
+                    forces.append((time.perf_counter() - t0, fseq, fx, fy, fz))
+            k += 1
+            wait = t0 + k * dt - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+    finally:
+        sock.close()
+        if forces_out is not None:
+            with open(forces_out, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["t_s", "seq", "fx_n", "fy_n", "fz_n"])
+                w.writerows([(repr(a), b, repr(c), repr(d), repr(e)) for a, b, c, d, e in forces])
+    return {"samples_sent": seq, "forces_received": len(forces)}

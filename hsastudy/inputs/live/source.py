@@ -1,0 +1,223 @@
+"""The real-time input source: paces ticks at Δt on the wall clock, newest sample wins.
+
+Malformed, wrong-version and out-of-order datagrams are counted and dropped, never raised; a
+device silent for longer than the protocol's timeout pauses the trial (`records.Pause`).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import socket
+import statistics
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+from ...errors import HsaStudyError
+from ...records import Pause, Sample
+from ...sim import Engine
+from .. import SourceBase
+from .wire import SAMPLE, SAMPLE_MAGIC, VERSION, pack_force, parse_url
+
+SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
+RT_PRIORITY = 10  # SCHED_FIFO priority of the live loop, where permitted
+MAX_STYLUS_M = 0.5  # beyond any stylus workspace: not a position
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """One accepted sample datagram: its sequence number, the force it acknowledges, the
+    sample, and when it arrived (perf_counter, s)."""
+
+    seq: int
+    ack: int
+    sample: Sample
+    rx_s: float
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+@dataclass
+class LinkStats:
+    """Counters of one trial's link; tick_ms is the work per tick, deadline -> force sent."""
+
+    accepted: int = 0
+    malformed: int = 0
+    wrong_version: int = 0
+    out_of_order: int = 0
+    ticks: int = 0
+    overruns: int = 0
+    pauses: int = 0
+    tick_ms: list = field(default_factory=list)
+    rtt_ms: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """JSON-able counts and percentiles (null where nothing was measured)."""
+        q = sorted(self.tick_ms)
+        return {
+            "accepted": self.accepted,
+            "malformed": self.malformed,
+            "wrong_version": self.wrong_version,
+            "out_of_order": self.out_of_order,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "overrun_pct": 100.0 * self.overruns / max(1, self.ticks),
+            "pauses": self.pauses,
+            "p99_tick_ms": q[int(0.99 * (len(q) - 1))] if q else None,
+            "median_rtt_ms": statistics.median(self.rtt_ms) if self.rtt_ms else None,
+        }
+
+
+class LiveInput(SourceBase):
+    """Listens on a UDP address; each tick waits for its deadline and uses the newest sample."""
+
+    kind = "live"
+
+    def __init__(self, url: str, dt_s: float, device_timeout_s: float, allow_remote: bool = False):
+        self.host, self.port = parse_url(url, allow_remote)
+        self.url = url
+        self.dt = dt_s
+        self.timeout = device_timeout_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((self.host, self.port))
+        except OSError as exc:
+            self.sock.close()
+            raise HsaStudyError(f"cannot listen on {url}: {exc.strerror}") from None
+        self.sock.setblocking(False)
+        self.stats = LinkStats()
+        self.peer: tuple[str, int] | None = None
+        self.last: Received | None = None
+        self._t0: float | None = None
+        self._k = 0
+        self._deadline = 0.0
+        self.paused = False
+        self.sample_age_s = float("nan")
+        self.wall_s = 0.0
+
+    def describe(self) -> dict:
+        return {"kind": "live", "device": self.url, "protocol": "hsastudy-udp-v1"}
+
+    def restart(self) -> None:
+        """A new trial on the same link: fresh clock and counters."""
+        self.stats = LinkStats()
+        self._t0 = None
+        self._k = 0
+
+    def close(self) -> None:
+        self.sock.close()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The (host, port) this source listens on."""
+        return self.sock.getsockname()
+
+    def poll(self) -> list[Received]:
+        """Read every datagram waiting; returns the accepted samples in arrival order."""
+        got = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(512)
+            except (BlockingIOError, InterruptedError):
+                return got
+            except OSError:
+                return got
+            if len(data) != SAMPLE.size or data[:4] != SAMPLE_MAGIC:
+                self.stats.malformed += 1
+                continue
+            _, version, _, seq, ack, _, x, y, z, buttons = SAMPLE.unpack(data)
+            if version != VERSION:
+                self.stats.wrong_version += 1
+                continue
+            if not all(math.isfinite(v) and abs(v) < MAX_STYLUS_M for v in (x, y, z)):
+                self.stats.malformed += 1
+                continue
+            if self.last is not None and seq <= self.last.seq:
+                self.stats.out_of_order += 1
+                continue
+            self.stats.accepted += 1
+            self.peer = addr
+            self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), time.perf_counter())
+            got.append(self.last)
+
+    def send_force(self, seq: int, force_n) -> None:
+        """Send a force (device frame, N) answering sample `seq` to the device, if one is known."""
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(pack_force(seq, force_n), self.peer)
+        except OSError:
+            pass  # a vanished device must not end the trial
+
+    def next_sample(self, engine: Engine) -> Sample | Pause:
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = now
+        self._deadline = self._t0 + self._k * self.dt
+        wait = self._deadline - now
+        if wait > SPIN_S:
+            time.sleep(wait - SPIN_S)
+        while time.perf_counter() < self._deadline:
+            pass
+        self._k += 1
+        self.poll()
+        now = time.perf_counter()
+        self.wall_s = now - self._t0
+        if self.last is None or now - self.last.rx_s > self.timeout:
+            if not self.paused:
+                self.stats.pauses += 1
+            self.paused = True
+            self.sample_age_s = float("nan") if self.last is None else now - self.last.rx_s
+            return Pause("device_lost", self.wall_s)
+        self.paused = False
+        self.sample_age_s = now - self.last.rx_s
+        return self.last.sample
+
+    def feel(self, force_n) -> None:
+        self.send_force(
+            self.last.seq if self.last else 0, (0.0, 0.0, 0.0) if self.paused else force_n
+        )
+        done = time.perf_counter()
+        self.stats.ticks += 1
+        work = done - self._deadline
+        self.stats.tick_ms.append(work * 1000.0)
+        if work > self.dt:
+            self.stats.overruns += 1
+
+    def tick_extra(self) -> dict:
+        return {"wall_s": self.wall_s, "sample_age_s": _finite_or_none(self.sample_age_s)}
+
+    def link_summary(self) -> dict:
+        return self.stats.summary()
+
+    def pacing(self):
+        return realtime()
+
+
+@contextmanager
+def realtime() -> Iterator[None]:
+    """For the length of a live trial: no garbage-collector pauses (collected afterwards), and
+    real-time FIFO scheduling where the OS allows it (root or CAP_SYS_NICE), so a busy machine
+    cannot preempt the control loop. Both are undone afterwards."""
+    gc.collect()
+    gc.disable()
+    old_policy = None
+    try:
+        old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+    except (AttributeError, OSError):
+        old_policy = None  # not permitted: run at normal priority
+    try:
+        yield
+    finally:
+        if old_policy is not None:
+            try:
+                os.sched_setscheduler(0, *old_policy)
+            except OSError:
+                pass
+        gc.enable()

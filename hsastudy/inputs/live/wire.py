@@ -1,0 +1,59 @@
+"""The UDP wire format between hsastudy and a device bridge (little-endian, fixed size, v1).
+
+  device -> hsastudy  "HSAS" sample, 52 bytes: struct "<4sHHII4dI"
+      magic b"HSAS", version u16 = 1, reserved u16 = 0, seq u32 (increasing),
+      ack u32 (seq of the newest force packet the device has applied, 0 if none),
+      device_time_s f64 (the bridge's monotonic clock), x_m, y_m, z_m f64 (stylus, device frame:
+      x right, y up, z toward the user), buttons u32 (1 yaw ccw, 2 yaw cw, 4 inspect)
+  hsastudy -> device  "HSAF" force, 36 bytes: struct "<4sHHI3d"
+      magic b"HSAF", version u16 = 1, reserved u16 = 0, seq u32 (echo of the sample it answers),
+      fx_n, fy_n, fz_n f64 (device frame, already saturated)
+
+The host binds loopback unless another address is explicitly allowed.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import struct
+from urllib.parse import urlparse
+
+from ...errors import HsaStudyError
+
+SAMPLE = struct.Struct("<4sHHII4dI")
+FORCE = struct.Struct("<4sHHI3d")
+SAMPLE_MAGIC, FORCE_MAGIC, VERSION = b"HSAS", b"HSAF", 1
+
+
+def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
+    """(ip, port) of a udp://HOST:PORT address; a non-loopback host only if allow_remote."""
+    u = urlparse(url)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme != "udp" or not u.hostname or not port:
+        raise HsaStudyError(
+            f"device address {url!r}: expected udp://HOST:PORT with a port 1-65535, "
+            "e.g. udp://127.0.0.1:9870"
+        )
+    try:
+        ip = ipaddress.ip_address(socket.gethostbyname(u.hostname))
+    except (OSError, ValueError):
+        raise HsaStudyError(f"device address {url!r}: cannot resolve {u.hostname!r}") from None
+    if not ip.is_loopback and not allow_remote:
+        raise HsaStudyError(
+            f"device address {url!r}: {ip} is not a loopback address; listening on another "
+            "interface must be allowed explicitly",
+            remedy="allow_remote",
+        )
+    return str(ip), port
+
+
+def pack_sample(seq: int, ack: int, t: float, x: float, y: float, z: float, buttons: int) -> bytes:
+    return SAMPLE.pack(SAMPLE_MAGIC, VERSION, 0, seq, ack, t, x, y, z, buttons)
+
+
+def pack_force(seq: int, f) -> bytes:
+    return FORCE.pack(FORCE_MAGIC, VERSION, 0, seq, *f)

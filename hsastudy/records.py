@@ -1,0 +1,97 @@
+"""The small records a trial is made of: device samples, ticks, events, pauses.
+
+`Tick` is the one table of tick fields: each field's metadata gives its JSON kind, its width
+and its description, and the log's JSON Schema, encoder and decoder are all made from it
+(`mcaplog`), so a field cannot be added in one place and forgotten in another. Frames: world x
+along the arena's long side; device x right, y up, z toward the user (metres). SI units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One device sample: stylus position in the device frame (m) and the button bit mask."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    buttons: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Pause:
+    """A source's answer while the device is lost: the loop holds the UAV and waits.
+
+    wall_s: the source's wall clock (s since the trial's first tick), which times the pause.
+    """
+
+    reason: str
+    wall_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class TickField:
+    """One field of the /hsa/tick message.
+
+    kind: "float", "int", "bool", "str" or "int_list"; width: 1 for a scalar, the length of a
+    fixed vector otherwise, 0 for a variable-length list.
+    """
+
+    name: str
+    kind: str
+    width: int
+    description: str
+    nullable: bool = False
+
+
+def _f(kind: str, width: int, description: str):
+    return field(metadata={"kind": kind, "width": width, "description": description})
+
+
+@dataclass(slots=True)
+class Tick:
+    """One control tick. Vectors are world frame unless named device; SI units."""
+
+    t_s: float = _f("float", 1, "trial time (s), negative before the start")
+    stylus_m: tuple[float, float, float] = _f(
+        "float", 3, "stylus position (m), device frame: x right, y up, z to the user"
+    )
+    buttons: int = _f("int", 1, "button bits: 1 yaw ccw, 2 yaw cw, 4 inspect")
+    x2d_mps: tuple[float, float] = _f("float", 2, "desired velocity from the stylus (m/s)")
+    pos_m: tuple[float, float] = _f("float", 2, "UAV position x1 after the tick (m)")
+    vel_mps: tuple[float, float] = _f("float", 2, "UAV velocity x2 after the tick (m/s)")
+    yaw_rad: float = _f("float", 1, "UAV yaw after the tick (rad)")
+    u_ref: tuple[float, float] = _f("float", 2, "the human's reference command (m/s²)")
+    u_cbf: tuple[float, float] = _f("float", 2, "the safety filter's command (m/s²)")
+    u_applied: tuple[float, float] = _f("float", 2, "the command sent to the UAV (m/s²)")
+    force_n: tuple[float, float, float] = _f("float", 3, "force on the stylus (N), device frame")
+    h_min: float = _f("float", 1, "smallest barrier value (m² trunks, m walls; 1e999: none)")
+    active: int = _f("int", 1, "constraints active at u_cbf (0, 1 or 2)")
+    contact: bool = _f("bool", 1, "the UAV's disc touches a trunk or a wall")
+    solver_status: str = _f("str", 1, "solved, infeasible (braking) or solver_failed")
+    inspected: tuple[int, ...] = _f("int_list", 0, "indices of the targets inspected so far")
+
+
+TICK_FIELDS: tuple[TickField, ...] = tuple(
+    TickField(f.name, f.metadata["kind"], f.metadata["width"], f.metadata["description"])
+    for f in fields(Tick)
+)
+# Optional fields a source may add to every tick of its trials (see InputSource.tick_extra).
+TICK_EXTRAS: tuple[TickField, ...] = (
+    TickField("wall_s", "float", 1, "live only: wall-clock time of the tick (s)"),
+    TickField("sample_age_s", "float", 1, "live only: age of the sample used (s)", True),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something that happened at trial time t_s (s); data is JSON-able."""
+
+    t_s: float
+    kind: str  # trial_start, inspect, contact_begin, contact_end, crash, filter_infeasible, ...
+    data: dict = field(default_factory=dict)

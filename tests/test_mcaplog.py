@@ -1,0 +1,90 @@
+"""The one table of tick fields: schema, encoder and decoder agree, and a tick survives the file."""
+
+import json
+import math
+from dataclasses import fields
+
+import numpy as np
+from mcap.reader import make_reader
+
+from hsastudy.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
+from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Tick
+
+
+def _tick(**changes) -> Tick:
+    values = dict(
+        t_s=1.25,
+        stylus_m=(0.001, -0.0, -0.0150000000000001),
+        buttons=5,
+        x2d_mps=(1.0, 0.1),
+        pos_m=(3.1, 7.4999999999),
+        vel_mps=(0.9, -1e-300),
+        yaw_rad=-0.785,
+        u_ref=(12.5, -3.0),
+        u_cbf=(11.0, -2.0),
+        u_applied=(11.0, -2.0),
+        force_n=(0.3, 0.0, -2.9),
+        h_min=0.0123,
+        active=2,
+        contact=True,
+        solver_status="solved",
+        inspected=(2, 0),
+    )
+    return Tick(**{**values, **changes})
+
+
+def test_table_is_the_tick_dataclass():
+    assert [f.name for f in TICK_FIELDS] == [f.name for f in fields(Tick)]
+    schema = HSA_SCHEMAS["hsa.Tick"]
+    assert list(schema["properties"]) == [f.name for f in (*TICK_FIELDS, *TICK_EXTRAS)]
+    assert schema["required"] == [f.name for f in TICK_FIELDS]
+    numeric = [f.name for f in TICK_FIELDS if f.kind in ("float", "int", "bool")]
+    assert list(TICK_ARRAYS) == numeric
+
+
+def test_a_tick_written_and_read_back_is_field_for_field_equal(tmp_path):
+    ticks = [_tick(), _tick(t_s=1.26, contact=False, inspected=(), h_min=math.inf, active=0)]
+    path = tmp_path / "t.mcap"
+    header = {
+        "layout": {
+            "arena_m": [25, 15],
+            "trees": [],
+            "tree_radius_m": 0.5,
+            "targets": [],
+            "uav_radius_m": 0.25,
+            "start": [1, 1, 0],
+        }
+    }
+    with TrialLogWriter(path, header, 0.01) as w:
+        w.tick(ticks[0])
+        w.tick(ticks[1], extra={"wall_s": 0.5, "sample_age_s": None})
+    log = read_trial(path)
+    assert log.complete and log.n_ticks == 2
+    for k, tick in enumerate(ticks):
+        for f in TICK_FIELDS:
+            want = getattr(tick, f.name)
+            if f.name == "solver_status":
+                got = log.solver_status[k]
+            elif f.name == "inspected":
+                assert log.ticks["n_inspected"][k] == len(want)
+                continue
+            else:
+                got = log.ticks[f.name][k]
+                got = tuple(got.tolist()) if np.ndim(got) else got.item()
+            assert got == want, (k, f.name, got, want)
+    # raw messages: valid JSON (no NaN/Infinity tokens), the same field names in table order
+    with open(path, "rb") as f:
+        raw = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/hsa/tick"])]
+    decoded = [json.loads(b) for b in raw]
+    assert list(decoded[0]) == [f.name for f in TICK_FIELDS]
+    assert list(decoded[1]) == [f.name for f in TICK_FIELDS] + ["wall_s", "sample_age_s"]
+    assert decoded[1]["h_min"] == math.inf and b"Infinity" not in raw[1]
+    assert decoded[0]["inspected"] == [2, 0] and decoded[1]["sample_age_s"] is None
+    assert np.isnan(log.ticks["sample_age_s"]).all() and log.ticks["wall_s"][1] == 0.5
+
+
+def test_encoder_writes_shortest_round_trip_floats():
+    tick = _tick(t_s=0.1 + 0.2)
+    d = json.loads(encode_tick(tick))
+    assert d["t_s"] == 0.1 + 0.2 and encode_tick(tick).startswith(b'{"t_s":0.30000000000000004,')
+    assert d["stylus_m"][2] == -0.0150000000000001 and d["vel_mps"][1] == -1e-300

@@ -191,7 +191,7 @@ class SurveyStore:
 
 # ---- import -------------------------------------------------------------------------------
 ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth")
-ORDINALS += ("tenth",)  # as many as a protocol may have conditions (protocol.MAX_CONDITIONS)
+ORDINALS += ("tenth",)  # as many as a protocol may have conditions (protocol_rules.MAX_CONDITIONS)
 
 
 def templates(conditions: tuple[str, ...]) -> dict[str, tuple[str, ...]]:

@@ -1,0 +1,192 @@
+"""The rules a usable protocol must meet: one message per broken rule (key, value, rule).
+
+Besides signs and types: geometry that fits (a packing bound on the trees), gains that keep the
+CBF's characteristic polynomial Hurwitz, and bounds on every value that would make a run hang or
+exhaust memory.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from .protocol import COMMANDS, FILTERS, PLANTS, SQUARES
+
+if TYPE_CHECKING:
+    from .protocol import Protocol
+
+MAX_CONDITIONS = 10  # the rankings template names its places first .. tenth
+
+
+def max_trees_that_fit(p: Protocol) -> int:
+    """Upper bound on trees whose centres keep the spacing inside the allowed rectangle.
+
+    Discs of diameter s (the centre spacing) around each centre do not overlap and lie in the
+    rectangle grown by s/2; the densest packing fills at most pi/(2 sqrt 3) of any region.
+    """
+    s = 2 * p.trees.radius_m + p.trees.min_gap_m
+    inset = p.trees.radius_m + p.trees.edge_margin_m
+    w = p.arena.width_m - 2 * inset + s
+    h = p.arena.height_m - 2 * inset + s
+    if w <= s or h <= s:
+        return 0
+    return int(2 * w * h / (math.sqrt(3) * s * s))
+
+
+def validate(p: Protocol) -> list[str]:
+    """Every rule a usable protocol must satisfy; one message per broken rule (key, value, rule)."""
+    issues: list[str] = []
+
+    def need(ok: bool, key: str, value, rule: str):
+        if not ok:
+            issues.append(f"{key} = {value!r}: {rule}")
+
+    positive = [
+        ("arena.width_m", p.arena.width_m),
+        ("arena.height_m", p.arena.height_m),
+        ("trees.radius_m", p.trees.radius_m),
+        ("uav.radius_m", p.uav.radius_m),
+        ("targets.inspect_radius_m", p.targets.inspect_radius_m),
+        ("stylus.kv_mps_per_cm", p.stylus.kv_mps_per_cm),
+        ("stylus.speed_limit_mps", p.stylus.speed_limit_mps),
+        ("stylus.yaw_rate_radps", p.stylus.yaw_rate_radps),
+        ("control.dt_s", p.control.dt_s),
+        ("control.force_limit_n", p.control.force_limit_n),
+        ("plant.lag_tau_s", p.plant.lag_tau_s),
+        ("trial.crash_speed_mps", p.trial.crash_speed_mps),
+        ("trial.timeout_s", p.trial.timeout_s),
+        ("layout.reachability_cell_m", p.layout.reachability_cell_m),
+        ("live.device_timeout_s", p.live.device_timeout_s),
+        ("live.abort_after_s", p.live.abort_after_s),
+    ]
+    for key, value in positive:
+        need(value > 0, key, value, "must be > 0")
+    non_negative = [
+        ("trees.count", p.trees.count),
+        ("trees.min_gap_m", p.trees.min_gap_m),
+        ("trees.edge_margin_m", p.trees.edge_margin_m),
+        ("uav.start_clear_radius_m", p.uav.start_clear_radius_m),
+        ("targets.tree_clearance_m", p.targets.tree_clearance_m),
+        ("targets.edge_clearance_m", p.targets.edge_clearance_m),
+        ("targets.min_separation_m", p.targets.min_separation_m),
+        ("targets.min_start_distance_m", p.targets.min_start_distance_m),
+        ("stylus.dead_zone_cm", p.stylus.dead_zone_cm),
+        ("stylus.restoring_force_n", p.stylus.restoring_force_n),
+        ("control.haptic_gain_n_per_mps2", p.control.haptic_gain_n_per_mps2),
+        ("control.cbf_margin_m", p.control.cbf_margin_m),
+        ("trial.practice_s", p.trial.practice_s),
+    ]
+    for key, value in non_negative:
+        need(value >= 0, key, value, "must be >= 0")
+    need(p.targets.count >= 1, "targets.count", p.targets.count, "must be >= 1")
+    need(
+        p.design.trials_per_condition >= 1,
+        "design.trials_per_condition",
+        p.design.trials_per_condition,
+        "must be >= 1",
+    )
+    need(p.design.participants >= 1, "design.participants", p.design.participants, "must be >= 1")
+    need(p.layout.max_attempts >= 1, "layout.max_attempts", p.layout.max_attempts, "must be >= 1")
+    need(
+        p.control.dt_s <= 0.1,
+        "control.dt_s",
+        p.control.dt_s,
+        "must be <= 0.1 s (a haptic loop runs at 10 Hz or faster)",
+    )
+    # s^2 + k2 s + k1 is Hurwitz iff both coefficients are positive.
+    need(
+        p.control.cbf_k1 > 0,
+        "control.cbf_k1",
+        p.control.cbf_k1,
+        "must be > 0 (s^2 + k2 s + k1 must be Hurwitz)",
+    )
+    need(
+        p.control.cbf_k2 > 0,
+        "control.cbf_k2",
+        p.control.cbf_k2,
+        "must be > 0 (s^2 + k2 s + k1 must be Hurwitz)",
+    )
+    need(
+        p.control.filter in FILTERS,
+        "control.filter",
+        p.control.filter,
+        f"must be one of {', '.join(FILTERS)}",
+    )
+    need(
+        p.plant.model in PLANTS, "plant.model", p.plant.model, f"must be one of {', '.join(PLANTS)}"
+    )
+    need(
+        p.design.square in SQUARES,
+        "design.square",
+        p.design.square,
+        f"must be one of {', '.join(SQUARES)}",
+    )
+    need(
+        2 <= len(p.conditions) <= MAX_CONDITIONS,
+        "conditions",
+        [c.name for c in p.conditions],
+        f"between 2 and {MAX_CONDITIONS} conditions are needed",
+    )
+    for c in p.conditions:
+        need(
+            c.command in COMMANDS,
+            f"conditions.{c.name}.command",
+            c.command,
+            f"must be one of {', '.join(COMMANDS)}",
+        )
+        need(
+            c.name.isidentifier() and len(c.name) <= 16,
+            f"conditions.{c.name}",
+            c.name,
+            "a condition name is a short identifier (letters, digits, _)",
+        )
+    if issues:
+        return issues  # geometry below assumes positive sizes
+    a, u, t, tg = p.arena, p.uav, p.trees, p.targets
+    sx, sy = u.start_xy_m
+    need(
+        u.radius_m < sx < a.width_m - u.radius_m and u.radius_m < sy < a.height_m - u.radius_m,
+        "uav.start_xy_m",
+        list(u.start_xy_m),
+        "the UAV's disc must start inside the arena",
+    )
+    inset = t.radius_m + t.edge_margin_m
+    need(
+        2 * inset < min(a.width_m, a.height_m),
+        "trees.edge_margin_m",
+        t.edge_margin_m,
+        "trunks with this margin do not fit in the arena",
+    )
+    fit = max_trees_that_fit(p)
+    need(
+        t.count <= fit,
+        "trees.count",
+        t.count,
+        f"at most {fit} trees with centres {2 * t.radius_m + t.min_gap_m:g} m apart fit in a "
+        f"{a.width_m:g} x {a.height_m:g} m arena with a {t.edge_margin_m:g} m margin",
+    )
+    need(
+        tg.inspect_radius_m < tg.min_separation_m,
+        "targets.inspect_radius_m",
+        tg.inspect_radius_m,
+        "must be smaller than targets.min_separation_m",
+    )
+    need(
+        2 * tg.edge_clearance_m < min(a.width_m, a.height_m),
+        "targets.edge_clearance_m",
+        tg.edge_clearance_m,
+        "targets with this clearance do not fit in the arena",
+    )
+    need(
+        tg.min_start_distance_m < math.hypot(a.width_m, a.height_m),
+        "targets.min_start_distance_m",
+        tg.min_start_distance_m,
+        "no point of the arena is that far from the start",
+    )
+    need(
+        p.stylus.restoring_force_n <= p.control.force_limit_n,
+        "stylus.restoring_force_n",
+        p.stylus.restoring_force_n,
+        "must not exceed control.force_limit_n",
+    )
+    return issues

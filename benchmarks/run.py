@@ -200,7 +200,7 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
 
     def run():
         engine = sim.Engine(p, layout, p.condition("SA"))
-        source = RecordedInput(times, samples, dt, "random walk")
+        source = RecordedInput(times, samples, dt, {"script": "random walk"})
         if log:
             header = {"layout": layout.to_dict(), "software_version": "bench"}
             with TrialLogWriter(tmp / "t.mcap", header, dt) as writer:

@@ -11,37 +11,29 @@ participant without a successful trial in some condition drops out of that measu
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from . import protocol as protocol_mod
 from . import stats
-from .attempts import COMPLETE, UNREADABLE, attempt_status, parse_trial_file_name
+from .attempts import COMPLETE, UNREADABLE, assess, parse_trial_file_name
 from .errors import HsaStudyError
 from .mcaplog import TrialLog, read_trial
 from .metrics import trial_metrics
-from .workspace import Workspace, atomic_write_text
+from .workers import worker_pool
+from .workspace import Workspace, atomic_write_text, file_sha256, json_text
 
 TASK_MEASURES = {
     "v_avg_mps": "V_avg (m/s)",
     "t_collision_s": "T_collision (s)",
     "disagreement": "Disagreement (m/s²)",
 }
-CACHE_VERSION = 2  # 2: one attempt status for runner and analysis (attempts.py)
-
-
-def _file_hash(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+CACHE_VERSION = 3  # 3: the log's facts only; its status is judged where it lies
 
 
 def log_metrics(log: TrialLog) -> dict:
@@ -57,25 +49,80 @@ def log_metrics(log: TrialLog) -> dict:
     return trial_metrics(log.ticks, dt, log.solver_status, trees, radius)
 
 
-def _row_from_log(path: Path) -> dict:
+HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
+
+
+def _facts_of_log(path: Path) -> dict:
+    """What a log's bytes say (cached by the file's sha256): its header, integrity, outcome, the
+    hash of the protocol it embeds (recomputed, not trusted), and its metrics."""
     try:
         log = read_trial(path)
         m = log_metrics(log) if log.n_ticks else {}
     except HsaStudyError as exc:
-        return {"status": UNREADABLE, "reason": str(exc)}
+        return {"readable": False, "reason": str(exc)}
     t = log.trial
-    status, reason = attempt_status(log.complete, log.outcome, log.problem)
+    try:
+        protocol_hash: str | None = protocol_mod.from_dict(t["protocol"]).hash
+    except (HsaStudyError, KeyError, TypeError):
+        protocol_hash = None
     return {
-        "participant": t["participant"],
-        "condition": t["condition"],
-        "block": t["block"],
-        "trial": t["trial"],
-        "attempt": t["attempt"],
-        "outcome": log.outcome or "",
+        "readable": True,
+        "header": {k: t.get(k) for k in HEADER_KEYS},
+        "complete": log.complete,
+        "outcome": log.outcome,
+        "problem": log.problem,
+        "corrupt": log.corrupt,
+        "protocol_hash": protocol_hash,
+        "metrics": m,
+    }
+
+
+def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifests) -> dict:
+    """One trials.csv row: the log's facts judged where it lies (`attempts.assess`). The row's
+    participant is the folder's; a header that says otherwise makes the attempt mismatched."""
+    participant = path.parent.parent.name
+    trial, condition, attempt = parse_trial_file_name(path.name) or (None, None, None)
+    base = {"participant": participant, "trial": trial, "condition": condition}
+    base |= {"attempt": attempt, "sha256": digest}
+    if not facts["readable"]:
+        return {**base, "status": UNREADABLE, "reason": facts["reason"], "outcome": ""}
+    status, reason = assess(
+        header=facts["header"],
+        complete=facts["complete"],
+        outcome=facts["outcome"],
+        problem=facts["problem"],
+        corrupt=facts["corrupt"],
+        participant=participant,
+        file_name=path.name,
+        schedule=schedules.get(participant),
+        manifest=manifests.get(participant),
+        sha256=digest,
+    )
+    return {
+        **base,
+        "block": facts["header"].get("block"),
+        "outcome": facts["outcome"] or "",
         "status": status,
         "reason": reason,
-        **m,
+        "protocol_hash": facts["protocol_hash"],
+        **facts["metrics"],
     }
+
+
+def _read_cache(cache_path: Path | None) -> dict:
+    """The cache's entries, or none when it is missing, damaged or of another version."""
+    if not cache_path or not cache_path.exists():
+        return {}
+    try:
+        cache = json.loads(cache_path.read_text(encoding="utf-8"))
+        entries = cache["entries"] if cache.get("version") == CACHE_VERSION else {}
+        if isinstance(entries, dict) and all(
+            isinstance(e, dict) and "readable" in e for e in entries.values()
+        ):
+            return entries
+    except (ValueError, KeyError, TypeError, AttributeError, OSError):
+        pass
+    return {}  # rebuilt from the logs
 
 
 def collect_trials(
@@ -83,58 +130,50 @@ def collect_trials(
 ) -> tuple[pd.DataFrame, dict]:
     """One row per trial attempt under root/*/trials/. Returns (table, cache statistics)."""
     ws = Workspace(root)
+    pids = ws.participants()
     files = [
         p
-        for pid in ws.participants()
+        for pid in pids
         if ws.trials_dir(pid).is_dir()
         for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
         if parse_trial_file_name(p.name)
     ]
-    cache = {}
-    if cache_path and cache_path.exists():
-        try:
-            cache = json.loads(cache_path.read_text())
-            if cache.get("version") != CACHE_VERSION:
-                cache = {}
-        except ValueError:
-            cache = {}
-    entries = cache.get("entries", {})
-    digests = [_file_hash(p) for p in files]
+    entries = _read_cache(cache_path)
+    digests = [file_sha256(p) for p in files]
     todo = [(p, d) for p, d in zip(files, digests, strict=True) if d not in entries]
     hits = len(files) - len(todo)
     if progress:
         progress(hits, len(files))
     workers = min(len(todo), os.cpu_count() or 1)
     if workers > 1:  # decoding logs is CPU-bound: one process per core
-        with ProcessPoolExecutor(workers) as pool:
-            for i, ((_, d), row) in enumerate(
-                zip(todo, pool.map(_row_from_log, [p for p, _ in todo], chunksize=4), strict=True)
+        with worker_pool(workers) as pool:
+            for i, ((_, d), facts) in enumerate(
+                zip(todo, pool.map(_facts_of_log, [p for p, _ in todo], chunksize=4), strict=True)
             ):
-                entries[d] = row
+                entries[d] = facts
                 if progress:
                     progress(hits + i + 1, len(files))
     else:
         for i, (p, d) in enumerate(todo):
-            entries[d] = _row_from_log(p)
+            entries[d] = _facts_of_log(p)
             if progress:
                 progress(hits + i + 1, len(files))
-    seen = {d: entries[d] for d in digests}
+    schedules = {p: ws.read_schedule(p) for p in pids if ws.schedule_path(p).exists()}
+    manifests = {p: ws.read_manifest(p) for p in pids}
     rows = [
-        {**entries[d], "file": str(p.relative_to(root))}
+        {**_row(entries[d], ws, p, d, schedules, manifests), "file": str(p.relative_to(root))}
         for p, d in zip(files, digests, strict=True)
     ]
     if cache_path:
         cache_path.parent.mkdir(parents=True, exist_ok=True)
+        seen = {d: entries[d] for d in digests}
         atomic_write_text(
             cache_path,
-            json.dumps({"version": CACHE_VERSION, "entries": seen}, default=_json_default),
+            json_text({"version": CACHE_VERSION, "entries": seen}, indent=None),
         )
     table = pd.DataFrame(rows)
     if table.empty:
         return table, {"files": 0, "cached": 0}
-    for col in ("participant", "condition"):
-        if col not in table:
-            table[col] = ""
     table = _mark_used(table)
     return table, {"files": len(files), "cached": hits}
 
@@ -262,13 +301,24 @@ def survey_tables(root: Path, conditions: list[str]):
 
 
 def survey_statistics(tlx, post, ranks, conditions: list[str]) -> dict:
-    """rANOVA (+ Tukey) per TLX subscale and per Q1-Q5; mean rank score, Friedman, Kendall W."""
-    out = {"tlx": {}, "post": {}, "rankings": {}}
+    """rANOVA (+ Tukey) per TLX subscale and per Q1-Q5; Q6 described (mean of the answers, and
+    how many did not feel any feedback); mean rank score, Friedman, Kendall W."""
+    out: dict = {"tlx": {}, "post": {}, "rankings": {}}
     for scale, sub in tlx.groupby("scale", sort=False):
         out["tlx"][scale] = _safe(sub, "value", conditions)
     for q, sub in post.groupby("question", sort=False):
-        if q != "q6":  # Q6 exists only for haptic conditions: described, not tested (paper)
+        if q != "q6":  # Q6 is described, not tested (paper)
             out["post"][q] = _safe(sub, "value", conditions)
+    q6 = post[post["question"] == "q6"]
+    out["q6"] = {  # asked after every block; no answer = "did not feel any"
+        c: {
+            "mean": float(v.mean()) if v.notna().any() else None,
+            "answered": int(v.notna().sum()),
+            "did_not_feel": int(v.isna().sum()),
+        }
+        for c in conditions
+        for v in [pd.to_numeric(q6.loc[q6["condition"] == c, "value"])]
+    }
     for crit, sub in ranks.groupby("criterion", sort=False):
         wide = sub.pivot(index="participant", columns="condition", values="score")
         wide = wide.reindex(columns=conditions).dropna()
@@ -289,71 +339,92 @@ def _safe(sub, dv, conditions):
         return {"error": str(exc)}
 
 
+TRIAL_COLUMNS = [
+    "participant",
+    "condition",
+    "block",
+    "trial",
+    "attempt",
+    "outcome",
+    "status",
+    "used",
+    "reason",
+    "duration_s",
+    "v_avg_mps",
+    "t_collision_s",
+    "disagreement",
+    "path_length_m",
+    "contacts",
+    "min_clearance_m",
+    "infeasible_ticks",
+    "protocol_hash",
+    "sha256",
+    "file",
+]
+
+
+def check_one_protocol(trials: pd.DataFrame) -> None:
+    """Refuse to pool trials flown under different protocols (unless the caller chose to)."""
+    used = trials[trials["used"]]
+    counts = used.groupby(used["protocol_hash"].fillna("unknown"))["participant"].agg(list)
+    if len(counts) <= 1:
+        return
+    parts = [
+        f"{h[:12]}: {len(ps)} trials ({', '.join(sorted(set(ps))[:4])}"
+        f"{', ...' if len(set(ps)) > 4 else ''})"
+        for h, ps in sorted(counts.items(), key=lambda kv: -len(kv[1]))
+    ]
+    raise HsaStudyError(
+        f"the trial logs were flown under {len(counts)} different protocols — "
+        + "; ".join(parts)
+        + ". Statistics pool them only on request",
+        remedy="mixed_protocols",
+    )
+
+
 def analyse(
-    root: Path, out: Path, conditions: list[str], progress: Callable[[int, int], None] | None = None
+    root: Path,
+    out: Path,
+    conditions: list[str],
+    progress: Callable[[int, int], None] | None = None,
+    mixed_protocols: bool = False,
 ) -> dict:
-    """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex; return the summary."""
+    """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex; return the summary.
+
+    Logs made under different protocols are refused unless mixed_protocols; a log that fails its
+    checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
+    """
     trials, cache_info = collect_trials(root, out / ".cache" / "metrics.json", progress)
     if trials.empty:
         raise HsaStudyError(f"no trial logs under {root}/*/trials/")
-    out.mkdir(parents=True, exist_ok=True)
-    columns = [
-        "participant",
-        "condition",
-        "block",
-        "trial",
-        "attempt",
-        "outcome",
-        "status",
-        "used",
-        "reason",
-        "duration_s",
-        "v_avg_mps",
-        "t_collision_s",
-        "disagreement",
-        "path_length_m",
-        "contacts",
-        "min_clearance_m",
-        "infeasible_ticks",
-        "file",
-    ]
-    trials = trials.reindex(columns=columns).sort_values(["participant", "trial", "attempt"])
-    trials.to_csv(out / "trials.csv", index=False)
+    trials = trials.reindex(columns=TRIAL_COLUMNS).sort_values(["participant", "trial", "attempt"])
+    if not mixed_protocols:
+        check_one_protocol(trials)
     fails = failures(trials, conditions)
-    fails.to_csv(out / "failures.csv", index=False)
     means = participant_means(trials)
-    means.to_csv(out / "means.csv", index=False)
     results = task_statistics(means, trials, conditions)
     tlx, post, ranks = survey_tables(root, conditions)
-    tlx.to_csv(out / "tlx.csv", index=False)
-    post.to_csv(out / "post.csv", index=False)
-    ranks.to_csv(out / "rankings.csv", index=False)
     surveys = survey_statistics(tlx, post, ranks, conditions)
+    # Everything is computed before anything is written: no half-updated results folder.
+    out.mkdir(parents=True, exist_ok=True)
+    tables = {"trials": trials, "failures": fails, "means": means, "tlx": tlx, "post": post}
+    for name, table in {**tables, "rankings": ranks}.items():
+        atomic_write_text(out / f"{name}.csv", table.to_csv(index=False))
     summary = {
         "measures": results,
         **surveys,
         "failures": fails[fails["participant"] == "all"].to_dict("records"),
         "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
+        "protocols": sorted(trials.loc[trials["used"], "protocol_hash"].dropna().unique()),
         "cache": cache_info,
         "conditions": conditions,
     }
-    (out / "stats.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    atomic_write_text(out / "stats.json", json_text(summary))
     every = {
         **results,
         **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
         **{k.upper(): v for k, v in surveys["post"].items()},
     }
-    ok = {k: v for k, v in every.items() if "anova" in v}
-    (out / "stats.md").write_text(stats.markdown(ok))
-    (out / "stats.tex").write_text(stats.latex(ok))
+    atomic_write_text(out / "stats.md", stats.markdown(every))
+    atomic_write_text(out / "stats.tex", stats.latex(every))
     return summary
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    raise TypeError(type(o))

@@ -1,14 +1,17 @@
-"""Trial attempts: file names and status, one answer for runner, analysis, status and inspect.
+"""Trial attempts: file names and status, one answer for runner, analysis, status and verify.
 
 A trial attempt is one file, participants/P07/trials/t05_HSA_a1.mcap (trial index, condition,
-attempt number). Its status follows from two facts about the file:
+attempt number). Its status follows from facts about the file, checked in this order:
 
-| file                                   | trial_end outcome            | status       |
-|----------------------------------------|------------------------------|--------------|
-| complete (summary and footer present)  | success, crash or timeout    | complete     |
-| complete                               | aborted, or no trial_end     | aborted      |
-| truncated (no summary: killed, disk)   | anything                     | incomplete   |
-| not a readable hsastudy log            | –                            | unreadable   |
+| the file                                                          | status     |
+|-------------------------------------------------------------------|------------|
+| not a readable hsastudy log                                       | unreadable |
+| a CRC fails, or its sha256 differs from the participant's manifest | corrupt    |
+| its header (participant, trial, condition, attempt, layout seed)   | mismatched |
+|   disagrees with its name, its folder or the participant's schedule |            |
+| truncated (no summary: killed, power loss, disk full)             | incomplete |
+| complete, and the trial_end outcome is success, crash or timeout  | complete   |
+| complete, but the trial ended aborted, or has no trial_end        | aborted    |
 
 Only a complete attempt counts: a trial is *done* when it has one. Every other attempt is kept,
 reported and excluded, and the trial runs again as a new attempt.
@@ -19,9 +22,10 @@ from __future__ import annotations
 import re
 
 FINAL_OUTCOMES = ("success", "crash", "timeout")
-COMPLETE, ABORTED, INCOMPLETE, UNREADABLE = "complete", "aborted", "incomplete", "unreadable"
-STATUSES = (COMPLETE, ABORTED, INCOMPLETE, UNREADABLE)
-TRIAL_FILE = re.compile(r"^t(\d{2,3})_([A-Za-z][A-Za-z0-9_]*)_a(\d+)\.mcap$")
+COMPLETE, ABORTED, INCOMPLETE = "complete", "aborted", "incomplete"
+CORRUPT, MISMATCHED, UNREADABLE = "corrupt", "mismatched", "unreadable"
+STATUSES = (COMPLETE, ABORTED, INCOMPLETE, CORRUPT, MISMATCHED, UNREADABLE)
+TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
 
 
 def trial_file_name(trial: int, condition: str, attempt: int) -> str:
@@ -31,14 +35,90 @@ def trial_file_name(trial: int, condition: str, attempt: int) -> str:
 
 def parse_trial_file_name(name: str) -> tuple[int, str, int] | None:
     """(trial, condition, attempt) of a trial file name, or None for any other file."""
-    m = TRIAL_FILE.match(name)
+    m = TRIAL_FILE.fullmatch(name)
     return (int(m[1]), m[2], int(m[3])) if m else None
 
 
-def attempt_status(complete: bool, outcome: str | None, problem: str | None = None):
-    """(status, reason) of an attempt from its file's completeness and its trial_end outcome."""
+def header_problems(
+    header: dict, participant: str, file_name: str, schedule: dict | None
+) -> list[str]:
+    """How a log's /hsa/trial header disagrees with where it lies and what was scheduled.
+
+    participant: the folder it is in; schedule: that participant's schedule (None: not checked).
+    """
+    parsed = parse_trial_file_name(file_name)
+    if parsed is None:
+        return [f"{file_name} is not a trial file name"]
+    trial, condition, attempt = parsed
+    problems = []
+    expected = {"participant": participant, "trial": trial, "condition": condition}
+    expected["attempt"] = attempt
+    if schedule is not None:
+        rows = [t for t in schedule.get("trials", []) if t.get("index") == trial]
+        if not rows:
+            problems.append(f"{participant}'s schedule has no trial {trial}")
+        else:
+            if rows[0]["condition"] != condition:
+                problems.append(
+                    f"{participant}'s schedule has {rows[0]['condition']} for trial {trial}, "
+                    f"the file name {condition}"
+                )
+            expected["layout_seed"] = rows[0]["layout_seed"]
+    for key, want in expected.items():
+        got = header.get(key)
+        if got != want:
+            problems.append(f"its header says {key} {got!r}, {_where(key)} says {want!r}")
+    return problems
+
+
+def _where(key: str) -> str:
+    return {"participant": "its folder", "layout_seed": "the schedule"}.get(key, "its file name")
+
+
+def attempt_status(
+    complete: bool,
+    outcome: str | None,
+    problem: str | None = None,
+    *,
+    corrupt: bool = False,
+    mismatch: list[str] | None = None,
+) -> tuple[str, str]:
+    """(status, reason) of a readable attempt; see the module's table."""
+    if corrupt:
+        return CORRUPT, problem or "changed after it was written"
+    if mismatch:
+        return MISMATCHED, "; ".join(mismatch)
     if not complete:
         return INCOMPLETE, f"truncated: {problem or 'no footer'}"
     if outcome in FINAL_OUTCOMES:
         return COMPLETE, ""
     return ABORTED, "aborted" if outcome else "no trial_end event"
+
+
+def assess(
+    *,
+    header: dict,
+    complete: bool,
+    outcome: str | None,
+    problem: str | None,
+    corrupt: bool,
+    participant: str,
+    file_name: str,
+    schedule: dict | None,
+    manifest: dict[str, dict] | None,
+    sha256: str,
+) -> tuple[str, str]:
+    """(status, reason) of a readable attempt, from everything that can be checked about it.
+
+    manifest: the participant's manifest (None: the participant has none, written before
+    hsastudy 0.2; not checked). A complete file missing from an existing manifest was not closed
+    by hsastudy's runner (copied in by hand): mismatched. A truncated file never reaches the
+    manifest (the process died before it could write it): incomplete, as it is.
+    """
+    entry = manifest.get(file_name) if manifest is not None else None
+    if entry is not None and entry.get("sha256") != sha256:
+        corrupt, problem = True, "its sha256 differs from the manifest: changed after it closed"
+    mismatch = header_problems(header, participant, file_name, schedule)
+    if manifest is not None and entry is None and complete:
+        mismatch.append("it is not in the participant's manifest (not written by this study)")
+    return attempt_status(complete, outcome, problem, corrupt=corrupt, mismatch=mismatch)

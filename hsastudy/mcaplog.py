@@ -21,15 +21,17 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import IO
 
 import numpy as np
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.exceptions import EndOfFile
+from mcap.records import Channel, DataEnd, Footer, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from .errors import HsaStudyError
@@ -328,7 +330,7 @@ class TrialLog:
     events: list[dict]
     complete: bool  # the file ended with its summary and footer
     problem: str | None = None  # why it is incomplete
-    extra: dict = field(default_factory=dict)
+    corrupt: bool = False  # a CRC did not match: changed after it was written
 
     @property
     def outcome(self) -> str | None:
@@ -341,33 +343,36 @@ class TrialLog:
 
 
 def _messages(stream: IO[bytes]):
-    """Yield (channel topic, Message) record by record; a truncated tail stops it.
+    """Yield (channel topic, Message) record by record, every CRC checked; a truncated or
+    damaged tail stops it.
 
-    The generator's return value (StopIteration.value) is (complete, problem).
+    The generator's return value (StopIteration.value) is (complete, problem, corrupt): corrupt
+    is True when a CRC did not match (the bytes were changed after they were written).
     """
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    reader = StreamReader(stream, skip_magic=False, record_size_limit=1 << 30)
+    reader = StreamReader(stream, skip_magic=False, validate_crcs=True, record_size_limit=1 << 30)
     complete = False
     try:
-        for record in reader.records:
-            records = breakup_chunk(record) if isinstance(record, Chunk) else [record]
-            for r in records:
-                if isinstance(r, Schema):
-                    schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    channels[r.id] = r
-                elif isinstance(r, Message):
-                    ch = channels.get(r.channel_id)
-                    if ch is not None:
-                        yield ch.topic, r
-                elif isinstance(r, (DataEnd, Footer)):
-                    complete = True
-                elif isinstance(r, Metadata):
-                    pass
-    except Exception as exc:  # noqa: BLE001  (a damaged tail raises many kinds: struct, zstd, ...)
-        return False, f"truncated or corrupt after the last complete record ({type(exc).__name__})"
-    return complete, None if complete else "no footer"
+        for r in reader.records:
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
+                channels[r.id] = r
+            elif isinstance(r, Message):
+                ch = channels.get(r.channel_id)
+                if ch is not None:
+                    yield ch.topic, r
+            elif isinstance(r, (DataEnd, Footer)):
+                complete = True
+    except CRCValidationError as exc:
+        where = type(exc.record).__name__
+        return False, f"CRC mismatch in a {where} record: the file was changed after writing", True
+    except (EndOfFile, struct.error):  # the file stops inside a record: cut short, not changed
+        return False, "truncated after the last complete record", False
+    except Exception as exc:  # noqa: BLE001  (damaged bytes raise many kinds: zstd, magic, ...)
+        return False, f"damaged data after the last good record ({type(exc).__name__})", True
+    return complete, None if complete else "no footer", False
 
 
 def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
@@ -380,6 +385,8 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
         size = path.stat().st_size
     except OSError:
         raise HsaStudyError(f"{path}: no such file") from None
+    if not path.is_file():
+        raise HsaStudyError(f"{path}: not a file (a trial log is one .mcap file)")
     if size == 0:
         raise HsaStudyError(f"{path}: empty file (not an hsastudy log)")
     with open(path, "rb") as f:
@@ -388,12 +395,12 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
         f.seek(0)
         trial, ticks, events = None, [], []
         gen = _messages(f)
-        complete, problem = False, None
+        complete, problem, corrupt = False, None, False
         while True:
             try:
                 topic, msg = next(gen)
             except StopIteration as stop:
-                complete, problem = stop.value
+                complete, problem, corrupt = stop.value
                 break
             if topic == "/hsa/tick":
                 if with_ticks:
@@ -411,7 +418,7 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
             f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
             "not a log this version can read"
         ) from None
-    return TrialLog(str(path), trial, arrays, status, events, complete, problem)
+    return TrialLog(str(path), trial, arrays, status, events, complete, problem, corrupt)
 
 
 def _tick_arrays(raw: list[bytes]):

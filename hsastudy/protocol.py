@@ -3,6 +3,10 @@
 A protocol file has one table per section below; every key is required and unknown keys are
 errors, so a typo can never fall back to a silent default. Units are part of the key names. The
 rules a usable protocol must meet are in `protocol_rules`.
+
+Keys added by a later version of hsastudy (`LATER_KEYS`) are the one exception: a file written
+before them may omit them, and they take the value that version documents. At that value they
+are left out of the hash, so a study begun with an earlier version keeps its schedules.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import math
 import tomllib
 import typing
 from dataclasses import dataclass, fields
+from importlib import resources
 from pathlib import Path
 
 from .errors import ProtocolError
@@ -69,6 +74,7 @@ class Stylus:
     speed_limit_mps: float
     yaw_rate_radps: float
     restoring_force_n: float
+    workspace_m: float  # |x|, |y|, |z| of any real stylus position, m (device frame)
 
 
 @dataclass(frozen=True)
@@ -208,13 +214,13 @@ class Protocol:
         real participant takes part in, whatever the file's layout. Schedules record it and
         `run` checks it. The synthetic pilot's parameters have their own hash (`pilot_hash`),
         so tuning the pilot never locks real participants out of their schedules."""
-        study = {k: v for k, v in self.to_dict().items() if k != "pilot"}
+        study = {k: v for k, v in _hash_form(self.to_dict()).items() if k != "pilot"}
         return _sha256(study)
 
     def matches(self, recorded_hash: str) -> bool:
         """Whether a schedule's recorded hash is this protocol's. Schedules written before the
         pilot got its own hash (hsastudy 0.1) recorded the hash of the whole file: accepted."""
-        return recorded_hash in (self.hash, _sha256(self.to_dict()))
+        return recorded_hash in (self.hash, _sha256(_hash_form(self.to_dict())))
 
     @property
     def pilot_hash(self) -> str:
@@ -225,6 +231,28 @@ class Protocol:
 def _sha256(data) -> str:
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+# Keys added after hsastudy 0.1: (section, key) -> (default, version that added it). A default may
+# be a function of the section's other values. A file may omit them; see the module docstring.
+LATER_KEYS: dict[tuple[str, str], tuple[typing.Any, str]] = {
+    ("stylus", "workspace_m"): (0.2, "0.2"),
+}
+
+
+def later_default(section: str, key: str, table: dict):
+    default = LATER_KEYS[(section, key)][0]
+    return default(table) if callable(default) else default
+
+
+def _hash_form(data: dict) -> dict:
+    """The protocol's dict without the later keys that hold their default (see LATER_KEYS)."""
+    out = {name: dict(table) for name, table in data.items()}
+    for (section, key), _ in LATER_KEYS.items():
+        table = out.get(section, {})
+        if key in table and table[key] == later_default(section, key, table):
+            del table[key]
+    return {name: table for name, table in out.items() if table or not data[name]}
 
 
 SECTIONS: dict[str, type] = {
@@ -293,6 +321,9 @@ def _section(name: str, cls: type, table: dict, issues: list[str]):
             issues.append(f"unknown key {name}.{key} (expected one of {', '.join(hints)})")
     for key, hint in hints.items():
         if key not in table:
+            if (name, key) in LATER_KEYS:  # written before the key existed: its documented value
+                values[key], _ = _coerce(later_default(name, key, table), hint)
+                continue
             issues.append(f"missing key {name}.{key}")
             continue
         value, problem = _coerce(table[key], hint)
@@ -353,6 +384,8 @@ class _ConditionSpec:
 
 
 def default_protocol_path() -> Path:
-    """`protocols/hsa2021.toml` of the working directory, else the one beside the package."""
+    """`protocols/hsa2021.toml` of the working directory, else the one shipped in the package."""
     here = Path("protocols/hsa2021.toml")
-    return here if here.exists() else Path(__file__).resolve().parent.parent / here
+    if here.exists():
+        return here
+    return Path(str(resources.files("hsastudy").joinpath("protocols", "hsa2021.toml")))

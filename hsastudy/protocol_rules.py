@@ -16,6 +16,40 @@ if TYPE_CHECKING:
     from .protocol import Protocol
 
 MAX_CONDITIONS = 10  # the rankings template names its places first .. tenth
+MIN_DT_S = 1e-4  # 10 kHz
+MIN_CELL_M = 0.005
+MAX_GRID_CELLS = (
+    4_000_000  # the reachability grid of one layout (a 25 x 15 m arena at 5 cm: 150,000)
+)
+
+
+def _upper_bounds(p: Protocol):
+    """(key, value, limit, why) of every value with an upper bound."""
+    cells = (p.arena.width_m / p.layout.reachability_cell_m) * (
+        p.arena.height_m / p.layout.reachability_cell_m
+    )
+    return [
+        ("arena.width_m", p.arena.width_m, 200.0, "the planning and reachability grids"),
+        ("arena.height_m", p.arena.height_m, 200.0, "the planning and reachability grids"),
+        ("targets.count", p.targets.count, 20, "targets per trial"),
+        (
+            "design.trials_per_condition",
+            p.design.trials_per_condition,
+            100,
+            "trials a person flies",
+        ),
+        ("design.participants", p.design.participants, 999, "ids have at most 3 digits"),
+        ("layout.max_attempts", p.layout.max_attempts, 100_000, "layout draws per trial"),
+        ("layout.reachability_cell_m", p.layout.reachability_cell_m, 1.0, "coarser misses gaps"),
+        ("layout grid cells", cells, MAX_GRID_CELLS, "arena area / reachability_cell_m²"),
+        ("trial.timeout_s", p.trial.timeout_s, 3600.0, "an hour-long trial is not a trial"),
+        ("trial.practice_s", p.trial.practice_s, 3600.0, "an hour of practice"),
+        ("live.device_timeout_s", p.live.device_timeout_s, 10.0, "a pause must come quickly"),
+        ("live.abort_after_s", p.live.abort_after_s, 3600.0, "an hour paused"),
+        ("plant.lag_tau_s", p.plant.lag_tau_s, 10.0, "a lag over 10 s is not a UAV"),
+        ("stylus.workspace_m", p.stylus.workspace_m, 1.0, "no stylus reaches a metre"),
+        ("stylus.speed_limit_mps", p.stylus.speed_limit_mps, 50.0, "a forest UAV"),
+    ]
 
 
 def max_trees_that_fit(p: Protocol) -> int:
@@ -58,9 +92,43 @@ def validate(p: Protocol) -> list[str]:
         ("layout.reachability_cell_m", p.layout.reachability_cell_m),
         ("live.device_timeout_s", p.live.device_timeout_s),
         ("live.abort_after_s", p.live.abort_after_s),
+        ("stylus.workspace_m", p.stylus.workspace_m),
     ]
     for key, value in positive:
         need(value > 0, key, value, "must be > 0")
+    # Upper bounds: values a file may hold that would make a run hang or exhaust memory.
+    for key, value, limit, why in _upper_bounds(p):
+        need(value <= limit, key, value, f"must be <= {limit:g} ({why})")
+    need(
+        p.control.dt_s >= MIN_DT_S,
+        "control.dt_s",
+        p.control.dt_s,
+        f"must be >= {MIN_DT_S:g} s (a control loop faster than 10 kHz is not a study setting)",
+    )
+    need(
+        p.layout.reachability_cell_m >= MIN_CELL_M,
+        "layout.reachability_cell_m",
+        p.layout.reachability_cell_m,
+        f"must be >= {MIN_CELL_M:g} m",
+    )
+    for name in ("speed_mps", "lookahead_m", "reaction_s", "noise_m", "margin_m"):
+        mean, sd = getattr(p.pilot, name)
+        need(mean > 0 and sd >= 0, f"pilot.{name}", [mean, sd], "needs a mean > 0 and an sd >= 0")
+    for name in ("arm_stiffness_npm", "learning"):
+        mean, sd = getattr(p.pilot, name)
+        need(mean >= 0 and sd >= 0, f"pilot.{name}", [mean, sd], "needs a mean >= 0 and sd >= 0")
+    need(
+        p.pilot.arm_stiffness_npm[0] > 0,
+        "pilot.arm_stiffness_npm",
+        p.pilot.arm_stiffness_npm,
+        "needs a mean > 0",
+    )
+    need(
+        p.pilot.reaction_s[0] <= 2.0,
+        "pilot.reaction_s",
+        p.pilot.reaction_s,
+        "a mean reaction over 2 s is not a pilot",
+    )
     non_negative = [
         ("trees.count", p.trees.count),
         ("trees.min_gap_m", p.trees.min_gap_m),
@@ -135,10 +203,11 @@ def validate(p: Protocol) -> list[str]:
             f"must be one of {', '.join(COMMANDS)}",
         )
         need(
-            c.name.isidentifier() and len(c.name) <= 16,
+            c.name.isascii() and c.name.isidentifier() and len(c.name) <= 16,
             f"conditions.{c.name}",
             c.name,
-            "a condition name is a short identifier (letters, digits, _)",
+            "a condition name is a short ASCII identifier (A-Z, a-z, 0-9, _; not starting with a "
+            "digit; at most 16): it is part of every log's file name",
         )
     if issues:
         return issues  # geometry below assumes positive sizes

@@ -13,6 +13,7 @@ from .layout import Layout
 from .mcaplog import TrialLogWriter, read_trial
 from .records import Event, Tick
 from .sim import Engine, fly
+from .workspace import file_sha256
 
 
 class _Positions:
@@ -59,7 +60,7 @@ def replay_log(path: Path, condition: str | None = None, output: Path | None = N
             "condition": cond,
             "input": {
                 "kind": "recorded",
-                "replay_of": path.name,
+                "replay_of_sha256": file_sha256(path),
                 "original_condition": t["condition"],
             },
         }

@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 import fcntl
 import os
+import shutil
 import signal
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -19,13 +20,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
-from .attempts import COMPLETE, UNREADABLE, attempt_status, parse_trial_file_name, trial_file_name
+from .attempts import (
+    COMPLETE,
+    INCOMPLETE,
+    UNREADABLE,
+    assess,
+    attempt_status,
+    parse_trial_file_name,
+    trial_file_name,
+)
 from .errors import HsaStudyError
 from .layout import Layout, generate_layout
 from .mcaplog import TrialLogWriter, read_trial
 from .protocol import Protocol
 from .sim import Engine, InputSource, TickSink, fly
-from .workspace import Workspace
+from .workspace import Workspace, file_sha256
 
 
 @dataclass(frozen=True)
@@ -36,14 +45,17 @@ class Attempt:
     attempt: int
     status: str  # one of attempts.STATUSES
     outcome: str | None
-    problem: str | None = None
+    problem: str | None = None  # why it does not count (empty for a complete attempt)
 
 
 def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
-    """Every trial attempt on disk for a participant, in (trial, attempt) order."""
+    """Every trial attempt on disk for a participant, in (trial, attempt) order, each checked
+    against its name, its folder, the participant's schedule and manifest (`attempts.assess`)."""
     d = ws.trials_dir(participant)
     if not d.is_dir():
         return []
+    schedule = ws.read_schedule(participant) if ws.schedule_path(participant).exists() else None
+    manifest = ws.read_manifest(participant)
     found = []
     for path in d.glob("*.mcap"):
         parsed = parse_trial_file_name(path.name)
@@ -55,8 +67,19 @@ def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
         except HsaStudyError as exc:
             found.append(Attempt(path, trial, condition, attempt, UNREADABLE, None, str(exc)))
             continue
-        status, _ = attempt_status(log.complete, log.outcome, log.problem)
-        found.append(Attempt(path, trial, condition, attempt, status, log.outcome, log.problem))
+        status, reason = assess(
+            header=log.trial,
+            complete=log.complete,
+            outcome=log.outcome,
+            problem=log.problem,
+            corrupt=log.corrupt,
+            participant=participant,
+            file_name=path.name,
+            schedule=schedule,
+            manifest=manifest,
+            sha256=file_sha256(path),
+        )
+        found.append(Attempt(path, trial, condition, attempt, status, log.outcome, reason))
     return sorted(found, key=lambda a: (a.trial, a.attempt))
 
 
@@ -169,7 +192,10 @@ def run_trial(
         raise HsaStudyError(f"{participant} has no trial {index} (1..{len(schedule['trials'])})")
     row = rows[0]
     with participant_lock(ws, participant):
-        attempts = [a for a in scan_attempts(ws, participant) if a.trial == index]
+        _check_free_space(ws.participant_dir(participant), protocol)
+        every = scan_attempts(ws, participant)
+        _record_interrupted(ws, participant, every)
+        attempts = [a for a in every if a.trial == index]
         if any(a.status == COMPLETE for a in attempts) and not again:
             raise HsaStudyError(
                 f"{participant} trial {index} is already complete; it runs again only on "
@@ -185,13 +211,83 @@ def run_trial(
         if path.exists():  # never overwrite
             raise HsaStudyError(f"{path} exists already; nothing was overwritten")
         record = trial_record(protocol, schedule, row, attempt, layout, source)
-        with _sigterm_as_interrupt(), TrialLogWriter(path, record, protocol.control.dt_s) as log:
-            with source.pacing():
-                fly(engine, source, (log, *observers), abort_after_s=protocol.live.abort_after_s)
-            link = source.link_summary()
-            if link is not None:
-                log.metadata("hsa.live", link)
+        try:
+            with _sigterm_as_interrupt(), _opened_log(path, record, protocol) as log:
+                with source.pacing():
+                    fly(
+                        engine, source, (log, *observers), abort_after_s=protocol.live.abort_after_s
+                    )
+                link = source.link_summary()
+                if link is not None:
+                    log.metadata("hsa.live", link)
+        except OSError as exc:  # disk full, the folder made read-only mid-trial, ...
+            raise HsaStudyError(
+                f"{path.name}: could not be written ({exc.strerror or exc}); the attempt is kept "
+                "as it is (incomplete) and the trial runs again as a new attempt"
+            ) from None
+        finally:  # closed (or as far as it got): its sha256 goes into the manifest
+            _record(ws, participant, path)
     return path
+
+
+def _record(ws: Workspace, participant: str, path: Path) -> None:
+    if not path.exists():
+        return
+    try:
+        log = read_trial(path, with_ticks=False)
+        status, _ = attempt_status(log.complete, log.outcome, log.problem)
+        ws.record_in_manifest(participant, path, status)
+    except (HsaStudyError, OSError):
+        pass  # the file is kept either way; an unrecorded attempt is reported, never counted
+
+
+# A logged tick takes 230-270 bytes (measured on the demo's 192 logs; short trials up to 770
+# with the header): twice 300 bytes per tick of the longest trial must be free before it starts.
+BYTES_PER_TICK = 300
+
+
+def bytes_needed(protocol: Protocol) -> int:
+    """Free space (bytes) an attempt needs: twice the log of a trial that runs to its time-out."""
+    ticks = protocol.trial.timeout_s / protocol.control.dt_s
+    return int(2 * BYTES_PER_TICK * ticks) + 1_000_000
+
+
+def _check_free_space(folder: Path, protocol: Protocol) -> None:
+    free = shutil.disk_usage(folder).free
+    need = bytes_needed(protocol)
+    if free < need:
+        raise HsaStudyError(
+            f"only {free / 1e6:.1f} MB free in {folder}; an attempt needs {need / 1e6:.1f} MB "
+            "(its log, up to the trial's time-out, twice): free some space first; nothing "
+            "was written"
+        )
+
+
+@contextmanager
+def _opened_log(path: Path, record: dict, protocol: Protocol) -> Iterator[TrialLogWriter]:
+    """The attempt's log writer; a file that failed before it held anything is removed (it is
+    not an attempt: no 0-byte files pile up when the disk is full)."""
+    try:
+        writer = TrialLogWriter(path, record, protocol.control.dt_s)
+    except OSError:
+        path.unlink(missing_ok=True)
+        raise
+    with writer:
+        yield writer
+
+
+def _record_interrupted(ws: Workspace, participant: str, attempts: list[Attempt]) -> None:
+    """Put the attempts that a killed process left behind (never closed, so never recorded) in
+    the manifest, as found: from now on they cannot change unnoticed."""
+    manifest = ws.read_manifest(participant)
+    if manifest is None:
+        return
+    for a in attempts:
+        if a.status == INCOMPLETE and a.path.name not in manifest:
+            try:
+                ws.record_in_manifest(participant, a.path, INCOMPLETE)
+            except OSError:
+                return  # best effort: the attempt is kept and reported either way
 
 
 def pending_trials(ws: Workspace, participant: str) -> list[int]:

@@ -15,7 +15,8 @@ import numpy as np
 from .errors import HsaStudyError
 from .protocol import Protocol
 
-PARTICIPANT_ID = re.compile(r"^[PS]\d{2,3}$")  # P07: a person; S07: a synthetic participant
+# P07: a person; S07: a synthetic participant. ASCII digits only, matched in full (no newline).
+PARTICIPANT_ID = re.compile(r"[PS][0-9]{2,3}", re.ASCII)
 SEED_MASK = (1 << 53) - 1  # seeds stay exact in every JSON reader (JavaScript's doubles too)
 
 
@@ -68,7 +69,7 @@ def participant_number(participant: str) -> int:
 
 def check_participant_id(participant: str) -> None:
     """Refuse anything but a pseudonymous id (P07, S03): never a name or an e-mail address."""
-    if PARTICIPANT_ID.match(participant):
+    if PARTICIPANT_ID.fullmatch(participant):
         return
     looks = (
         "an e-mail address"

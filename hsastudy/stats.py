@@ -24,6 +24,7 @@ import itertools
 import math
 import warnings
 
+import numpy as np
 import pandas as pd
 import pingouin as pg
 from scipy import stats as sps
@@ -31,6 +32,11 @@ from scipy import stats as sps
 from .errors import HsaStudyError
 
 ALPHA = 0.05
+MAX_ABS_VALUE = 1e150  # a sum of squares of larger values overflows a float
+
+
+class NotTestable(HsaStudyError):
+    """A measure whose test cannot be computed; the message says why ("not testable: ...")."""
 
 
 def to_wide(
@@ -71,16 +77,35 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
     """One-way repeated-measures ANOVA on a complete wide table (subjects x conditions)."""
     n, k = wide.shape
     if k < 2:
-        raise HsaStudyError(f"a repeated-measures ANOVA needs at least 2 conditions, got {k}")
+        raise NotTestable(f"not testable: a repeated-measures ANOVA needs 2 conditions, got {k}")
     if n < 3:
-        raise HsaStudyError(
-            f"a repeated-measures ANOVA needs at least 3 complete subjects, got {n}"
+        raise NotTestable(
+            f"not testable: a repeated-measures ANOVA needs at least 3 complete subjects, got {n}"
         )
     wide = wide.astype(float)
+    y = wide.to_numpy()
+    if not np.isfinite(y).all():
+        raise NotTestable("not testable: a value is infinite")
+    if np.abs(y).max() > MAX_ABS_VALUE:
+        raise NotTestable(
+            f"not testable: values up to {np.abs(y).max():.3g} (beyond {MAX_ABS_VALUE:g} a sum "
+            "of squares overflows)"
+        )
+    if np.ptp(y) == 0:
+        raise NotTestable(f"not testable: zero variance (every value is {y.flat[0]:g})")
+    resid = y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + y.mean()
+    if np.abs(resid).max() <= 1e-12 * np.abs(y).max():
+        raise NotTestable(
+            "not testable: zero residual variance (every subject differs between the "
+            "conditions by exactly the same amounts)"
+        )
     with warnings.catch_warnings():  # pingouin 0.7 on pandas 3 warns about its own internals
         warnings.filterwarnings("ignore", message="The inplace keyword")
+        warnings.filterwarnings("ignore", category=RuntimeWarning)  # NaN checked below
         res = pg.rm_anova(wide, correction=True).iloc[0]
         eps_hf = float(pg.epsilon(wide, correction="hf"))
+    if not all(key in res and np.isfinite(float(res[key])) for key in ("F", "p_unc", "eps")):
+        raise NotTestable("not testable: the ANOVA's F or p is not a number for these values")
     F, df1, df2 = float(res["F"]), int(res["ddof1"]), int(res["ddof2"])
     p = float(res["p_unc"])
     eps_gg = float(res["eps"])
@@ -177,12 +202,16 @@ def fmt_p(p: float) -> str:
 
 
 def markdown(results: dict[str, dict]) -> str:
+    """The rANOVA and Tukey tables; a measure that could not be tested gets its reason."""
     lines = [
         "| measure | F(df1, df2) | p | p (GG) | ε GG | ε HF | Mauchly W (p) | partial η² | "
         "n | dropped |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
+        if "anova" not in r:
+            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | | | | |")
+            continue
         a = r["anova"]
         lines.append(
             f"| {name} | F({a['df1']},{a['df2']}) = {a['F']:.5g} | {fmt_p(a['p'])} | "
@@ -198,7 +227,7 @@ def markdown(results: dict[str, dict]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
-        for t in r["posthoc"]:
+        for t in r.get("posthoc", []):
             mark = " *" if t["significant"] else ""
             lines.append(
                 f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
@@ -211,6 +240,10 @@ def markdown(results: dict[str, dict]) -> str:
 def latex(results: dict[str, dict]) -> str:
     rows = []
     for name, r in results.items():
+        if "anova" not in r:
+            reason = _tex(r.get("error", "not testable"))
+            rows.append(f"{_tex(name)} & \\multicolumn{{6}}{{l}}{{{reason}}} \\\\")
+            continue
         a = r["anova"]
         rows.append(
             f"{_tex(name)} & $F({a['df1']},{a['df2']}) = {a['F']:.4g}$ & "

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,7 @@ from .mcaplog import read_trial
 from .protocol import Protocol
 from .runner import pending_trials, run_trial
 from .schedule import participant_ids, participant_number, participant_schedule
+from .workers import worker_pool
 from .workspace import Workspace
 
 DEMO_SEED = 2021
@@ -41,10 +42,10 @@ def recorded_source(protocol: Protocol, recording: Path):
     """A factory of replays of one recording, read once; each trial replays it from its start."""
     dt = protocol.control.dt_s
     if recording.suffix.lower() == ".csv":
-        first = RecordedInput.from_csv(recording, dt)
+        first = RecordedInput.from_csv(recording, dt, protocol.stylus.workspace_m)
     else:
         first = RecordedInput.from_log(read_trial(recording), dt)
-    return lambda layout, row: RecordedInput(first.times, first.samples, dt, first.source)
+    return lambda layout, row: RecordedInput(first.times, first.samples, dt, first.origin)
 
 
 def _run_participant(args) -> tuple[str, int]:
@@ -117,7 +118,7 @@ def run_synthetic_study(
     ws.save_schedules(schedules, force=False)
     jobs = [(protocol, root, pid, seed) for pid in ids]
     flown = 0
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with worker_pool(workers) as pool:
         futures = [pool.submit(_run_participant, job) for job in jobs]
         for fut in as_completed(futures):
             pid, n = fut.result()

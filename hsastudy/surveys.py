@@ -3,7 +3,12 @@
 Validation and the stored form live here; the CLI asks the questions. Stored per participant:
 participants/P07/surveys/tlx_HSA.json, post_HSA.json, rank.json, each with the answers, the
 block the schedule puts that condition in, the protocol hash, a timestamp, and the history of
-replaced answers (nothing is ever silently overwritten).
+replaced answers (nothing is ever silently overwritten). Only a scheduled participant has
+answers: an id without a schedule is refused, naming the known ids.
+
+Blinding: the participants are told nothing about the conditions, so every question is asked
+after every condition, Q6 included ("If you felt haptic feedback ..."); "did not feel any" is a
+missing answer (None). The participant meets blocks, not condition codes: see `block_of`.
 """
 
 from __future__ import annotations
@@ -14,7 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import HsaStudyError
-from .workspace import Workspace, read_json, write_json
+from .schedule import check_participant_id
+from .workspace import Workspace, id_list, read_json, write_json
 
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 TLX_TEXT = {  # NASA Task Load Index (Hart & Staveland 1988), the standard item texts
@@ -89,16 +95,28 @@ def validate_tlx(values: dict) -> dict:
     return {k: parse_score(values[k]) for k in TLX_SCALES}
 
 
-def validate_post(values: dict, haptic: bool) -> dict:
+def validate_post(values: dict) -> dict:
+    """Q1-Q5 scores 0-100; Q6 a score, or None (empty) for "did not feel any", after any
+    condition (asking it only where there was feedback would tell the conditions apart)."""
     out = {k: parse_score(values[k]) for k in ("q1", "q2", "q3", "q4", "q5")}
     q6 = values.get("q6")
-    if q6 is None or str(q6).strip() == "":
-        out["q6"] = None  # no haptic feedback, or "did not feel any"
-    else:
-        if not haptic:
-            raise ValueError("q6 is only asked where the condition had haptic feedback")
-        out["q6"] = parse_score(q6)
+    out["q6"] = None if q6 is None or str(q6).strip() == "" else parse_score(q6)
     return out
+
+
+def block_of(schedule: dict, condition: str) -> int:
+    """The 1-based block in which the schedule puts a condition."""
+    if condition not in schedule["block_order"]:
+        raise HsaStudyError(f"{schedule['participant']}'s schedule has no condition {condition!r}")
+    return schedule["block_order"].index(condition) + 1
+
+
+def condition_of_block(schedule: dict, block: int) -> str:
+    """The condition of a 1-based block of the schedule."""
+    order = schedule["block_order"]
+    if not 1 <= block <= len(order):
+        raise HsaStudyError(f"block {block}: {schedule['participant']} has blocks 1-{len(order)}")
+    return order[block - 1]
 
 
 def validate_ranking(order: list[str], conditions: tuple[str, ...]) -> list[str]:
@@ -130,6 +148,16 @@ class SurveyStore:
         p = self.path(participant, kind, condition)
         return read_json(p) if p.exists() else None
 
+    def check_new(self, participant: str, kind: str, condition: str | None) -> None:
+        """Refuse before asking anything when an answer is stored already (replace it instead)."""
+        self.ws.read_schedule(participant)
+        if self.load(participant, kind, condition) is not None:
+            raise HsaStudyError(
+                f"{participant} already has a {kind} answer"
+                f"{' for ' + condition if condition else ''}; nothing was asked",
+                remedy="replace",
+            )
+
     def save(
         self,
         participant: str,
@@ -140,15 +168,10 @@ class SurveyStore:
         replace: bool = False,
         extra: dict | None = None,
     ) -> str:
-        """Store answers; returns 'written', 'unchanged' or 'replaced'. Refuses a change
-        unless replace (the old answer goes to the history)."""
-        block = None
-        sched_path = self.ws.schedule_path(participant)
-        if condition is not None and sched_path.exists():
-            sched = read_json(sched_path)
-            if condition not in sched["block_order"]:
-                raise HsaStudyError(f"{participant}'s schedule has no condition {condition!r}")
-            block = sched["block_order"].index(condition) + 1
+        """Store answers; returns 'written', 'unchanged' or 'replaced'. Refuses an id without a
+        schedule, and a change unless replace (the old answer goes to the history)."""
+        schedule = self.ws.read_schedule(participant)
+        block = block_of(schedule, condition) if condition is not None else None
         old = self.load(participant, kind, condition)
         record = {
             "participant": participant,
@@ -168,8 +191,8 @@ class SurveyStore:
             if not replace:
                 raise HsaStudyError(
                     f"{participant} already has a different {kind} answer"
-                    f"{' for ' + condition if condition else ''}; pass --replace to change it "
-                    "(the old answer is kept in the history)"
+                    f"{' for ' + condition if condition else ''}",
+                    remedy="replace",
                 )
             hist = old.pop("history", [])
             record["history"] = [*hist, old]
@@ -203,94 +226,103 @@ def templates(conditions: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
     }
 
 
+def _read_text(path: Path) -> str:
+    """A CSV's text: UTF-8 (a byte-order mark is accepted); anything else is refused by name."""
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise HsaStudyError(f"{path}: a folder, not a CSV file") from None
+    except OSError as exc:
+        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
+    if b"\0" in data:
+        raise HsaStudyError(f"{path}: a binary file, not a CSV file")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise HsaStudyError(
+            f"{path}: not UTF-8 (byte {exc.start}); save it as UTF-8 CSV and import again"
+        ) from None
+
+
 def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
     """Validate a whole import file (all or nothing). Returns (kind, rows ready to save).
 
-    The kind is told by the header (one of `templates`). 'NA' is a condition, never missing.
+    The kind is told by the header (one of `templates`); every row has exactly the header's
+    cells. 'NA' is a condition, never missing; an empty Q6 is "did not feel any".
     """
     conds = protocol.condition_names
     tpl = templates(conds)
-    try:
-        f = open(path, newline="", encoding="utf-8-sig")  # noqa: SIM115
-    except OSError as exc:
-        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
-    with f:
-        reader = csv.DictReader(f)
-        header = tuple(h.strip() for h in (reader.fieldnames or []))
-        kinds = [
-            k
-            for k, cols in tpl.items()
-            if header == cols[: len(header)] and len(header) == len(cols)
-        ]
-        if not kinds:
+    lines = _read_text(path).splitlines()
+    reader = csv.reader(lines)
+    header = tuple(h.strip() for h in next(reader, []))
+    kinds = [k for k, cols in tpl.items() if header == cols]
+    if not kinds:
+        raise HsaStudyError(
+            f"{path}:1: the header matches no template "
+            f"({'; '.join(','.join(c) for c in tpl.values())})"
+        )
+    kind = kinds[0]
+    rows, seen = [], set()
+    places = tpl["rank"][2:]
+    for i, cells in enumerate(reader, start=2):
+        if not cells or all(not c.strip() for c in cells):
+            continue
+
+        def bad(col, why, row_number=i):
             raise HsaStudyError(
-                f"{path}:1: header {','.join(header)!r} matches no template "
-                f"({'; '.join(','.join(c) for c in tpl.values())})"
+                f"{path}: row {row_number}, column {col}: {why}; nothing was imported"
             )
-        kind = kinds[0]
-        rows, seen = [], set()
-        places = tpl["rank"][2:]
-        for i, raw in enumerate(reader, start=2):
-            row = {k.strip(): (v or "").strip() for k, v in raw.items() if k}
 
-            def bad(col, why, row_number=i):
-                raise HsaStudyError(
-                    f"{path}: row {row_number}, column {col}: {why}; nothing was imported"
-                )
-
-            pid = row["participant"]
+        if len(cells) != len(header):
+            col = header[-1] if len(cells) > len(header) else header[len(cells)]
+            bad(col, f"{len(cells)} cells where the header has {len(header)}")
+        row = {k: v.strip() for k, v in zip(header, cells, strict=True)}
+        pid = row["participant"]
+        try:
+            check_participant_id(pid)
+        except HsaStudyError:
+            bad("participant", "not a pseudonymous id like P07")
+        if kind == "rank":
+            crit = row["criterion"]
+            if crit not in RANK_CRITERIA:
+                bad("criterion", f"{crit!r} is not one of {', '.join(RANK_CRITERIA)}")
+            order = [row[c] for c in places]
             try:
-                from .schedule import check_participant_id
-
-                check_participant_id(pid)
-            except HsaStudyError:
-                bad("participant", "not a pseudonymous id like P07")
-            if kind == "rank":
-                crit = row["criterion"]
-                if crit not in RANK_CRITERIA:
-                    bad("criterion", f"{crit!r} is not one of {', '.join(RANK_CRITERIA)}")
-                order = [row[c] for c in places]
+                validate_ranking(order, conds)
+            except ValueError as exc:
+                bad(f"{places[0]}..{places[-1]}", str(exc))
+            key = (pid, crit)
+            rows.append({"participant": pid, "criterion": crit, "order": order, "row": i})
+        else:
+            cond = row["condition"]
+            if cond not in conds:
+                bad("condition", f"{cond!r} is not one of {', '.join(conds)}")
+            values = {}
+            for col in tpl[kind][2:]:
                 try:
-                    validate_ranking(order, conds)
+                    values[col] = None if col == "q6" and not row[col] else parse_score(row[col])
                 except ValueError as exc:
-                    bad(f"{places[0]}..{places[-1]}", str(exc))
-                key = (pid, crit)
-                rows.append({"participant": pid, "criterion": crit, "order": order})
-            else:
-                cond = row["condition"]
-                if cond not in conds:
-                    bad("condition", f"{cond!r} is not one of {', '.join(conds)}")
-                cols = tpl[kind][2:]
-                values = {}
-                for col in cols:
-                    if col == "q6":
-                        if row[col] and not protocol.condition(cond).haptic:
-                            bad(
-                                col,
-                                f"q6 is only asked where there was haptic feedback ({cond} "
-                                "has none)",
-                            )
-                        try:
-                            values[col] = parse_score(row[col]) if row[col] else None
-                        except ValueError as exc:
-                            bad(col, str(exc))
-                        continue
-                    try:
-                        values[col] = parse_score(row[col])
-                    except ValueError as exc:
-                        bad(col, str(exc))
-                key = (pid, cond)
-                rows.append({"participant": pid, "condition": cond, "values": values})
-            if key in seen:
-                bad(tpl[kind][1], f"a second row for {key[0]} {key[1]}")
-            seen.add(key)
+                    bad(col, str(exc))
+            key = (pid, cond)
+            rows.append({"participant": pid, "condition": cond, "values": values, "row": i})
+        if key in seen:
+            bad(tpl[kind][1], f"a second row for {key[0]} {key[1]}")
+        seen.add(key)
     return kind, rows
 
 
 def import_rows(
     store: SurveyStore, kind: str, rows: list[dict], protocol_hash: str, replace: bool
 ) -> dict[str, int]:
-    """Save validated rows; a conflicting answer without replace refuses the whole import first."""
+    """Save validated rows, all or nothing: an id without a schedule, or a conflicting answer
+    without replace, refuses the whole import before anything is written."""
+    for r in rows:
+        if not store.ws.schedule_path(r["participant"]).exists():
+            scheduled = id_list(store.ws.scheduled())
+            raise HsaStudyError(
+                f"row {r['row']}: {r['participant']} has no schedule (scheduled: {scheduled}); "
+                "nothing was imported"
+            )
     if kind == "rank":
         grouped: dict[str, dict] = {}
         for r in rows:
@@ -306,9 +338,8 @@ def import_rows(
             if old is not None and old["answers"] != answers:
                 raise HsaStudyError(
                     f"{pid} already has a different {kind} answer"
-                    f"{' for ' + cond if cond else ''}; pass --replace to change "
-                    "it (the old answer is kept in the history); nothing was "
-                    "imported"
+                    f"{' for ' + cond if cond else ''}; nothing was imported",
+                    remedy="replace",
                 )
     counts = {"written": 0, "unchanged": 0, "replaced": 0}
     for pid, cond, answers in items:

@@ -5,14 +5,19 @@ participants/
   P07/participant.json         pseudonymous id + optional demographics
   P07/schedule.json            the participant's schedule (see schedule.py)
   P07/trials/*.mcap            one file per trial attempt
-Writes are atomic (temporary file + rename), so a crash never leaves half a JSON file.
+  P07/manifest.json            the sha256 and size of every trial file, recorded when it closed
+Writes are atomic (temporary file + rename), so a crash never leaves half a JSON file. Ids have one
+width per study (P01..P99, or P001..P999), so P01 and P001 can never both exist.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime as _dt
+import hashlib
 import io
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -40,8 +45,27 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
+def plain(o):
+    """o as JSON-able data: numpy scalars as Python numbers, and every NaN or infinity as None
+    (JSON has neither, and a reader must never meet one)."""
+    if isinstance(o, dict):
+        return {str(k): plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [plain(v) for v in o]
+    if hasattr(o, "item") and not isinstance(o, (str, bytes)):  # numpy scalar
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def json_text(data, indent: int | None = 2) -> str:
+    """Strict JSON of `plain(data)`: never NaN or Infinity."""
+    return json.dumps(plain(data), indent=indent, allow_nan=False)
+
+
 def write_json(path: Path, data) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(path, json_text(data) + "\n")
 
 
 def read_json(path: Path):
@@ -51,6 +75,23 @@ def read_json(path: Path):
         raise HsaStudyError(f"{path}: no such file") from None
     except (OSError, ValueError) as exc:
         raise HsaStudyError(f"{path}: unreadable JSON ({exc.__class__.__name__})") from None
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def id_list(ids: list[str]) -> str:
+    """A short list of ids for a message: all of them, or the first and last few."""
+    if not ids:
+        return "none"
+    if len(ids) <= 8:
+        return ", ".join(ids)
+    return f"{', '.join(ids[:3])}, …, {', '.join(ids[-2:])} ({len(ids)} in all)"
 
 
 @dataclass(frozen=True)
@@ -86,11 +127,30 @@ class Workspace:
                 found.append(d.name)
         return found
 
+    def scheduled(self) -> list[str]:
+        """The participants with a schedule."""
+        return [p for p in self.participants() if self.schedule_path(p).exists()]
+
+    def check_id_width(self, participant: str) -> None:
+        """Refuse an id whose digits are not as many as the study's (P01 beside P001)."""
+        check_participant_id(participant)
+        widths = {len(p) for p in self.participants() if p[0] == participant[0]}
+        if widths and len(participant) not in widths:
+            w = min(widths) - 1
+            raise HsaStudyError(
+                f"{participant}: this study's {participant[0]} ids have {w} digits "
+                f"({participant[0]}{'0' * (w - 1)}1 ...); one width per study"
+            )
+
     # ---- schedules ----------------------------------------------------------------------
     def read_schedule(self, participant: str) -> dict:
+        """A participant's schedule; an id without one is refused, naming the known ids."""
         path = self.schedule_path(participant)
         if not path.exists():
-            raise HsaStudyError(f"{participant} has no schedule; run `hsastudy schedule` first")
+            raise HsaStudyError(
+                f"{participant} has no schedule in {self.root}/ (scheduled: "
+                f"{id_list(self.scheduled())}); check the id, or write its schedule first"
+            )
         return read_json(path)
 
     def save_schedules(self, schedules: list[dict], force: bool) -> dict[str, str]:
@@ -103,6 +163,7 @@ class Workspace:
         refused = []
         for s in schedules:
             pid = s["participant"]
+            self.check_id_width(pid)
             path = self.schedule_path(pid)
             if not path.exists():
                 actions[pid] = "written"
@@ -123,8 +184,11 @@ class Workspace:
                 "pass --force to replace them (participants who have flown are never changed)"
             )
         for s in schedules:
-            if actions[s["participant"]] == "written":
-                write_json(self.schedule_path(s["participant"]), s)
+            pid = s["participant"]
+            if actions[pid] == "written":
+                write_json(self.schedule_path(pid), s)
+                if not self.manifest_path(pid).exists() and not self.has_flown(pid):
+                    write_json(self.manifest_path(pid), {"participant": pid, "files": {}})
         all_schedules = [
             self.read_schedule(p) for p in self.participants() if self.schedule_path(p).exists()
         ]
@@ -136,6 +200,7 @@ class Workspace:
         self, participant: str, age: int | None, sex: str | None, handedness: str | None
     ) -> dict:
         record = participant_record(participant, age, sex, handedness)
+        self.check_id_width(participant)
         path = self.participant_dir(participant) / "participant.json"
         if path.exists():
             old = read_json(path)
@@ -152,15 +217,45 @@ class Workspace:
         path = self.participant_dir(participant) / "participant.json"
         return read_json(path) if path.exists() else {"participant": participant}
 
+    # ---- the manifest of trial files ----------------------------------------------------
+    def manifest_path(self, participant: str) -> Path:
+        return self.participant_dir(participant) / "manifest.json"
+
+    def read_manifest(self, participant: str) -> dict[str, dict] | None:
+        """file name -> {"sha256", "bytes", "status", "recorded_at"}; None without a manifest
+        (a participant whose logs were written before hsastudy 0.2)."""
+        path = self.manifest_path(participant)
+        if not path.exists():
+            return None
+        data = read_json(path)
+        files = data.get("files") if isinstance(data, dict) else None
+        if not isinstance(files, dict):
+            raise HsaStudyError(f"{path}: not a manifest (no files table)")
+        return files
+
+    def record_in_manifest(self, participant: str, trial_file: Path, status: str) -> dict:
+        """Record a closed trial file's sha256 and size (call under the participant's lock)."""
+        files = self.read_manifest(participant) or {}
+        entry = {
+            "sha256": file_sha256(trial_file),
+            "bytes": trial_file.stat().st_size,
+            "status": status,
+            "recorded_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        }
+        files[trial_file.name] = entry
+        write_json(self.manifest_path(participant), {"participant": participant, "files": files})
+        return entry
+
 
 def participant_record(participant: str, age, sex, handedness) -> dict:
     check_participant_id(participant)
+    # (the values given are never echoed: a mistyped field may hold something personal)
     if age is not None and not AGE_RANGE[0] <= age <= AGE_RANGE[1]:
-        raise HsaStudyError(f"--age {age}: must be between {AGE_RANGE[0]} and {AGE_RANGE[1]}")
+        raise HsaStudyError(f"age must be between {AGE_RANGE[0]} and {AGE_RANGE[1]}")
     if sex is not None and sex not in SEXES:
-        raise HsaStudyError(f"--sex {sex!r}: must be one of {', '.join(SEXES)}")
+        raise HsaStudyError(f"sex must be one of {', '.join(SEXES)}")
     if handedness is not None and handedness not in HANDEDNESS:
-        raise HsaStudyError(f"--handedness {handedness!r}: must be one of {', '.join(HANDEDNESS)}")
+        raise HsaStudyError(f"handedness must be one of {', '.join(HANDEDNESS)}")
     return {"participant": participant, "age": age, "sex": sex, "handedness": handedness}
 
 

@@ -40,4 +40,4 @@ def run_cli(*args, input: str | None = None):
 
     from hsastudy.cli import app
 
-    return CliRunner().invoke(app, [str(a) for a in args], input=input)
+    return CliRunner().invoke(app, [str(a) for a in args], input=input, env={"COLUMNS": "250"})

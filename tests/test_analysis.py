@@ -46,8 +46,10 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
     assert list(superseded.sort_values("attempt")["used"]) == [False, True]
     assert "superseded" in superseded.sort_values("attempt")["reason"].iloc[0]
     damaged = trials[trials["file"].str.contains("t05_.*_a2", regex=True)]
-    assert damaged["status"].iloc[0] == "incomplete" and not damaged["used"].iloc[0]
-    assert {e["status"] for e in summary["excluded"]} == {"complete", "incomplete"}
+    # a copy of attempt 1 under attempt 2's name, cut in half: its header gives it away first
+    assert damaged["status"].iloc[0] == "mismatched" and not damaged["used"].iloc[0]
+    assert "header says attempt 1, its file name says 2" in damaged["reason"].iloc[0]
+    assert {e["status"] for e in summary["excluded"]} == {"complete", "mismatched"}
     fails = pd.read_csv(tmp_path / "failures.csv", keep_default_na=False, na_values=[""])
     all_rows = fails[fails["participant"] == "all"].set_index("condition")
     assert all_rows.loc["NA", "trials"] == 3 and all_rows.loc["SA", "failures"] == 0
@@ -61,7 +63,8 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
     assert complete < 3
     for key, r in stats["measures"].items():
         assert r == {
-            "error": f"a repeated-measures ANOVA needs at least 3 complete subjects, got {complete}"
+            "error": "not testable: a repeated-measures ANOVA needs at least 3 complete "
+            f"subjects, got {complete}"
         }, key
     assert (tmp_path / "stats.md").read_text().startswith("| measure |")
     assert "\\toprule" in (tmp_path / "stats.tex").read_text()

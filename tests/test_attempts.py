@@ -27,6 +27,8 @@ def test_the_status_table():
     assert attempt_status(True, "aborted") == ("aborted", "aborted")
     assert attempt_status(True, None) == ("aborted", "no trial_end event")
     assert attempt_status(False, "aborted", "no footer") == ("incomplete", "truncated: no footer")
+    assert attempt_status(True, "success", "x", corrupt=True) == ("corrupt", "x")
+    assert attempt_status(True, "success", mismatch=["a", "b"]) == ("mismatched", "a; b")
     assert attempt_status(False, "success", "x")[0] == "incomplete"
 
 
@@ -45,7 +47,7 @@ def test_runner_and_analysis_agree_on_the_two_hard_cases(protocol, tmp_path):
     ws.save_schedules([schedule], force=False)
     # 1. An attempt that ended aborted (its input ran out) in a file cut before its summary.
     hover = [Sample(0.0, 0.0, -0.02, 0)] * 50
-    source = RecordedInput(np.arange(50) * 0.01, hover, 0.01, "hover")
+    source = RecordedInput(np.arange(50) * 0.01, hover, 0.01, {"script": "hover"})
     cut = run_trial(protocol, ws, "P01", 1, lambda layout, row: source)
     assert read_trial(cut).outcome == "aborted"
     _cut_before_data_end(cut)
@@ -55,8 +57,12 @@ def test_runner_and_analysis_agree_on_the_two_hard_cases(protocol, tmp_path):
     row = schedule["trials"][1]
     silent = ws.trials_dir("P01") / trial_file_name(2, row["condition"], 1)
     header = {**read_trial(cut).trial, "trial": 2, "condition": row["condition"]}
+    header["layout_seed"] = row["layout_seed"]
     with TrialLogWriter(silent, header, 0.01):
         pass
+    # (no manifest: as for logs written before hsastudy 0.2; with one, the cut file's sha256
+    # would differ from its entry and the hand-written file would have none: test_integrity)
+    ws.manifest_path("P01").unlink()
     statuses = {a.trial: a.status for a in scan_attempts(ws, "P01")}
     assert statuses == {1: "incomplete", 2: "aborted"}
     table, _ = collect_trials(root)

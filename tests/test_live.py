@@ -215,3 +215,71 @@ def test_only_loopback_by_default():
     src = LiveInput(f"udp://localhost:{port}", 0.01, 0.1)
     assert src.address[0] == "127.0.0.1"
     src.close()
+
+
+def test_a_second_sender_cannot_take_over_the_link(tmp_path):
+    """One datagram with seq 2^32-1 from another local port (and a stream of them) while the
+    bridge is alive: counted, ignored; the logged stylus never shows the intruder's position."""
+    p = _protocol(tmp_path, 0.01, 2.0)
+    ws = Workspace(tmp_path / "participants")
+    index = _sa_trial(p, ws)
+    port = free_port()
+    fake = _fake(port, 100, 5.0, tmp_path / "forces.csv")
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stop = threading.Event()
+
+    def intrude():
+        while not stop.is_set():
+            sample = pack_sample(2**32 - 1, 0, 0.0, 0.0123, 0.0, 0.0456, 0, session=7)
+            intruder.sendto(sample, src.address)
+            time.sleep(0.003)
+
+    try:
+        deadline = time.monotonic() + 5
+        while src.last is None and time.monotonic() < deadline:  # the bridge holds the link
+            src.poll()
+            time.sleep(0.01)
+        t = threading.Thread(target=intrude)
+        t.start()
+        path = run_trial(p, ws, "P01", index, lambda layout, row: src)
+        stop.set()
+        t.join()
+        stats = src.stats.summary()
+    finally:
+        stop.set()
+        intruder.close()
+        fake.wait(timeout=20)
+        src.close()
+    log = read_trial(path)
+    assert log.outcome == "timeout" and log.n_ticks == 200
+    xs = log.ticks["stylus_m"][:, 0]
+    assert not np.any(np.isclose(xs, 0.0123)) and stats["foreign"] > 100
+    assert stats["restarts"] == 0
+
+
+def test_a_restarted_bridge_takes_the_link_back_only_after_it_was_lost():
+    port = free_port()
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.05)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for seq in range(1, 6):
+            a.sendto(pack_sample(seq, 0, 0.0, 0.001, 0.0, -0.02, 0), src.address)
+        b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
+        time.sleep(0.02)
+        got = src.poll()
+        assert [r.seq for r in got] == [1, 2, 3, 4, 5] and src.stats.foreign == 1
+        time.sleep(0.08)  # the link is lost (no sample for longer than the time-out)
+        b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
+        time.sleep(0.02)
+        (r,) = src.poll()
+        assert r.sample.x_m == 0.002 and src.stats.restarts == 1  # a new session: taken over
+        a.sendto(pack_sample(6, 0, 0.0, 0.001, 0.0, -0.02, 0), src.address)
+        b.sendto(pack_sample(0xFFFF, 0, 0.0, 0.5, 0.0, 0.0, 0, session=9), src.address)
+        time.sleep(0.02)
+        assert src.poll() == [] and src.stats.foreign == 2 and src.stats.out_of_workspace == 1
+    finally:
+        a.close()
+        b.close()
+        src.close()

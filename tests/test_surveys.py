@@ -12,6 +12,7 @@ import time
 import pytest
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.schedule import participant_schedule
 from hsastudy.surveys import SurveyStore, import_rows, read_import, validate_ranking
 from hsastudy.workspace import Workspace
 
@@ -51,42 +52,21 @@ def _pty_session(args, answers, timeout=30):
     return proc.returncode, " ".join(screen.split())
 
 
-def test_interactive_tlx_reasks_bad_values_and_stores_what_was_confirmed(tmp_path):
+def _scheduled(protocol, root, pid="P07", position=0):
+    """A participant with a schedule (answers exist only for scheduled participants)."""
+    ws = Workspace(root)
+    ws.save_schedules([participant_schedule(protocol, pid, position, 7)], force=False)
+    return ws.read_schedule(pid)
+
+
+def test_interactive_tlx_reasks_bad_values_and_stores_what_was_confirmed(protocol, tmp_path):
     root = tmp_path / "participants"
-    answers = [
-        "-5",
-        "101",
-        "abc",
-        "",
-        "55",
-        "20",
-        "35",
-        "40",
-        "60",
-        "30",
-        "n",
-        "50",
-        "25",
-        "35",
-        "40",
-        "60",
-        "30",
-        "y",
-    ]
-    code, screen = _pty_session(
-        [
-            "survey",
-            "tlx",
-            "P07",
-            "--condition",
-            "HSA",
-            "--root",
-            str(root),
-            "--protocol",
-            str(PROTOCOL_PATH),
-        ],
-        answers,
-    )
+    schedule = _scheduled(protocol, root)
+    block2 = schedule["block_order"][1]
+    answers = ["-5", "101", "abc", "", "55", "20", "35", "40", "60", "30", "n"]
+    answers += ["50", "25", "35", "40", "60", "30", "y"]
+    args = ["survey", "tlx", "P07", "--block", "2", "--root", str(root)]
+    code, screen = _pty_session([*args, "--protocol", str(PROTOCOL_PATH)], answers)
     assert code == 0, screen
     for why in (
         "-5 is outside 0-100",
@@ -95,7 +75,10 @@ def test_interactive_tlx_reasks_bad_values_and_stores_what_was_confirmed(tmp_pat
         "empty: a value 0-100 is needed",
     ):
         assert why in screen
-    stored = json.loads((root / "P07" / "surveys" / "tlx_HSA.json").read_text())
+    # The participant may read the screen: it names the block, never the condition.
+    assert "block 2 of 4" in screen
+    assert not {c for c in protocol.condition_names if re.search(rf"\b{c}\b", screen)}
+    stored = json.loads((root / "P07" / "surveys" / f"tlx_{block2}.json").read_text())
     assert stored["answers"] == {
         "mental": 50,
         "physical": 25,
@@ -104,16 +87,65 @@ def test_interactive_tlx_reasks_bad_values_and_stores_what_was_confirmed(tmp_pat
         "effort": 60,
         "frustration": 30,
     }
-    assert stored["variant"] == "raw"
+    assert stored["variant"] == "raw" and stored["block"] == 2 and stored["condition"] == block2
+    # An answer stored already is refused before a single question is asked.
+    code, screen = _pty_session([*args, "--protocol", str(PROTOCOL_PATH)], [])
+    assert code == 2 and "already has a tlx answer" in screen and "--replace" in screen
+    assert "Mental Demand" not in screen
 
 
-def _write(path, text):
-    path.write_text(text)
+def test_q6_is_asked_after_every_condition(protocol, tmp_path):
+    """Blinding: asking Q6 only where there was feedback would tell the conditions apart."""
+    root = tmp_path / "participants"
+    _scheduled(protocol, root)
+    common = ["--root", root, "--protocol", PROTOCOL_PATH]
+    res = run_cli("survey", "post", "P07", "-c", "NA", "--values", "60,55,70,50,65,40", *common)
+    assert res.exit_code == 0, res.stderr
+    res = run_cli("survey", "post", "P07", "-c", "SA", "--values", "60,55,70,50,65,", *common)
+    assert res.exit_code == 0, res.stderr
+    store = SurveyStore(Workspace(root))
+    assert store.load("P07", "post", "NA")["answers"]["q6"] == 40
+    assert store.load("P07", "post", "SA")["answers"]["q6"] is None  # did not feel any
+    f = _write(
+        tmp_path / "post.csv",
+        "participant,condition,q1,q2,q3,q4,q5,q6\nP07,HSA,50,50,50,50,50,70\n"
+        "P07,HSC,50,50,50,50,50,\n",
+    )
+    kind, rows = read_import(f, protocol)
+    assert [r["values"]["q6"] for r in rows] == [70, None]
+
+
+def test_an_unscheduled_id_is_refused_and_nothing_is_written(protocol, tmp_path):
+    root = tmp_path / "participants"
+    _scheduled(protocol, root, "P01")
+    res = run_cli(
+        "survey", "tlx", "P77", "-c", "HSA", "--values", "50,20,30,40,50,60", "--root", root
+    )
+    assert res.exit_code == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "P77 has no schedule" in res.stderr and "scheduled: P01" in res.stderr
+    assert not (root / "P77").exists()
+    f = _write(
+        tmp_path / "tlx.csv",
+        "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
+        "P01,NA,50,20,30,40,50,60\nP77,NA,50,20,30,40,50,60\n",
+    )
+    kind, rows = read_import(f, protocol)
+    with pytest.raises(HsaStudyError, match="row 3: P77 has no schedule"):
+        import_rows(SurveyStore(Workspace(root)), kind, rows, protocol.hash, False)
+    assert not (root / "P01" / "surveys").exists()  # all or nothing
+    res = run_cli("run", "P77", "--root", root)
+    assert res.exit_code == 2 and "P77 has no schedule" in res.stderr
+
+
+def _write(path, text, encoding="utf-8"):
+    path.write_text(text, encoding=encoding)
     return path
 
 
 def test_import_is_all_or_nothing_and_names_the_cell(protocol, tmp_path):
     store = SurveyStore(Workspace(tmp_path))
+    for i, pid in enumerate(("P01", "P02")):
+        _scheduled(protocol, tmp_path, pid, i)
     bad = _write(
         tmp_path / "tlx.csv",
         "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
@@ -122,7 +154,7 @@ def test_import_is_all_or_nothing_and_names_the_cell(protocol, tmp_path):
     )
     with pytest.raises(HsaStudyError, match="row 3, column performance"):
         read_import(bad, protocol)
-    assert not list(tmp_path.rglob("*.json"))  # nothing written
+    assert not list(tmp_path.rglob("surveys/*.json"))  # nothing written
     good = _write(
         tmp_path / "tlx2.csv",
         "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
@@ -138,12 +170,40 @@ def test_import_is_all_or_nothing_and_names_the_cell(protocol, tmp_path):
         "replaced": 0,
     }  # idempotent
     changed = [{**rows[0], "values": {**rows[0]["values"], "mental": 99}}, rows[1]]
-    with pytest.raises(HsaStudyError, match="--replace"):
+    with pytest.raises(HsaStudyError, match="already has a different") as info:
         import_rows(store, kind, changed, protocol.hash, False)
+    assert info.value.remedy == "replace"
     assert store.load("P01", "tlx", "NA")["answers"]["mental"] == 50
     import_rows(store, kind, changed, protocol.hash, True)
     rec = store.load("P01", "tlx", "NA")
     assert rec["answers"]["mental"] == 99 and rec["history"][0]["answers"]["mental"] == 50
+
+
+@pytest.mark.parametrize(
+    ("row", "needle"),
+    [
+        (
+            "P01,NA,50,20,30,40,50,60,99",
+            "row 2, column frustration: 9 cells where the header has 8",
+        ),
+        ("P01,NA,50,20,30,40,50", "row 2, column frustration: 7 cells where the header has 8"),
+    ],
+)
+def test_import_rejects_rows_with_too_many_or_too_few_cells(protocol, tmp_path, row, needle):
+    head = "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
+    f = _write(tmp_path / "tlx.csv", head + row + "\n")
+    with pytest.raises(HsaStudyError, match=needle):
+        read_import(f, protocol)
+
+
+def test_import_reads_a_bom_and_refuses_latin_1_in_one_line(protocol, tmp_path):
+    head = "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
+    bom = _write(tmp_path / "bom.csv", "\ufeff" + head + "P01,NA,50,20,30,40,50,60\n")
+    assert read_import(bom, protocol)[0] == "tlx"
+    latin = _write(tmp_path / "l1.csv", head + "P01,NA,50,20,30,40,50,60\n# été\n", "latin-1")
+    res = run_cli("survey", "import", latin, "--root", tmp_path)
+    assert res.exit_code == 2 and "not UTF-8" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
 
 
 def test_ranking_must_be_a_permutation(protocol, tmp_path):
@@ -158,25 +218,20 @@ def test_ranking_must_be_a_permutation(protocol, tmp_path):
     )
     with pytest.raises(HsaStudyError, match="row 2, column first..fourth"):
         read_import(f, protocol)
+    schedule = _scheduled(protocol, tmp_path, "P01")
+    common = ["--root", tmp_path, "--protocol", PROTOCOL_PATH]
     res = run_cli(
         "survey",
         "rank",
         "P01",
         "--values",
         "HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,SA,HSC,NA;HSA,HSA,SA,NA",
-        "--root",
-        tmp_path,
-        "--protocol",
-        PROTOCOL_PATH,
+        *common,
     )
     assert res.exit_code == 2 and "not an order" in res.stderr and "Traceback" not in res.stderr
-
-
-def test_q6_only_with_haptic_feedback(protocol, tmp_path):
-    f = _write(
-        tmp_path / "post.csv",
-        "participant,condition,q1,q2,q3,q4,q5,q6\n"
-        "P01,HSA,50,50,50,50,50,70\nP01,NA,50,50,50,50,50,70\n",
-    )
-    with pytest.raises(HsaStudyError, match="row 3, column q6"):
-        read_import(f, protocol)
+    # By block numbers, as the participant knows them: block 3 best, then 1, 4, 2.
+    res = run_cli("survey", "rank", "P01", "--values", ";".join(["3,1,4,2"] * 5), *common)
+    assert res.exit_code == 0, res.stderr
+    order = schedule["block_order"]
+    stored = SurveyStore(Workspace(tmp_path)).load("P01", "rank")["answers"]
+    assert stored["favourite"] == [order[2], order[0], order[3], order[1]]

@@ -16,7 +16,7 @@ from typer.core import TyperGroup
 
 from .. import __version__
 from ..errors import HsaStudyError
-from . import analysis, demo, device, figures, participants, protocol, surveys, trials
+from . import analysis, demo, device, figures, participants, protocol, study, surveys, trials
 from .common import err, error_message, out
 
 
@@ -44,6 +44,10 @@ class _Commands(TyperGroup):
         except typer.Abort:
             _fail("aborted")
             code = 1
+        except OSError as exc:  # a read-only folder, a full disk, a file that vanished, ...
+            where = f"{exc.filename}: " if exc.filename else ""
+            _fail(f"{where}{exc.strerror or exc}")
+            code = 2
         code = code if isinstance(code, int) else 0
         if not standalone_mode:
             return code
@@ -77,6 +81,7 @@ def _root(
     """Run, log and analyse a haptic shared-autonomy teleoperation study."""
 
 
+app.command()(study.init)
 app.add_typer(protocol.app, name="protocol")
 app.command()(participants.schedule)
 app.add_typer(participants.participant_app, name="participant")
@@ -85,6 +90,7 @@ app.command()(trials.run)
 app.command()(trials.status)
 app.command()(trials.inspect)
 app.command()(trials.replay)
+app.command()(study.verify)
 app.add_typer(surveys.app, name="survey")
 app.command()(analysis.analyze)
 app.command("stats")(analysis.stats_command)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -12,25 +11,32 @@ from rich.progress import Progress
 from rich.table import Table
 
 from ..errors import HsaStudyError
-from .common import OutDirOpt, ProtocolOpt, RootOpt, TableFormat, err, load_protocol, out
+from ..workspace import json_text
+from .common import OutDirOpt, ProtocolOpt, RootOpt, StudyOpt, TableFormat, context, err, out
 
 
 def analyze(
-    root: RootOpt = Path("participants"),
-    out_dir: OutDirOpt = Path("results"),
+    root: RootOpt = None,
+    out_dir: OutDirOpt = None,
     protocol: ProtocolOpt = None,
+    mixed_protocols: Annotated[
+        bool, typer.Option(help="Pool logs flown under different protocols.")
+    ] = False,
+    study: StudyOpt = None,
 ):
     """Metrics and statistics from every trial log: tables, rANOVA, Tukey."""
     from ..analysis import analyse
 
-    p = load_protocol(protocol)
+    ctx = context(study, protocol, root, out_dir)
+    out_dir = ctx.results
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("reading trial logs", total=None)
         summary = analyse(
-            root,
+            ctx.ws.root,
             out_dir,
-            list(p.condition_names),
+            list(ctx.protocol.condition_names),
             progress=lambda i, n: bar.update(task, completed=i, total=n),
+            mixed_protocols=mixed_protocols,
         )
     print_summary(summary)
     out.print(
@@ -117,7 +123,7 @@ def stats_command(
         raise HsaStudyError(f"{file}: not a readable CSV ({type(exc).__name__})") from None
     result = stats.analyse_measure(data, dv, within, subject)
     if fmt is TableFormat.json:
-        print(json.dumps(result, indent=2))
+        print(json_text(result))
     elif fmt is TableFormat.md:
         print(stats.markdown({dv: result}), end="")
     else:

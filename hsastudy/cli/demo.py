@@ -11,24 +11,28 @@ from rich.markup import escape
 from rich.progress import Progress
 
 from .analysis import print_summary
-from .common import ProtocolOpt, err, load_protocol, out
+from .common import ProtocolOpt, StudyOpt, context, err, out
 
 
 def demo(
-    out_dir: Annotated[Path, typer.Option("--out", help="Workspace of the demo study.")] = Path(
-        "results/demo"
-    ),
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Folder of the demo study (default: results/demo)."),
+    ] = None,
     participants: Annotated[int, typer.Option(min=1, max=999, help="Synthetic participants.")] = 12,
     seed: Annotated[int, typer.Option(min=0, help="Study seed.")] = 2021,
     workers: Annotated[
         int | None, typer.Option(min=1, help="Processes (default: every core).")
     ] = None,
     protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
 ):
     """The whole synthetic study: schedule, fly every trial in parallel, analyse, draw."""
     from ..study import run_demo
 
-    p = load_protocol(protocol)
+    ctx = context(study, protocol)
+    p = ctx.protocol
+    out_dir = out_dir or ctx.results / "demo"
     t0 = time.perf_counter()
     with Progress(console=err) as bar:
         task = bar.add_task("synthetic participants", total=participants)

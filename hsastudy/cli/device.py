@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import ProtocolOpt, load_protocol, out
+from .common import ProtocolOpt, StudyOpt, context, out
 
 app = typer.Typer(help="A stand-in device, and checks of a device bridge.", no_args_is_help=True)
 
@@ -28,7 +28,7 @@ def device_fake(
     from ..inputs.live.fake import run_fake_device
     from ..inputs.recorded import read_csv
 
-    rec = read_csv(recording) if recording else None
+    rec = read_csv(recording)[:2] if recording else None
     try:
         counts = run_fake_device("127.0.0.1", port, rate, duration, rec, forces_out)
     except KeyboardInterrupt:
@@ -51,11 +51,12 @@ def device_check(
     seconds: Annotated[float, typer.Option(min=0.1, max=3600.0, help="How long to listen.")] = 3.0,
     allow_remote: Annotated[bool, typer.Option(help="Allow a non-loopback address.")] = False,
     protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
 ):
     """A few seconds of round trips with a device bridge: rate, loss, latency, a verdict."""
     from ..inputs.live.check import check_device
 
-    p = load_protocol(protocol)
+    p = context(study, protocol).protocol
     r = check_device(url, seconds, p.control.dt_s, allow_remote)
     out.print(
         f"{r['samples']} samples, {r['rate_hz']:.1f} Hz, loss {r['loss_pct']:.2f} %, "

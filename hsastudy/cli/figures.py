@@ -9,8 +9,7 @@ import typer
 from rich.markup import escape
 
 from ..errors import HsaStudyError
-from ..workspace import Workspace
-from .common import OutDirOpt, ProtocolOpt, RootOpt, err, load_protocol, out
+from .common import OutDirOpt, ProtocolOpt, RootOpt, StudyOpt, context, err, out
 
 app = typer.Typer(help="The paper's figures, and trajectory pictures.", invoke_without_command=True)
 
@@ -18,9 +17,10 @@ app = typer.Typer(help="The paper's figures, and trajectory pictures.", invoke_w
 @app.callback()
 def figures_main(
     ctx: typer.Context,
-    root: RootOpt = Path("participants"),
-    out_dir: OutDirOpt = Path("results"),
+    root: RootOpt = None,
+    out_dir: OutDirOpt = None,
     protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
 ):
     """Every figure of the paper's results section, as PDF and PNG, in <out>/figures/.
 
@@ -33,12 +33,12 @@ def figures_main(
     from ..paper import draw_paper_figures, write_report
     from ..study import run_demo
 
-    p = load_protocol(protocol)
-    ws = Workspace(root)
+    c = context(study, protocol, root, out_dir)
+    p, ws, out_dir = c.protocol, c.ws, c.results
     real = any(ws.has_flown(pid) for pid in ws.participants())
     if real:
         tables = out_dir
-        analyse(root, tables, list(p.condition_names))
+        analyse(ws.root, tables, list(p.condition_names))
     else:
         tables = out_dir / "demo"
         if not (tables / "stats.json").exists():
@@ -56,10 +56,12 @@ def figures_main(
 @app.command("trials")
 def figures_trials(
     participant: str,
-    root: RootOpt = Path("participants"),
-    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the pictures.")] = Path(
-        "results/figures/trials"
-    ),
+    root: RootOpt = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Folder for the pictures (default: results/figures/trials)."),
+    ] = None,
+    study: StudyOpt = None,
 ):
     """Each of a participant's trials top-down: path coloured by speed, contacts, crash."""
     from ..attempts import UNREADABLE
@@ -68,10 +70,12 @@ def figures_trials(
     from ..mcaplog import read_trial
     from ..runner import scan_attempts
 
-    ws = Workspace(root)
+    c = context(study, None, root)
+    ws = c.ws
+    out_dir = out_dir or c.results / "figures" / "trials"
     attempts = scan_attempts(ws, participant)
     if not attempts:
-        raise HsaStudyError(f"{participant} has no trial logs in {root}/")
+        raise HsaStudyError(f"{participant} has no trial logs in {ws.root}/")
     for a in attempts:
         if a.status == UNREADABLE:
             err.print(f"[yellow]skipped[/] {escape(a.path.name)}: {escape(a.problem or '')}")
@@ -91,11 +95,13 @@ def figures_trials(
 
 @app.command("overlay")
 def figures_overlay(
-    root: RootOpt = Path("participants"),
-    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path(
-        "results/figures/overlay.png"
-    ),
+    root: RootOpt = None,
+    output: Annotated[
+        Path | None,
+        typer.Option("-o", "--output", help="PNG to write (default: results/figures/overlay.png)."),
+    ] = None,
     protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
 ):
     """All paths per condition, overlaid on the common start pose."""
     from ..attempts import COMPLETE
@@ -103,9 +109,10 @@ def figures_overlay(
     from ..mcaplog import read_trial
     from ..runner import scan_attempts
 
-    p = load_protocol(protocol)
-    ws = Workspace(root)
-    paths: dict[str, list] = {c: [] for c in p.condition_names}
+    c = context(study, protocol, root)
+    p, ws = c.protocol, c.ws
+    output = output or c.results / "figures" / "overlay.png"
+    paths: dict[str, list] = {name: [] for name in p.condition_names}
     synthetic = True
     for pid in ws.participants():
         for a in scan_attempts(ws, pid):
@@ -115,6 +122,6 @@ def figures_overlay(
             synthetic &= log.trial["input"].get("kind") == "synthetic"
             paths[a.condition].append((log.ticks["pos_m"], log.outcome == "crash"))
     if not any(paths.values()):
-        raise HsaStudyError(f"no complete trial logs under {root}/")
+        raise HsaStudyError(f"no complete trial logs under {ws.root}/")
     overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, synthetic)
     out.print(f"wrote {escape(str(output))}")

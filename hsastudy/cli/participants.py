@@ -13,17 +13,10 @@ from rich.table import Table
 from .. import schedule as schedule_mod
 from ..errors import HsaStudyError
 from ..layout import generate_layout
-from ..workspace import Workspace
-from .common import (
-    Handedness,
-    IdPrefix,
-    ProtocolOpt,
-    RootOpt,
-    Sex,
-    SquareKind,
-    load_protocol,
-    out,
-)
+from ..workspace import HANDEDNESS, SEXES
+from .common import IdPrefix, ProtocolOpt, RootOpt, SquareKind, StudyOpt, context, one_of, out
+
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 participant_app = typer.Typer(
     help="Add, list or show pseudonymous participants.", no_args_is_help=True
@@ -55,17 +48,19 @@ def schedule(
             help="Replace different schedules (never those of participants who have flown)."
         ),
     ] = False,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """Write counterbalanced schedules: condition order and one layout seed per trial."""
-    p = load_protocol(protocol)
+    ctx = context(study, protocol, root, adopt=True)
+    p, root = ctx.protocol, ctx.ws.root
     ids = schedule_mod.participant_ids(participants, prefix.value)
     kind = square.value if square else None
     schedules = [
         schedule_mod.participant_schedule(p, pid, i, seed, kind, randomize_square)
         for i, pid in enumerate(ids)
     ]
-    actions = Workspace(root).save_schedules(schedules, force=force)
+    actions = ctx.ws.save_schedules(schedules, force=force)
     table = Table(title=f"study plan — protocol {escape(p.protocol.name)}, seed {seed}")
     table.add_column("participant")
     table.add_column("row", justify="right")
@@ -88,21 +83,25 @@ def schedule(
 def participant_add(
     participant: Annotated[str, typer.Argument(help="Pseudonymous id, e.g. P13.")],
     age: Annotated[int | None, typer.Option(min=18, max=100, help="Age in years.")] = None,
-    sex: Annotated[Sex | None, typer.Option(help="F, M or X (another answer, or none).")] = None,
-    handedness: Annotated[Handedness | None, typer.Option(help="Dominant hand.")] = None,
-    root: RootOpt = Path("participants"),
+    sex: Annotated[
+        str | None, typer.Option(callback=one_of(SEXES), help="F, M or X (another answer).")
+    ] = None,
+    handedness: Annotated[
+        str | None,
+        typer.Option(callback=one_of(HANDEDNESS), help="left, right or ambidextrous."),
+    ] = None,
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """Register a participant (pseudonymous id, optional demographics)."""
-    Workspace(root).add_participant(
-        participant, age, sex.value if sex else None, handedness.value if handedness else None
-    )
+    context(study, None, root).ws.add_participant(participant, age, sex, handedness)
     out.print(f"added {participant}")
 
 
 @participant_app.command("list")
-def participant_list(root: RootOpt = Path("participants")):
+def participant_list(root: RootOpt = None, study: StudyOpt = None):
     """List the participants of the study folder."""
-    ws = Workspace(root)
+    ws = context(study, None, root).ws
     table = Table("participant", "age", "sex", "handedness", "schedule", "flown")
     for pid in ws.participants():
         info = ws.participant_info(pid)
@@ -116,9 +115,9 @@ def participant_list(root: RootOpt = Path("participants")):
 
 
 @participant_app.command("show")
-def participant_show(participant: str, root: RootOpt = Path("participants")):
+def participant_show(participant: str, root: RootOpt = None, study: StudyOpt = None):
     """Show a participant's details and schedule."""
-    ws = Workspace(root)
+    ws = context(study, None, root).ws
     info = ws.participant_info(participant)
     out.print(", ".join(f"{k}: {v if v is not None else '–'}" for k, v in info.items()))
     s = ws.read_schedule(participant)
@@ -143,11 +142,18 @@ def layout_show(
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the layout as JSON.")] = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """Draw (or print) the forest, targets and start pose of one scheduled trial."""
-    p = load_protocol(protocol)
-    s = Workspace(root).read_schedule(participant)
+    ctx = context(study, protocol, root)
+    p = ctx.protocol
+    if output is not None and output.suffix.lower() not in FIGURE_SUFFIXES:
+        raise typer.BadParameter(
+            f"a layout picture is {', '.join(FIGURE_SUFFIXES)}, not {output.suffix or 'no suffix'}",
+            param_hint="'-o'",
+        )
+    s = ctx.ws.read_schedule(participant)
     rows = [t for t in s["trials"] if t["index"] == trial]
     if not rows:
         raise HsaStudyError(f"{participant} has no trial {trial} (1..{len(s['trials'])})")

@@ -10,15 +10,15 @@ from rich.markup import escape
 from rich.table import Table
 
 from .. import protocol as protocol_mod
-from .common import load_protocol, out
+from .common import context, load_protocol, out
 
 app = typer.Typer(help="Show or check a study protocol file.", no_args_is_help=True)
 
 
 @app.command("show")
 def protocol_show(file: Annotated[Path | None, typer.Argument(help="Protocol file.")] = None):
-    """Print the resolved protocol as a table, with its content hash."""
-    p = load_protocol(file)
+    """Print the resolved protocol as a table, with its content hash (default: the study's)."""
+    p = load_protocol(file) if file is not None else context(None).protocol
     table = Table(title=f"protocol {escape(p.protocol.name)}", show_lines=False)
     table.add_column("key")
     table.add_column("value", overflow="fold")

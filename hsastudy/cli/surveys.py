@@ -10,14 +10,15 @@ from typing import Annotated
 import typer
 
 from ..errors import HsaStudyError
-from ..workspace import Workspace
-from .common import ProtocolOpt, RootOpt, load_protocol, out
+from .common import ProtocolOpt, RootOpt, StudyOpt, context, out
 
 app = typer.Typer(
     help="Questionnaires: NASA-TLX, post-condition survey, rankings.", no_args_is_help=True
 )
 
-ConditionOpt = Annotated[str, typer.Option("--condition", "-c", help="The block's condition.")]
+ConditionOpt = Annotated[
+    str | None, typer.Option("--condition", "-c", help="The block's condition (or --block).")
+]
 ValuesOpt = Annotated[str | None, typer.Option(help="Answers without prompts, comma-separated.")]
 ReplaceOpt = Annotated[bool, typer.Option(help="Change an existing answer (kept in history).")]
 
@@ -60,12 +61,6 @@ def _confirm(shown: str) -> bool:
         ) from None
 
 
-def _store(root: Path):
-    from ..surveys import SurveyStore
-
-    return SurveyStore(Workspace(root))
-
-
 def _values(text: str, n: int, parse) -> list:
     parts = [v.strip() for v in text.split(",")]
     if len(parts) != n:
@@ -79,23 +74,52 @@ def _values(text: str, n: int, parse) -> list:
     return out_values
 
 
+BlockOpt = Annotated[
+    int | None, typer.Option("--block", "-b", min=1, help="The block (1-based), instead of -c.")
+]
+
+
+def _block(store, participant: str, condition: str | None, block: int | None, protocol):
+    """(condition, block, number of blocks) from exactly one of --condition and --block."""
+    from ..surveys import block_of, condition_of_block
+
+    if (condition is None) == (block is None):
+        raise typer.BadParameter("give the block's --condition or its --block number, not both")
+    schedule = store.ws.read_schedule(participant)
+    if condition is not None:
+        protocol.condition(condition)
+        block = block_of(schedule, condition)
+    else:
+        condition = condition_of_block(schedule, block)
+    return condition, block, len(schedule["block_order"])
+
+
+def _store(ctx):
+    from ..surveys import SurveyStore
+
+    return SurveyStore(ctx.ws)
+
+
 @app.command("tlx")
 def survey_tlx(
     participant: str,
-    condition: ConditionOpt,
+    condition: ConditionOpt = None,
+    block: BlockOpt = None,
     values: ValuesOpt = None,
     weighted: Annotated[
         bool, typer.Option(help="Also ask the 15 pairwise comparisons (weighted TLX).")
     ] = False,
     replace: ReplaceOpt = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """NASA-TLX for one block: six subscales 0-100 (raw TLX unless --weighted)."""
     from ..surveys import TLX_SCALES, TLX_TEXT, parse_score
 
-    p = load_protocol(protocol)
-    p.condition(condition)
+    ctx = context(study, protocol, root)
+    store = _store(ctx)
+    condition, b, n = _block(store, participant, condition, block, ctx.protocol)
     if values is not None and weighted:
         raise HsaStudyError(
             "--weighted asks the 15 pairwise comparisons: it needs the "
@@ -105,6 +129,9 @@ def survey_tlx(
     if values is not None:
         answers = dict(zip(TLX_SCALES, _values(values, 6, parse_score), strict=True))
     else:
+        if not replace:
+            store.check_new(participant, "tlx", condition)
+        out.print(f"[bold]{participant}, block {b} of {n}: NASA Task Load Index[/]")
         while True:
             answers = {}
             for key in TLX_SCALES:
@@ -113,68 +140,67 @@ def survey_tlx(
                 answers[key] = _ask(f"{title} [0-100]", parse_score)
             if weighted:
                 weights = dict.fromkeys(TLX_SCALES, 0)
-                for a, b in itertools.combinations(TLX_SCALES, 2):
+                for a, c in itertools.combinations(TLX_SCALES, 2):
                     pick = _ask(
                         f"Which contributed more to workload: 1 = {TLX_TEXT[a][0]}, "
-                        f"2 = {TLX_TEXT[b][0]}?",
-                        _choice({"1": a, "2": b}, "answer 1 or 2"),
+                        f"2 = {TLX_TEXT[c][0]}?",
+                        _choice({"1": a, "2": c}, "answer 1 or 2"),
                     )
                     weights[pick] += 1
             shown = ", ".join(f"{k} {v}" for k, v in answers.items())
-            if _confirm(f"{participant} {condition} TLX: {shown}"):
+            if _confirm(f"{participant} block {b} TLX: {shown}"):
                 break
     extra: dict = {"variant": "weighted" if weights else "raw"}
     if weights:
         extra["weights"] = weights
-    action = _store(root).save(participant, "tlx", condition, answers, p.hash, replace, extra)
-    out.print(f"TLX {participant} {condition}: {action}")
+    action = store.save(participant, "tlx", condition, answers, ctx.protocol.hash, replace, extra)
+    out.print(f"TLX {participant} block {b}: {action}")
 
 
 @app.command("post")
 def survey_post(
     participant: str,
-    condition: ConditionOpt,
+    condition: ConditionOpt = None,
+    block: BlockOpt = None,
     values: ValuesOpt = None,
     replace: ReplaceOpt = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
-    """Post-condition survey Q1-Q6 (0-100; Q6 only where the condition had haptic feedback)."""
+    """Post-condition survey Q1-Q6 (0-100), after every block; Q6 empty if no feedback was felt."""
     from ..surveys import POST_QUESTIONS, parse_score, validate_post
 
-    p = load_protocol(protocol)
-    haptic = p.condition(condition).haptic
+    ctx = context(study, protocol, root)
+    store = _store(ctx)
+    condition, b, n = _block(store, participant, condition, block, ctx.protocol)
     if values is not None:
         parts = [v.strip() for v in values.split(",")]
         if len(parts) not in (5, 6):
-            raise HsaStudyError("--values needs 5 values (Q1-Q5) or 6 (with Q6)")
+            raise HsaStudyError("--values needs 5 values (Q1-Q5) or 6 (Q6 empty: did not feel any)")
         try:
-            answers = validate_post(dict(zip(POST_QUESTIONS, parts, strict=False)), haptic)
+            answers = validate_post(dict(zip(POST_QUESTIONS, parts, strict=False)))
         except ValueError as exc:
             raise HsaStudyError(f"--values: {exc}") from None
     else:
+        if not replace:
+            store.check_new(participant, "post", condition)
+        out.print(f"[bold]{participant}, block {b} of {n}: questions about this block[/]")
         while True:
             answers = {}
             for key, question in POST_QUESTIONS.items():
-                if key == "q6" and not haptic:
-                    answers["q6"] = None
-                    continue
-                out.print(
-                    f"[bold]{key.upper()}[/] {question} (0-100"
-                    + (", empty if you did not feel any" if key == "q6" else "")
-                    + ")"
-                )
-                parse = (
-                    parse_score
-                    if key != "q6"
-                    else (lambda a: None if not a.strip() else parse_score(a))
-                )
+                q6 = key == "q6"
+                hint = ", leave empty if you did not feel any" if q6 else ""
+                out.print(f"[bold]{key.upper()}[/] {question} (0-100{hint})")
+                parse = (lambda a: None if not a.strip() else parse_score(a)) if q6 else parse_score
                 answers[key] = _ask(f"{key.upper()} [0-100]", parse)
-            shown = ", ".join(f"{k} {'–' if v is None else v}" for k, v in answers.items())
-            if _confirm(f"{participant} {condition} post-condition: {shown}"):
+            shown = ", ".join(
+                f"{k} {'did not feel any' if v is None else v}" for k, v in answers.items()
+            )
+            if _confirm(f"{participant} block {b}: {shown}"):
                 break
-    action = _store(root).save(participant, "post", condition, answers, p.hash, replace)
-    out.print(f"post-condition {participant} {condition}: {action}")
+    action = store.save(participant, "post", condition, answers, ctx.protocol.hash, replace)
+    out.print(f"post-condition survey {participant} block {b}: {action}")
 
 
 @app.command("rank")
@@ -182,20 +208,35 @@ def survey_rank(
     participant: str,
     values: Annotated[
         str | None,
-        typer.Option(help="Five orders best->worst, ';'-separated, e.g. 'HSA,SA,HSC,NA;...'."),
+        typer.Option(
+            help="Five orders best->worst, ';'-separated: block numbers ('3,1,4,2;...') or "
+            "condition names ('HSA,SA,HSC,NA;...')."
+        ),
     ] = None,
     replace: ReplaceOpt = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
-    """Final rankings: for each of five criteria, the conditions from best to worst."""
+    """Final rankings: for each of five criteria, the blocks from best to worst."""
     from ..surveys import RANK_CRITERIA, RANK_TEXT, validate_ranking
 
-    p = load_protocol(protocol)
-    conds = p.condition_names
+    ctx = context(study, protocol, root)
+    store = _store(ctx)
+    schedule = store.ws.read_schedule(participant)
+    order = schedule["block_order"]
+    conds = ctx.protocol.condition_names
 
     def parse(text: str):
-        return validate_ranking(text.split(","), conds)
+        parts = [t.strip() for t in text.split(",")]
+        if all(t.isdigit() for t in parts):  # block numbers, as the participant knows them
+            if sorted(parts) != [str(i) for i in range(1, len(order) + 1)]:
+                raise ValueError(
+                    f"{','.join(parts)} is not an order of the blocks 1-{len(order)} "
+                    "(each block exactly once)"
+                )
+            parts = [order[int(t) - 1] for t in parts]
+        return validate_ranking(parts, conds)
 
     if values is not None:
         orders = values.split(";")
@@ -206,18 +247,24 @@ def survey_rank(
         except ValueError as exc:
             raise HsaStudyError(f"--values: {exc}") from None
     else:
+        if not replace:
+            store.check_new(participant, "rank", None)
+        blocks = ", ".join(str(i) for i in range(1, len(order) + 1))
+        out.print(f"[bold]{participant}: the final rankings of the blocks {blocks}[/]")
         while True:
             answers = {}
             for crit in RANK_CRITERIA:
                 out.print(
-                    f"[bold]{crit}[/]: {RANK_TEXT[crit]} Order {', '.join(conds)} from "
-                    "best to worst, comma-separated."
+                    f"[bold]{crit}[/]: {RANK_TEXT[crit]} Order the blocks {blocks} from best "
+                    "to worst, comma-separated."
                 )
                 answers[crit] = _ask(crit, parse)
-            shown = "; ".join(f"{k} {','.join(v)}" for k, v in answers.items())
-            if _confirm(f"{participant} rankings: {shown}"):
+            shown = "; ".join(
+                f"{k} {','.join(str(order.index(c) + 1) for c in v)}" for k, v in answers.items()
+            )
+            if _confirm(f"{participant} rankings (blocks, best first): {shown}"):
                 break
-    action = _store(root).save(participant, "rank", None, answers, p.hash, replace)
+    action = store.save(participant, "rank", None, answers, ctx.protocol.hash, replace)
     out.print(f"rankings {participant}: {action}")
 
 
@@ -226,12 +273,13 @@ def survey_import(
     file: Annotated[Path, typer.Argument(help="CSV in one of the templates.")],
     replace: ReplaceOpt = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """Import a whole study's answers from a CSV (validated all or nothing)."""
     from ..surveys import import_rows, read_import
 
-    p = load_protocol(protocol)
-    kind, rows = read_import(file, p)
-    counts = import_rows(_store(root), kind, rows, p.hash, replace)
+    ctx = context(study, protocol, root)
+    kind, rows = read_import(file, ctx.protocol)
+    counts = import_rows(_store(ctx), kind, rows, ctx.protocol.hash, replace)
     out.print(f"{kind}: " + ", ".join(f"{v} {k}" for k, v in counts.items()))

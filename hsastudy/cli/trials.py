@@ -13,8 +13,7 @@ from rich.table import Table
 from ..attempts import COMPLETE, attempt_status
 from ..errors import HsaStudyError
 from ..records import Event, Tick
-from ..workspace import Workspace
-from .common import InputKind, ProtocolOpt, RootOpt, err, load_protocol, out
+from .common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
 
 PAUSE_MESSAGES = {
     "device_lost": "device lost: trial paused, force zero, UAV holding position",
@@ -50,14 +49,16 @@ def run(
         bool, typer.Option(help="Allow listening on a non-loopback address.")
     ] = False,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study_dir: StudyOpt = None,
 ):
     """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP."""
     from .. import runner, study
     from ..mcaplog import read_trial
 
-    p = load_protocol(protocol)
-    ws = Workspace(root)
+    ctx = context(study_dir, protocol, root)
+    p, ws = ctx.protocol, ctx.ws
+    ws.read_schedule(participant)  # an id without a schedule is refused before anything else
     live = None
     if input_kind is InputKind.synthetic:
         make = study.synthetic_source(p, participant, seed)
@@ -68,7 +69,9 @@ def run(
     else:
         from ..inputs.live import LiveInput
 
-        live = LiveInput(device, p.control.dt_s, p.live.device_timeout_s, allow_remote)
+        live = LiveInput(
+            device, p.control.dt_s, p.live.device_timeout_s, allow_remote, p.stylus.workspace_m
+        )
 
         def make(layout, row):
             live.restart()
@@ -115,14 +118,15 @@ def status(
         str | None, typer.Argument(help="One participant (default: all).")
     ] = None,
     protocol: ProtocolOpt = None,
-    root: RootOpt = Path("participants"),
+    root: RootOpt = None,
+    study: StudyOpt = None,
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
     from .. import runner
     from ..surveys import SurveyStore
 
-    p = load_protocol(protocol)
-    ws = Workspace(root)
+    ctx = context(study, protocol, root)
+    p, ws = ctx.protocol, ctx.ws
     store = SurveyStore(ws)
     ids = [participant] if participant else ws.participants()
     table = Table(

@@ -9,7 +9,8 @@ per-answer noise (sd NOISE points, clipped to 0-100):
 - TLX: mental 25 + 50 D; physical 20 + 10 h; temporal 40; performance (0 = perfect)
   15 + 60 f; effort 30 + 40 D; frustration 20 + 50 f + 20 m.
 - Post-condition: Q1 85 − 60 D; Q2 80 − 40 f − 20 m; Q3 80 − 50 f; Q4 85 − 45 m;
-  Q5 80 − 40 D − 15 m + 10 h; Q6 (haptic only) 45 + 30 (1 − f) + noise.
+  Q5 80 − 40 D − 15 m + 10 h; Q6 45 + 30 (1 − f) + noise where the stylus felt the filter,
+  otherwise no answer ("did not feel any").
 - Rankings (best first) by a utility per criterion: favourite −D − 0.5 m + 0.2 h;
   awareness 0.6 h − D; immersion 0.6 h − 0.3 m; quickest mean V_avg; safest −f − 0.3 c;
   each with noise of sd 0.1.

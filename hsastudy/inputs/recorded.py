@@ -2,12 +2,15 @@
 
 The recording's clock drives the simulation: tick k uses the newest sample with t ≤ k·dt (a
 zero-order hold). Times must start at 0 (± half a tick), increase strictly, and have no gap longer
-than MAX_GAP_S; a violation, or a bad row, is an error naming the line.
+than MAX_GAP_S; a violation, or a bad row, is an error naming the line. A CSV is UTF-8 (a
+byte-order mark is accepted). The log records a recording by its size and sha256, never by its
+file name (a file name can carry a person's name).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 from pathlib import Path
 
@@ -16,61 +19,77 @@ import numpy as np
 from ..errors import HsaStudyError
 from ..records import Sample
 from ..sim import Engine
+from ..workspace import file_sha256
 from . import SourceBase
 
 CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
-MAX_STYLUS_M = 0.5  # a Touch's workspace is ~16 cm; anything beyond is not a stylus position
 
 
-def read_csv(path: str | Path) -> tuple[np.ndarray, list[Sample]]:
-    """(times (n,), samples) from a recording CSV; HsaStudyError naming the line on bad data."""
-    path = Path(path)
+def _text(path: Path) -> tuple[str, dict]:
+    """A recording's text and its origin for the log ({"sha256", "bytes"}; no file name)."""
     try:
-        f = open(path, newline="", encoding="utf-8")  # noqa: SIM115
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise HsaStudyError(f"{path}: a folder, not a recording") from None
     except OSError as exc:
         raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
+    origin = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    if b"\0" in data:
+        raise HsaStudyError(f"{path}: a binary file, not a recording CSV")
+    try:
+        return data.decode("utf-8-sig"), origin
+    except UnicodeDecodeError as exc:
+        raise HsaStudyError(
+            f"{path}: not UTF-8 text (byte {exc.start}): not a recording CSV"
+        ) from None
+
+
+def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:
+    """(times (n,) in s, samples, origin) from a recording CSV; HsaStudyError naming the line
+    on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
+    path = Path(path)
+    text, origin = _text(path)
     times, samples = [], []
-    with f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != CSV_COLUMNS:
-            raise HsaStudyError(f"{path}:1: header must be {','.join(CSV_COLUMNS)}")
-        for row in reader:
-            line = reader.line_num
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != 5:
-                raise HsaStudyError(f"{path}:{line}: expected 5 columns, got {len(row)}")
-            try:
-                t, x, y, z = (float(c) for c in row[:4])
-                buttons = int(row[4])
-            except ValueError:
-                raise HsaStudyError(f"{path}:{line}: not a number in {','.join(row)!r}") from None
-            if not all(math.isfinite(v) for v in (t, x, y, z)):
-                raise HsaStudyError(f"{path}:{line}: non-finite value")
-            if max(abs(x), abs(y), abs(z)) > MAX_STYLUS_M:
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    if header is None or tuple(h.strip() for h in header) != CSV_COLUMNS:
+        raise HsaStudyError(f"{path}:1: header must be {','.join(CSV_COLUMNS)}")
+    for row in reader:
+        line = reader.line_num
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != 5:
+            raise HsaStudyError(f"{path}:{line}: expected 5 columns, got {len(row)}")
+        try:
+            t, x, y, z = (float(c) for c in row[:4])
+            buttons = int(row[4])
+        except ValueError:
+            raise HsaStudyError(f"{path}:{line}: not a number in {','.join(row)!r}") from None
+        if not all(math.isfinite(v) for v in (t, x, y, z)):
+            raise HsaStudyError(f"{path}:{line}: non-finite value")
+        if max(abs(x), abs(y), abs(z)) > workspace_m:
+            raise HsaStudyError(
+                f"{path}:{line}: stylus position beyond the device workspace, "
+                f"{workspace_m} m (positions are in metres)"
+            )
+        if not 0 <= buttons <= 7:
+            raise HsaStudyError(f"{path}:{line}: buttons must be a bit mask 0..7")
+        if times:
+            if t <= times[-1]:
                 raise HsaStudyError(
-                    f"{path}:{line}: stylus position beyond {MAX_STYLUS_M} m "
-                    "(positions are in metres)"
+                    f"{path}:{line}: time {t} s does not increase (previous {times[-1]} s)"
                 )
-            if not 0 <= buttons <= 7:
-                raise HsaStudyError(f"{path}:{line}: buttons must be a bit mask 0..7")
-            if times:
-                if t <= times[-1]:
-                    raise HsaStudyError(
-                        f"{path}:{line}: time {t} s does not increase (previous {times[-1]} s)"
-                    )
-                if t - times[-1] > MAX_GAP_S:
-                    raise HsaStudyError(
-                        f"{path}:{line}: gap of {t - times[-1]:.3f} s "
-                        f"(more than {MAX_GAP_S} s without a sample)"
-                    )
-            times.append(t)
-            samples.append(Sample(x, y, z, buttons))
+            if t - times[-1] > MAX_GAP_S:
+                raise HsaStudyError(
+                    f"{path}:{line}: gap of {t - times[-1]:.3f} s "
+                    f"(more than {MAX_GAP_S} s without a sample)"
+                )
+        times.append(t)
+        samples.append(Sample(x, y, z, buttons))
     if not samples:
         raise HsaStudyError(f"{path}: no samples")
-    return np.array(times), samples
+    return np.array(times), samples, origin
 
 
 def write_csv(path: str | Path, times, samples) -> None:
@@ -86,20 +105,21 @@ class RecordedInput(SourceBase):
 
     kind = "recorded"
 
-    def __init__(self, times: np.ndarray, samples: list[Sample], dt_s: float, source: str):
+    def __init__(self, times: np.ndarray, samples: list[Sample], dt_s: float, origin: dict):
+        """times (n,) s, samples, the control period, and what the log records of the origin."""
         if abs(times[0]) > dt_s / 2:
             raise HsaStudyError(
-                f"{source}: the recording must start at t = 0 s (first sample at {times[0]} s)"
+                f"the recording must start at t = 0 s (its first sample is at {times[0]} s)"
             )
         self.times, self.samples, self.dt_s = times, samples, dt_s
-        self.source = source
+        self.origin = origin
         self._i = 0
         self.forces: list[tuple[float, float, float]] = []
 
     @classmethod
-    def from_csv(cls, path, dt_s: float) -> RecordedInput:
-        times, samples = read_csv(path)
-        return cls(times, samples, dt_s, f"{Path(path).name}")
+    def from_csv(cls, path, dt_s: float, workspace_m: float = 0.2) -> RecordedInput:
+        times, samples, origin = read_csv(path, workspace_m)
+        return cls(times, samples, dt_s, {"format": "csv", **origin})
 
     @classmethod
     def from_log(cls, log, dt_s: float) -> RecordedInput:
@@ -111,10 +131,11 @@ class RecordedInput(SourceBase):
         samples = [
             Sample(float(x), float(y), float(z), int(k)) for (x, y, z), k in zip(st, b, strict=True)
         ]
-        return cls(np.arange(len(samples)) * log_dt, samples, dt_s, Path(log.path).name)
+        origin = {"format": "mcap", "sha256": file_sha256(Path(log.path))}
+        return cls(np.arange(len(samples)) * log_dt, samples, dt_s, origin)
 
     def describe(self) -> dict:
-        return {"kind": "recorded", "source": self.source, "samples": len(self.samples)}
+        return {"kind": "recorded", **self.origin, "samples": len(self.samples)}
 
     def next_sample(self, engine: Engine) -> Sample | None:
         t = engine.tick_index * self.dt_s

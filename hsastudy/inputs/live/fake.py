@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import random
 import socket
 import time
 
@@ -27,13 +28,16 @@ def run_fake_device(
     recording=None,
     forces_out=None,
     stop=None,
+    session: int | None = None,
 ) -> dict:
     """Stream samples to host:port at rate_hz and record the forces that come back.
 
     recording: (times, samples) to stream instead of the scripted motion (ends with it).
     forces_out: a CSV path for (t_s, seq, fx_n, fy_n, fz_n) as received. stop: a callable that
-    returns True to end early. Returns {"samples_sent", "forces_received"}.
+    returns True to end early. session: the wire's session number (default: a random one, as a
+    bridge draws when it starts). Returns {"samples_sent", "forces_received"}.
     """
+    session = random.randrange(1, 1 << 16) if session is None else session
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
@@ -61,7 +65,9 @@ def run_fake_device(
                 x, y, z, b = scripted_motion(t)
             seq += 1
             try:
-                sock.sendto(pack_sample(seq, ack, time.monotonic(), x, y, z, b), (host, port))
+                sock.sendto(
+                    pack_sample(seq, ack, time.monotonic(), x, y, z, b, session), (host, port)
+                )
             except OSError:
                 pass
             while True:

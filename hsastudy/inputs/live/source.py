@@ -1,7 +1,8 @@
 """The real-time input source: paces ticks at Δt on the wall clock, newest sample wins.
 
-Malformed, wrong-version and out-of-order datagrams are counted and dropped, never raised; a
-device silent for longer than the protocol's timeout pauses the trial (`records.Pause`).
+Malformed, wrong-version, out-of-order, out-of-workspace and foreign datagrams (from anything but
+the bridge that holds the link: see `wire`) are counted and dropped, never raised; a device
+silent for longer than the protocol's timeout pauses the trial (`records.Pause`).
 """
 
 from __future__ import annotations
@@ -20,11 +21,10 @@ from ...errors import HsaStudyError
 from ...records import Pause, Sample
 from ...sim import Engine
 from .. import SourceBase
-from .wire import SAMPLE, SAMPLE_MAGIC, VERSION, pack_force, parse_url
+from .wire import RESTART_SEQ, SAMPLE, SAMPLE_MAGIC, VERSION, pack_force, parse_url
 
 SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
 RT_PRIORITY = 10  # SCHED_FIFO priority of the live loop, where permitted
-MAX_STYLUS_M = 0.5  # beyond any stylus workspace: not a position
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +50,9 @@ class LinkStats:
     malformed: int = 0
     wrong_version: int = 0
     out_of_order: int = 0
+    out_of_workspace: int = 0
+    foreign: int = 0  # from another address, port or session than the link's bridge
+    restarts: int = 0  # the bridge started again (after the link was lost) and took it back
     ticks: int = 0
     overruns: int = 0
     pauses: int = 0
@@ -64,6 +67,9 @@ class LinkStats:
             "malformed": self.malformed,
             "wrong_version": self.wrong_version,
             "out_of_order": self.out_of_order,
+            "out_of_workspace": self.out_of_workspace,
+            "foreign": self.foreign,
+            "restarts": self.restarts,
             "ticks": self.ticks,
             "overruns": self.overruns,
             "overrun_pct": 100.0 * self.overruns / max(1, self.ticks),
@@ -78,11 +84,19 @@ class LiveInput(SourceBase):
 
     kind = "live"
 
-    def __init__(self, url: str, dt_s: float, device_timeout_s: float, allow_remote: bool = False):
+    def __init__(
+        self,
+        url: str,
+        dt_s: float,
+        device_timeout_s: float,
+        allow_remote: bool = False,
+        workspace_m: float = 0.2,
+    ):
         self.host, self.port = parse_url(url, allow_remote)
         self.url = url
         self.dt = dt_s
         self.timeout = device_timeout_s
+        self.workspace_m = workspace_m
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((self.host, self.port))
@@ -91,7 +105,8 @@ class LiveInput(SourceBase):
             raise HsaStudyError(f"cannot listen on {url}: {exc.strerror}") from None
         self.sock.setblocking(False)
         self.stats = LinkStats()
-        self.peer: tuple[str, int] | None = None
+        self.peer: tuple[str, int] | None = None  # the bridge that holds the link
+        self.session: int | None = None
         self.last: Received | None = None
         self._t0: float | None = None
         self._k = 0
@@ -118,7 +133,7 @@ class LiveInput(SourceBase):
         return self.sock.getsockname()
 
     def poll(self) -> list[Received]:
-        """Read every datagram waiting; returns the accepted samples in arrival order."""
+        """Read every datagram waiting; returns the link's accepted samples in arrival order."""
         got = []
         while True:
             try:
@@ -130,20 +145,44 @@ class LiveInput(SourceBase):
             if len(data) != SAMPLE.size or data[:4] != SAMPLE_MAGIC:
                 self.stats.malformed += 1
                 continue
-            _, version, _, seq, ack, _, x, y, z, buttons = SAMPLE.unpack(data)
+            _, version, session, seq, ack, _, x, y, z, buttons = SAMPLE.unpack(data)
             if version != VERSION:
                 self.stats.wrong_version += 1
                 continue
-            if not all(math.isfinite(v) and abs(v) < MAX_STYLUS_M for v in (x, y, z)):
+            if not all(math.isfinite(v) for v in (x, y, z)):
                 self.stats.malformed += 1
                 continue
-            if self.last is not None and seq <= self.last.seq:
-                self.stats.out_of_order += 1
+            if max(abs(x), abs(y), abs(z)) > self.workspace_m:
+                self.stats.out_of_workspace += 1
+                continue
+            now = time.perf_counter()
+            if not self._from_the_link(addr, session, seq, now):
                 continue
             self.stats.accepted += 1
-            self.peer = addr
-            self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), time.perf_counter())
+            self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), now)
             got.append(self.last)
+
+    def _from_the_link(self, addr, session: int, seq: int, now: float) -> bool:
+        """Whether a valid sample belongs to the link (see `wire`): the first bridge holds it;
+        while the link is lost, a bridge that started again (a new session, or a sequence that
+        starts again) takes it over."""
+        if self.peer is None:
+            self.peer, self.session = addr, session
+            return True
+        lost = self.last is None or now - self.last.rx_s > self.timeout
+        same = addr == self.peer and session == self.session
+        restarted = (session != 0 and session != self.session) or seq <= RESTART_SEQ
+        if not same and not (lost and restarted):
+            self.stats.foreign += 1
+            return False
+        if self.last is not None and seq <= self.last.seq:
+            if not (lost and restarted):
+                self.stats.out_of_order += 1
+                return False
+        if not same or (self.last is not None and seq <= self.last.seq):
+            self.stats.restarts += 1
+            self.peer, self.session = addr, session
+        return True
 
     def send_force(self, seq: int, force_n) -> None:
         """Send a force (device frame, N) answering sample `seq` to the device, if one is known."""

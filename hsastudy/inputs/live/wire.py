@@ -1,7 +1,8 @@
 """The UDP wire format between hsastudy and a device bridge (little-endian, fixed size, v1).
 
   device -> hsastudy  "HSAS" sample, 52 bytes: struct "<4sHHII4dI"
-      magic b"HSAS", version u16 = 1, reserved u16 = 0, seq u32 (increasing),
+      magic b"HSAS", version u16 = 1, session u16 (a random number the bridge draws when it
+      starts, 1-65535; 0 = none, as in bridges written before it), seq u32 (increasing),
       ack u32 (seq of the newest force packet the device has applied, 0 if none),
       device_time_s f64 (the bridge's monotonic clock), x_m, y_m, z_m f64 (stylus, device frame:
       x right, y up, z toward the user), buttons u32 (1 yaw ccw, 2 yaw cw, 4 inspect)
@@ -9,7 +10,10 @@
       magic b"HSAF", version u16 = 1, reserved u16 = 0, seq u32 (echo of the sample it answers),
       fx_n, fy_n, fz_n f64 (device frame, already saturated)
 
-The host binds loopback unless another address is explicitly allowed.
+The host binds loopback unless another address is explicitly allowed. The link belongs to one
+bridge: the first valid sample fixes its address, port and session; datagrams from anything else
+are counted and ignored. Only while the link is lost may another bridge take it over, and only
+if it shows that it started again: a new session number, or a sequence that starts again.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from ...errors import HsaStudyError
 SAMPLE = struct.Struct("<4sHHII4dI")
 FORCE = struct.Struct("<4sHHI3d")
 SAMPLE_MAGIC, FORCE_MAGIC, VERSION = b"HSAS", b"HSAF", 1
+RESTART_SEQ = 100  # a sequence number this low, after the link was lost, is a bridge restarting
 
 
 def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
@@ -51,8 +56,10 @@ def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
     return str(ip), port
 
 
-def pack_sample(seq: int, ack: int, t: float, x: float, y: float, z: float, buttons: int) -> bytes:
-    return SAMPLE.pack(SAMPLE_MAGIC, VERSION, 0, seq, ack, t, x, y, z, buttons)
+def pack_sample(
+    seq: int, ack: int, t: float, x: float, y: float, z: float, buttons: int, session: int = 0
+) -> bytes:
+    return SAMPLE.pack(SAMPLE_MAGIC, VERSION, session, seq, ack, t, x, y, z, buttons)
 
 
 def pack_force(seq: int, f) -> bytes:

@@ -1,0 +1,58 @@
+"""`hsastudy init` (a study folder) and `hsastudy verify` (its logs' integrity)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from .common import RootOpt, StudyOpt, context, out
+
+
+def init(
+    folder: Annotated[Path, typer.Argument(help="The new study folder (new or empty).")],
+    protocol: Annotated[
+        Path | None,
+        typer.Option("--protocol", "-p", help="Protocol to copy in (default: the packaged one)."),
+    ] = None,
+):
+    """Make a study folder: its own protocol, participants/, results/, templates, .gitignore."""
+    from ..studyfolder import init_study
+
+    study = init_study(folder, protocol)
+    p = study.protocol()
+    out.print(
+        f"study folder {escape(str(folder))}: protocol {escape(p.protocol.name)} "
+        f"(sha256 {p.hash[:12]}) in {escape(str(study.protocol_path))}; participants/, "
+        "results/, templates/, .gitignore, README.md"
+    )
+    out.print(
+        f"next: cd {escape(str(folder))} && hsastudy schedule --participants "
+        f"{p.design.participants}"
+    )
+
+
+def verify(root: RootOpt = None, study: StudyOpt = None):
+    """Check every trial log against its manifest, its file name and its schedule.
+
+    Exits 1 when a problem is found (each is named), 0 when there is none.
+    """
+    from ..integrity import verify_study
+
+    ctx = context(study, None, root)
+    findings = verify_study(ctx.ws, ctx.protocol)
+    problems = [f for f in findings if f.problem]
+    if findings:
+        table = Table("participant", "file", "finding", title="verify")
+        for f in findings:
+            mark = "[red]problem[/]" if f.problem else "note"
+            table.add_row(f.participant, escape(f.file or "–"), f"{mark}: {escape(f.what)}")
+        out.print(table)
+    n_files = sum(1 for pid in ctx.ws.participants() for _ in ctx.ws.trials_dir(pid).glob("*"))
+    if problems:
+        out.print(f"[red]{len(problems)} problem(s)[/] in {ctx.ws.root}/ ({n_files} files)")
+        raise typer.Exit(1)
+    out.print(f"ok: {n_files} files in {escape(str(ctx.ws.root))}/, no problem")

@@ -1,0 +1,49 @@
+"""Worker processes that never outlive their parent (analysis, the synthetic study).
+
+`worker_pool(n)` is a ProcessPoolExecutor whose workers end when their parent dies, so killing
+`hsastudy analyze` or `hsastudy demo` with kill -9 leaves no orphans flying trials or decoding
+logs: on Linux the kernel sends each worker SIGTERM the moment the parent dies (prctl
+PR_SET_PDEATHSIG; a trial in flight is then aborted and its log closed, as for Ctrl-C), and a
+watchdog thread ends the worker shortly after (an idle worker would otherwise wait forever on
+its siblings' copy of the task pipe).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+PR_SET_PDEATHSIG = 1
+
+
+WATCH_S = 0.5  # how often the watchdog looks for its parent
+GRACE_S = 2.0  # time for an interrupted trial to close its log before the worker ends
+
+
+def end_with_parent(parent_pid: int) -> None:
+    """In a worker (a pool initializer): arm the parent-death signal and start the watchdog."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before any of it was armed
+        os._exit(1)
+    threading.Thread(target=_watch, args=(parent_pid,), daemon=True).start()
+
+
+def _watch(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(WATCH_S)
+    time.sleep(GRACE_S)
+    os._exit(1)
+
+
+def worker_pool(max_workers: int | None = None) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers, initializer=end_with_parent, initargs=(os.getpid(),))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -36,9 +37,13 @@ from hsastudy.protocol import Protocol, default_protocol_path, load
 
 TARGETS = {
     "filter_exact_median_us": ("<=", 50.0),
-    "filter_speedup_vs_osqp": (">=", 10.0),
+    "filter_compiled_median_us": ("<=", 5.0),
+    "filter_speedup_vs_osqp": (">=", 50.0),
     "filter_exact_unsolved": ("<=", 0),
-    "logged_trial_rtf": (">=", 100.0),
+    "engine_rtf": (">=", 2000.0),
+    "logged_trial_rtf": (">=", 500.0),
+    "study_metrics_only_one_core_s": ("<=", 10.0),
+    "power_4x100_two_cores_min": ("<=", 30.0),
     "study_wall_s": ("<=", 180.0),
     "analyze_cold_s": ("<=", 15.0),
     "analyze_cached_s": ("<=", 3.0),
@@ -113,11 +118,73 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
             err = max(err, math.hypot(res.u[0] - r.u[0], res.u[1] - r.u[1]))
     rows["osqp_warm"] = _timing_row(times, err, unsolved)
     rows["cvxpy_per_tick"] = _bench_cvxpy(problems[:cvxpy_n], ref[:cvxpy_n])
+    rows["compiled"] = _bench_compiled(problems, ref, dt)
     base = rows["exact"]["median_us"]
     for r in rows.values():
         if r.get("median_us"):
             r["ratio_to_exact"] = r["median_us"] / base
     return {"ticks": len(problems), "dt_s": dt, **rows}
+
+
+def _bench_compiled(problems, ref, dt: float) -> dict:
+    """kernel.exact_filter per tick as the compiled engine calls it, timed one call at a time
+    from Python (its median includes numba's dispatch, ~1 µs); also the mean inside one
+    compiled loop over the same ticks (what fly_synthetic pays)."""
+    from hsastudy import kernel
+
+    prepared = {}
+    times, err, unsolved = [], 0.0, 0
+    states = []
+    for (B, pos, vel, u), r in zip(problems, ref, strict=True):
+        if id(B) not in prepared:
+            walls = np.column_stack([B.wall_normals, B.wall_offsets]).reshape(-1, 3)
+            scratch = tuple(np.empty(B.count) for _ in range(4))
+            prepared[id(B)] = (np.ascontiguousarray(B.trees), B.r_m, walls, B.k1, B.k2, scratch)
+        trees, r_m, walls, k1, k2, scratch = prepared[id(B)]
+        args = (float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u[0]),
+                float(u[1]), trees, r_m, walls, k1, k2, dt, *scratch)  # fmt: skip
+        kernel.exact_filter(*args)  # (compiled already: this only warms the caches)
+        t0 = time.perf_counter_ns()
+        u0, u1, _, _, status = kernel.exact_filter(*args)
+        times.append(time.perf_counter_ns() - t0)
+        unsolved += status != kernel.SOLVED
+        if r.status == cbf.SOLVED:
+            err = max(err, math.hypot(u0 - r.u[0], u1 - r.u[1]))
+        states.append(args[:6])
+    row = _timing_row(times, err, unsolved)
+    trees, r_m, walls, k1, k2, scratch = next(iter(prepared.values()))
+    first = [
+        st for (B, *_), st in zip(problems, states, strict=True) if id(B) == id(problems[0][0])
+    ]
+    batch = np.array(first, dtype=float)
+    _loop(batch[:10], trees, r_m, walls, k1, k2, dt, *scratch)
+    t0 = time.perf_counter_ns()
+    _loop(batch, trees, r_m, walls, k1, k2, dt, *scratch)
+    row["in_compiled_loop_us"] = (time.perf_counter_ns() - t0) / 1000 / len(batch)
+    return row
+
+
+def _loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
+    return _compiled_loop()(states, trees, r, walls, k1, k2, dt, ax, ay, b, h)
+
+
+@functools.cache
+def _compiled_loop():
+    from numba import njit
+
+    from hsastudy import kernel
+
+    @njit
+    def loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
+        acc = 0.0
+        for i in range(states.shape[0]):
+            s = states[i]
+            u0, u1, _, _, _ = kernel.exact_filter(s[0], s[1], s[2], s[3], s[4], s[5], trees, r,
+                                                  walls, k1, k2, dt, ax, ay, b, h)  # fmt: skip
+            acc += u0 + u1
+        return acc
+
+    return loop
 
 
 def _timing_row(ns: list[int], max_err: float, unsolved: int) -> dict:
@@ -213,6 +280,69 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
     shutil.rmtree(tmp)
     k = ticks_done[-1]
     return {"ticks": k, "wall_s": wall, "ticks_per_s": k / wall, "rtf": k * dt / wall}
+
+
+def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
+    """The compiled engine without a log: synthetic trials flown in one compiled loop
+    (`simulate.fly_trial`), timed over the flight alone (its layout and route come first)."""
+    from hsastudy import kernel
+
+    ticks, walls = 0, []
+    layouts = [generate_layout(s, p) for s in range(4)]
+    for _ in range(repeats):
+        t_all = 0.0
+        n_all = 0
+        for k, layout in enumerate(layouts):
+            skill = draw_skill(p, k)
+            for cond in p.condition_names:
+                engine = sim.Engine(p, layout, p.condition(cond))
+                pilot = SyntheticPilot(p, layout, skill, k)
+                noise = pilot.noise(int(p.trial.timeout_s / engine.dt) + 2)
+                t0 = time.perf_counter()
+                out = kernel.fly_synthetic(
+                    engine.state, engine.params, engine.trees, engine.walls, engine.targets,
+                    engine.insp, pilot.state, pilot.params, pilot.ring, pilot.leg_target,
+                    pilot.leg_start, pilot.leg_points, noise, float(layout.start[0]),
+                    float(layout.start[1]), 0.75,
+                )  # fmt: skip
+                t_all += time.perf_counter() - t0
+                n_all += int(out[kernel.M_TICKS_FLOWN])
+        walls.append(t_all)
+        ticks = n_all
+    wall = statistics.median(walls)
+    return {"ticks": ticks, "wall_s": wall, "us_per_tick": wall / ticks * 1e6,
+            "rtf": ticks * p.control.dt_s / wall}  # fmt: skip
+
+
+def bench_metrics_only_study(p: Protocol, repeats: int) -> dict:
+    """A whole synthetic study (12 x 16 trials) without logs, on one core."""
+    from hsastudy.simulate import fly_study
+
+    fly_study(p, 1, 1)  # (the kernels loaded)
+    wall = _median_time(lambda: fly_study(p, 12, 2021), repeats)
+    return {"participants": 12, "trials": 192, "wall_s": wall}
+
+
+def bench_power(p: Protocol, studies: int = 4, sizes=(8, 12)) -> dict:
+    """`hsastudy power` on a local cluster of 2 workers; the 4 sizes x 100 studies of the goal
+    (8, 12, 16, 24 participants) are scaled from it by participant-studies flown."""
+    from hsastudy.power import run_power
+
+    tmp = Path(tempfile.mkdtemp())
+    t0 = time.perf_counter()
+    run_power(p, list(sizes), studies, tmp, workers=2)
+    wall = time.perf_counter() - t0
+    shutil.rmtree(tmp)
+    flown = studies * sum(sizes)
+    goal = 100 * (8 + 12 + 16 + 24)
+    return {
+        "sizes": list(sizes),
+        "studies_per_size": studies,
+        "wall_s": wall,
+        "studies_per_min": studies * len(sizes) / wall * 60,
+        "scaled_4x100_min": wall / flown * goal / 60,
+        "note": "measured on the sizes above and scaled by participant-studies (8+12+16+24)x100",
+    }
 
 
 def bench_layouts(p: Protocol, repeats: int) -> float:
@@ -321,16 +451,23 @@ def run(quick: bool = False) -> dict:
     results["filter_dt_0.01"] = bench_filter(p, 0.01, n, 100 if quick else 500)
     results["filter_dt_0.001"] = bench_filter(p, 0.001, n, 100 if quick else 500)
     results["engine"] = bench_engine(p, reps, log=False)
+    results["engine_compiled_loop"] = bench_compiled_trial(p, reps)
     results["logged_trial"] = bench_engine(p, reps, log=True)
     results["layouts_192_s"] = bench_layouts(p, reps)
+    results["study_metrics_only"] = bench_metrics_only_study(p, reps)
+    results["power"] = bench_power(p, 3 if quick else 10)
     results.update(bench_study_and_analyze(p, 1))
     results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
     f = results["filter_dt_0.01"]
     headline = {
         "filter_exact_median_us": f["exact"]["median_us"],
-        "filter_speedup_vs_osqp": f["osqp_warm"]["median_us"] / f["exact"]["median_us"],
-        "filter_exact_unsolved": f["exact"]["unsolved"],
+        "filter_compiled_median_us": f["compiled"]["median_us"],
+        "filter_speedup_vs_osqp": f["osqp_warm"]["median_us"] / f["compiled"]["median_us"],
+        "filter_exact_unsolved": f["exact"]["unsolved"] + f["compiled"]["unsolved"],
+        "engine_rtf": results["engine_compiled_loop"]["rtf"],
         "logged_trial_rtf": results["logged_trial"]["rtf"],
+        "study_metrics_only_one_core_s": results["study_metrics_only"]["wall_s"],
+        "power_4x100_two_cores_min": results["power"]["scaled_4x100_min"],
         "study_wall_s": results["study_wall_s"],
         "analyze_cold_s": results["analyze_cold_s"],
         "analyze_cached_s": results["analyze_cached_s"],
@@ -385,7 +522,7 @@ def main(argv=None) -> int:
             "× exact",
             title=f"safety filter, {f['ticks']} recorded ticks, Δt = {dt} s",
         )
-        for name in ("exact", "osqp_warm", "cvxpy_per_tick"):
+        for name in ("exact", "compiled", "osqp_warm", "cvxpy_per_tick"):
             r = f[name]
             if "skipped" in r:
                 t.add_row(name, r["skipped"], "", "", "", "")
@@ -396,18 +533,25 @@ def main(argv=None) -> int:
                 f"{r['p99_us']:.1f}",
                 f"{r['max_error_mps2']:.2e}",
                 f"{r['unsolved']} / {r['n']}",
-                f"{r.get('ratio_to_exact', 1):.1f}",
+                f"{r.get('ratio_to_exact', 1):.3g}",
             )
         con.print(t)
     t = Table("what", "value", "target", "met", title="targets (this machine)")
     for k, v in results["targets"].items():
         t.add_row(k, f"{v['value']:.4g}", v["target"], "yes" if v["met"] else "[red]no[/]")
     con.print(t)
-    e = results["engine"]
+    e, c = results["engine"], results["engine_compiled_loop"]
     con.print(
-        f"engine without logging: {e['ticks_per_s']:.0f} ticks/s, real-time factor "
-        f"{e['rtf']:.0f} at Δt = 0.01 s; live 1 kHz: {results['live_1khz']}"
+        f"engine without a log: {c['us_per_tick']:.2f} µs a tick in the compiled loop (pilot "
+        f"included), real-time factor {c['rtf']:.0f}; through sim.fly one tick at a time: "
+        f"{e['ticks_per_s']:.0f} ticks/s, real-time factor {e['rtf']:.0f} (Δt = 0.01 s)"
     )
+    pw = results["power"]
+    con.print(
+        f"power: {pw['studies_per_min']:.1f} studies/min ({pw['sizes']}, 2 workers); "
+        f"4 sizes x 100 studies ≈ {pw['scaled_4x100_min']:.1f} min"
+    )
+    con.print(f"live 1 kHz: {results['live_1khz']}")
     con.print(f"wrote {args.out} ({os.cpu_count()} cores)")
     return 0
 

@@ -43,10 +43,11 @@ def log_metrics(log: TrialLog) -> dict:
         lay = t["layout"]
         trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
         radius = lay["tree_radius_m"] + lay["uav_radius_m"]
+        start = (float(lay["start"][0]), float(lay["start"][1]))
         dt = t["dt_s"]
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, IndexError):
         raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
-    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius)
+    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
 
 
 HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
@@ -237,7 +238,7 @@ def participant_means(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def task_statistics(
-    means: pd.DataFrame, trials: pd.DataFrame, conditions: list[str]
+    means: pd.DataFrame, trials: pd.DataFrame, conditions: list[str], alpha: float = stats.ALPHA
 ) -> dict[str, dict]:
     """rANOVA (+ Tukey) per task measure; participants who flew but lack a condition are dropped."""
     everyone = sorted(trials.loc[trials["used"], "participant"].unique())
@@ -250,7 +251,9 @@ def task_statistics(
         )
         full = sub.set_index(["participant", "condition"])["value"].reindex(grid).reset_index()
         try:
-            out[m] = stats.analyse_measure(full, "value", "condition", "participant", conditions)
+            out[m] = stats.analyse_measure(
+                full, "value", "condition", "participant", conditions, alpha
+            )
         except HsaStudyError as exc:
             out[m] = {"error": str(exc)}
         if "anova" in out[m]:

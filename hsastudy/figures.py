@@ -317,3 +317,41 @@ def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic
     _mark_synthetic(fig, synthetic)
     save(fig, path)
     return fig
+
+
+@_styled
+def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -> Figure:
+    """Power against the number of participants: one panel per measure, one line per effect
+    (with its Wilson 95 % interval, nudged sideways so that the bars do not hide each other),
+    the conventional 80 % dashed."""
+    measures = list(dict.fromkeys(table["measure"]))
+    sizes = sorted(table["n_participants"].unique())
+    nudge = 0.012 * (max(sizes) - min(sizes) or 1)
+    fig, axes = _figure(1, len(measures), figsize=(2 * COLUMN_WIDTH_IN, 2.6), squeeze=False)
+    for ax, measure in zip(axes[0], measures, strict=True):
+        sub = table[table["measure"] == measure]
+        groups = list(sub.groupby("effect", sort=False))
+        for k, (effect, rows) in enumerate(groups):
+            rows = rows.sort_values("n_participants")
+            n = rows["n_participants"].to_numpy() + (k - (len(groups) - 1) / 2) * nudge
+            pw = rows["power"].to_numpy()
+            err = [pw - rows["ci_low"].to_numpy(), rows["ci_high"].to_numpy() - pw]
+            style = {"color": "black", "lw": 1.4} if effect == "rANOVA" else {"lw": 0.8}
+            ax.errorbar(n, pw, yerr=err, marker="o", ms=2.5, capsize=1.5, label=effect, **style)
+        ax.axhline(0.8, color="#888888", ls="--", lw=0.8)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xticks(sizes)
+        ax.set_xlabel("participants")
+        ax.set_title((titles or {}).get(measure, measure))
+    axes[0][0].set_ylabel("power")
+    fig.legend(
+        *axes[0][0].get_legend_handles_labels(),
+        loc="lower center",
+        ncols=7,
+        fontsize=6,
+        frameon=False,
+    )
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    _mark_synthetic(fig, True)
+    _save_both(fig, path_stem)
+    return fig

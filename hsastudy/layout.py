@@ -11,6 +11,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from .errors import HsaStudyError
@@ -166,26 +167,41 @@ def all_reachable(layout: Layout, cell_m: float) -> bool:
 
 
 # ---- sampling -----------------------------------------------------------------------------
-def _place(rng: np.random.Generator, n: int, low, high, ok) -> np.ndarray | None:
-    """Place n points one at a time, each the first of a batch of uniform darts that `ok` accepts.
-
-    ok(candidates (k,2), placed (m,2)) -> bool mask (k,). Returns None if a point cannot be placed.
-    """
+def _place(rng: np.random.Generator, n: int, low, high, rules) -> np.ndarray | None:
+    """Place n points one at a time, each the first of a batch of uniform darts that keeps every
+    rule: rules(placed (m, 2)) -> [(points (k, 2), distance), ...], a dart being kept only at
+    `distance` or more from each of the `points`. None if a point cannot be placed."""
     placed = np.zeros((0, 2))
     for _ in range(n):
         darts = rng.uniform(low, high, size=(CANDIDATES_PER_OBJECT, 2))
-        good = np.flatnonzero(ok(darts, placed))
-        if len(good) == 0:
+        groups = rules(placed)
+        groups += [(np.zeros((0, 2)), 0.0)] * (3 - len(groups))
+        (a, da), (b, db), (c, dc) = groups
+        k = _first_far(darts, a, da, b, db, c, dc)
+        if k < 0:
             return None
-        placed = np.vstack([placed, darts[good[0]]])
+        placed = np.vstack([placed, darts[k]])
     return placed
 
 
-def _far_from(points: np.ndarray, others: np.ndarray, dist: float) -> np.ndarray:
-    if len(others) == 0:
-        return np.ones(len(points), dtype=bool)
-    d2 = ((points[:, None, :] - others[None, :, :]) ** 2).sum(-1)
-    return (d2 >= dist * dist).all(axis=1)
+@njit(cache=True)
+def _first_far(darts, a, da, b, db, c, dc) -> int:
+    """The index of the first dart at least da from every point of a, db from b and dc from c
+    (squared distances against squared limits, as numpy would); -1 if none is."""
+    for i in range(darts.shape[0]):
+        x, y = darts[i, 0], darts[i, 1]
+        ok = True
+        for pts, d in ((a, da), (b, db), (c, dc)):
+            for j in range(pts.shape[0]):
+                dx, dy = x - pts[j, 0], y - pts[j, 1]
+                if not dx * dx + dy * dy >= d * d:
+                    ok = False
+                    break
+            if not ok:
+                break
+        if ok:
+            return i
+    return -1
 
 
 def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
@@ -200,7 +216,7 @@ def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
         p.trees.count,
         [inset, inset],
         [w - inset, h - inset],
-        lambda c, placed: _far_from(c, placed, spacing) & _far_from(c, start[None], clear),
+        lambda placed: [(placed, spacing), (start[None], clear)],
     )
     if trees is None:
         return None, "tree_spacing"
@@ -211,11 +227,11 @@ def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
         p.targets.count,
         [e, e],
         [w - e, h - e],
-        lambda c, placed: (
-            _far_from(c, placed, p.targets.min_separation_m)
-            & _far_from(c, trees, target_tree_dist)
-            & _far_from(c, start[None], max(clear, p.targets.min_start_distance_m))
-        ),
+        lambda placed: [
+            (placed, p.targets.min_separation_m),
+            (trees, target_tree_dist),
+            (start[None], max(clear, p.targets.min_start_distance_m)),
+        ],
     )
     if targets is None:
         return None, "target_trees"

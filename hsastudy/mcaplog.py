@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import IO
 
 import numpy as np
+import orjson
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
@@ -40,8 +41,7 @@ from .records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField
 PROFILE = "hsastudy"
 VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
 FLUSH_INTERVAL_S = 0.5
-_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=False).encode
-_encode_nan = json.JSONEncoder(separators=(",", ":"), check_circular=False, allow_nan=True).encode
+
 
 HSA_SCHEMAS = {
     "hsa.Trial": {
@@ -62,6 +62,7 @@ HSA_SCHEMAS = {
             "input": {"type": "object"},
             "wall_clock_start": {"type": "string"},
             "dt_s": {"type": "number"},
+            "engine": {"type": "string", "description": "compiled or reference (0.1: absent)"},
         },
     },
     "hsa.Event": {
@@ -219,7 +220,7 @@ class TrialLogWriter:
         self.flush()
 
     def _put(self, topic: str, ns: int, msg) -> None:
-        data = msg if isinstance(msg, bytes) else _encode(msg).encode()
+        data = msg if isinstance(msg, bytes) else orjson.dumps(msg, option=_NUMPY)
         self._w.add_message(
             self._channels[topic], log_time=ns, data=data, publish_time=ns, sequence=self._seq
         )
@@ -291,6 +292,7 @@ class TrialLogWriter:
 
 
 _TICK_NAMES = tuple(f.name for f in TICK_FIELDS)
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
 def _finite_or_none(v):
@@ -298,18 +300,21 @@ def _finite_or_none(v):
 
 
 def encode_tick(tick: Tick, extra: dict | None = None) -> bytes:
-    """The /hsa/tick message of a tick: JSON, fields in table order, then the extras.
+    """The /hsa/tick message of a tick: JSON (orjson), fields in table order, then the extras.
 
-    Floats are written as their shortest round-trip repr; an infinity as ±1e999 (what every JSON
-    reader parses back to an infinity) and NaN as null, so the bytes are always valid JSON.
+    Floats are written as their shortest round-trip form; an infinite h_min (no barrier at all)
+    as 1e999, which every JSON reader parses back to an infinity; NaN as null. The bytes are
+    always valid JSON.
     """
     d = {name: getattr(tick, name) for name in _TICK_NAMES}
     if extra:
         d.update(extra)
-    text = _encode_nan(d)
-    if "Infinity" in text or "NaN" in text:
-        text = text.replace("Infinity", "1e999").replace("NaN", "null")
-    return text.encode()
+    data = orjson.dumps(d, option=_NUMPY)
+    if math.isinf(tick.h_min):
+        data = data.replace(
+            b'"h_min":null', b'"h_min":1e999' if tick.h_min > 0 else b'"h_min":-1e999'
+        )
+    return data
 
 
 # ---- reading ------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Per-trial metrics from time-major tick arrays (pure: reads no file). SPEC §4.
 
-Only ticks of the trial proper count (t_s ≥ 0: from the first non-zero desired velocity to the
-end). Each tick stands for dt seconds of flight.
+Only ticks of the trial proper count: from the first tick with a non-zero desired velocity
+(the trial's start, paper) to the end; the ticks before it (t_s = 0, the participant not yet
+moving) do not. Each tick stands for dt seconds of flight.
 """
 
 from __future__ import annotations
@@ -27,18 +28,22 @@ def trial_metrics(
     solver_status: list[str],
     trees: np.ndarray | None = None,
     barrier_radius_m: float | None = None,
+    start_xy: tuple[float, float] | None = None,
 ) -> dict:
-    """One metrics row from a trial's ticks.
+    """One metrics row from a trial's ticks (arrays (n,) or (n, k) of `mcaplog.TICK_ARRAYS`).
 
     - duration_s: number of trial ticks × dt
     - v_avg_mps: time-average of |x2| over the trial
     - t_collision_s: time in contact with a trunk or wall
     - disagreement: ∫|u_ref − u_CBF| dt / duration (m/s²)
-    - path_length_m, contacts (contact onsets), min_clearance_m (trunk surface to UAV disc,
-      needs `trees` and `barrier_radius_m`, else NaN), infeasible_ticks
+    - path_length_m: from where the UAV was when the trial started (start_xy, the layout's
+      start, if it started on the first tick), contacts (contact onsets), min_clearance_m
+      (trunk surface to UAV disc, needs `trees` and `barrier_radius_m`, else NaN),
+      infeasible_ticks
     """
-    t = ticks["t_s"]
-    on = t >= -1e-12
+    moving = np.flatnonzero((ticks["x2d_mps"] != 0).any(axis=1))
+    first = int(moving[0]) if len(moving) else len(ticks["t_s"])
+    on = np.arange(len(ticks["t_s"])) >= first
     n = int(on.sum())
     if n == 0:
         return {
@@ -54,8 +59,8 @@ def trial_metrics(
         }
     vel = ticks["vel_mps"][on]
     pos = ticks["pos_m"]
-    first = int(np.argmax(on))
-    track = pos[max(first - 1, 0) :][: n + (1 if first > 0 else 0)]
+    before = pos[first - 1 : first] if first > 0 else np.reshape(start_xy or pos[0], (1, 2))
+    track = np.vstack([before, pos[on]])
     contact = ticks["contact"][on].astype(bool)
     onsets = int(np.count_nonzero(contact[1:] & ~contact[:-1]) + contact[0])
     dis = np.linalg.norm(ticks["u_ref"][on] - ticks["u_cbf"][on], axis=1)

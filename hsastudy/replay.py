@@ -12,7 +12,7 @@ from .inputs.recorded import RecordedInput
 from .layout import Layout
 from .mcaplog import TrialLogWriter, read_trial
 from .records import Event, Tick
-from .sim import Engine, fly
+from .sim import fly, make_engine
 from .workspace import file_sha256
 
 
@@ -49,7 +49,9 @@ def replay_log(path: Path, condition: str | None = None, output: Path | None = N
     except (KeyError, TypeError, ValueError) as exc:
         raise HsaStudyError(f"{path}: the trial header is malformed ({exc})") from None
     cond = condition or t["condition"]
-    engine = Engine(p, layout, p.condition(cond), dt_s=t["dt_s"])
+    # the engine the log was flown with (logs of hsastudy 0.1: the reference engine)
+    kind = t.get("engine", "reference")
+    engine = make_engine(p, layout, p.condition(cond), dt_s=t["dt_s"], kind=kind)
     source = RecordedInput.from_log(log, t["dt_s"])
     kept = _Positions()
     if output is not None:

@@ -33,7 +33,7 @@ from .errors import HsaStudyError
 from .layout import Layout, generate_layout
 from .mcaplog import TrialLogWriter, read_trial
 from .protocol import Protocol
-from .sim import Engine, InputSource, TickSink, fly
+from .sim import InputSource, TickSink, fly, make_engine
 from .workspace import Workspace, file_sha256
 
 
@@ -205,12 +205,13 @@ def run_trial(
         attempt = max((a.attempt for a in attempts), default=0) + 1
         layout = generate_layout(row["layout_seed"], protocol)
         source = make_source(layout, row)
-        engine = Engine(protocol, layout, protocol.condition(row["condition"]))
+        engine = make_engine(protocol, layout, protocol.condition(row["condition"]))
         path = ws.trials_dir(participant) / trial_file_name(index, row["condition"], attempt)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.exists():  # never overwrite
             raise HsaStudyError(f"{path} exists already; nothing was overwritten")
         record = trial_record(protocol, schedule, row, attempt, layout, source)
+        record["engine"] = engine.kind
         try:
             with _sigterm_as_interrupt(), _opened_log(path, record, protocol) as log:
                 with source.pacing():

@@ -2,7 +2,9 @@
 
 Pure library code: no file or terminal I/O. One `Engine` advances one trial tick by tick: stylus
 mapping, plant, safety filter, contact/crash, targets, force; each `step(sample)` returns a
-`Tick` (everything the metrics and the log need) and the events of that tick. `fly` runs an
+`Tick` (everything the metrics and the log need) and the events of that tick. Its tick is
+compiled (`kernel`); `reference.ReferenceEngine` is the same engine in pure Python, the reference
+the tests hold it to. `make_engine` picks one. `fly` runs an
 engine against an input source until the trial ends, handing every tick and event to sinks (the
 log, a status console, a view): every caller (runner, replay, benchmarks, the live loop) uses it.
 Frames: world x along the arena's long side; body x forward (the camera), body y left; device x
@@ -19,7 +21,8 @@ from typing import Protocol as _Protocol
 
 import numpy as np
 
-from .cbf import INFEASIBLE, Barriers, make_filter
+from . import kernel
+from .cbf import INFEASIBLE, SOLVED, Barriers
 from .layout import Layout
 from .protocol import Condition, Protocol
 from .records import INSPECT, YAW_CCW, YAW_CW, Event, Pause, Sample, Tick
@@ -34,6 +37,7 @@ __all__ = [
     "YAW_CW",
     "Engine",
     "Event",
+    "make_engine",
     "InputSource",
     "Pause",
     "Sample",
@@ -97,11 +101,15 @@ def saturate(f: tuple[float, float, float], limit: float) -> tuple[float, float,
 
 
 class Engine:
-    """One trial: state, filter and lifecycle. Deterministic: same inputs, same ticks.
+    """One trial, its tick compiled (`kernel.engine_step`): state, filter and lifecycle.
 
-    State (world frame, SI): px, py (m), vx, vy (m/s), yaw (rad); tick_index counts steps, and
-    t_s is the trial time of the next tick. Only the engine's own methods change it.
+    The same engine as `reference.ReferenceEngine` (the tests hold them to 1e-12 on the same
+    states), with the exact filter. State (world frame, SI): px, py (m), vx, vy (m/s), yaw
+    (rad); tick_index counts steps, and t_s is the trial time of the next tick. Only the
+    engine's own methods change it. Deterministic: same inputs, same ticks.
     """
+
+    kind = "compiled"
 
     def __init__(
         self,
@@ -112,236 +120,191 @@ class Engine:
         plant: str | None = None,
         dt_s: float | None = None,
     ):
-        self.p = protocol
-        self.layout = layout
-        self.condition = condition
+        if (filter_kind or protocol.control.filter) != "exact":
+            raise ValueError("the compiled engine has the exact filter; use make_engine")
+        self.p, self.layout, self.condition = protocol, layout, condition
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
         c = protocol.control
         self.barriers = Barriers.from_layout(
             layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m
         )
-        self.filter = make_filter(filter_kind or c.filter, self.barriers, self.dt)
-        # State as Python floats (2-vectors in numpy cost more than they compute).
-        self.px, self.py = float(layout.start[0]), float(layout.start[1])
-        self.vx = self.vy = 0.0
-        self.ax = self.ay = 0.0  # the lag plant's acceleration state
-        self._tx = np.ascontiguousarray(self.barriers.trees[:, 0])
-        self._ty = np.ascontiguousarray(self.barriers.trees[:, 1])
-        self.yaw = float(layout.start[2])
-        self.tick_index = 0
-        self.start_tick: int | None = None
-        self.inspected: list[int] = []
-        self.in_contact = False
-        self.outcome: str | None = None
-        self._r = layout.tree_radius_m + layout.uav_radius_m  # contact: the true surfaces
-        self._w, self._h = layout.arena_m
-        self._r_uav = layout.uav_radius_m
+        self.trees = np.ascontiguousarray(layout.trees, dtype=float).reshape(-1, 2)
+        self.walls = np.ascontiguousarray(
+            np.column_stack([self.barriers.wall_normals, self.barriers.wall_offsets]), dtype=float
+        ).reshape(-1, 3)
+        self.targets = np.ascontiguousarray(layout.targets, dtype=float).reshape(-1, 2)
+        self.insp = np.full(max(1, len(self.targets)), -1, np.int64)
+        self.params = kernel.engine_params(protocol, layout, condition, self.dt, self.plant)
+        self.state = np.zeros(kernel.ES_SIZE)
+        k = kernel
+        self.state[[k.ES_PX, k.ES_PY, k.ES_YAW]] = layout.start
+        self.state[k.ES_START] = -1.0
+        m = len(self.trees) + len(self.walls)
+        self._scratch = tuple(np.empty(m) for _ in range(4))
+        self._o = np.empty(kernel.EO_SIZE)
+        self._inspected: tuple[int, ...] = ()
+
+    # ---- state, read through the compiled arrays -----------------------------------------
+    px = property(lambda self: float(self.state[kernel.ES_PX]))
+    py = property(lambda self: float(self.state[kernel.ES_PY]))
+    vx = property(lambda self: float(self.state[kernel.ES_VX]))
+    vy = property(lambda self: float(self.state[kernel.ES_VY]))
+    yaw = property(lambda self: float(self.state[kernel.ES_YAW]))
+    tick_index = property(lambda self: int(self.state[kernel.ES_TICK]))
+    in_contact = property(lambda self: bool(self.state[kernel.ES_IN_CONTACT]))
 
     @property
     def pos(self) -> np.ndarray:
         """Position x1 (2,), m, world frame (a copy)."""
-        return np.array([self.px, self.py])
+        return self.state[kernel.ES_PX : kernel.ES_PY + 1].copy()
 
     @pos.setter
     def pos(self, value) -> None:
-        self.px, self.py = float(value[0]), float(value[1])
+        self.state[kernel.ES_PX], self.state[kernel.ES_PY] = float(value[0]), float(value[1])
 
     @property
     def vel(self) -> np.ndarray:
         """Velocity x2 (2,), m/s, world frame (a copy)."""
-        return np.array([self.vx, self.vy])
+        return self.state[kernel.ES_VX : kernel.ES_VY + 1].copy()
 
     @vel.setter
     def vel(self, value) -> None:
-        self.vx, self.vy = float(value[0]), float(value[1])
+        self.state[kernel.ES_VX], self.state[kernel.ES_VY] = float(value[0]), float(value[1])
+
+    @property
+    def start_tick(self) -> int | None:
+        start = self.state[kernel.ES_START]
+        return None if start < 0 else int(start)
+
+    @start_tick.setter
+    def start_tick(self, tick: int | None) -> None:
+        self.state[kernel.ES_START] = -1.0 if tick is None else float(tick)
+
+    @property
+    def inspected(self) -> list[int]:
+        return self.insp[: int(self.state[kernel.ES_N_INSPECTED])].tolist()
 
     @property
     def started(self) -> bool:
-        return self.start_tick is not None
+        return self.state[kernel.ES_START] >= 0
+
+    @property
+    def outcome(self) -> str | None:
+        return OUTCOMES[int(self.state[kernel.ES_OUTCOME])]
 
     @property
     def done(self) -> bool:
-        return self.outcome is not None
+        return self.state[kernel.ES_OUTCOME] != kernel.NO_OUTCOME
 
     @property
     def t_s(self) -> float:
-        """Trial time of the tick about to run (negative before the start)."""
-        ref = self.start_tick if self.start_tick is not None else self.tick_index
-        return (self.tick_index - ref) * self.dt
+        """Trial time of the tick about to run (0 before the start)."""
+        s = self.state
+        return (s[kernel.ES_TICK] - s[kernel.ES_START]) * self.dt if self.started else 0.0
+
+    def kernel_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled state arrays (engine state, inspected order), read by the pilot."""
+        return self.state, self.insp
 
     def step(self, sample: Sample) -> tuple[Tick, list[Event]]:
         if self.done:
             raise RuntimeError("step() after the trial ended")  # a programming error
-        p, events = self.p, []
-        sp = p.stylus
-        bx, by = stylus_to_body_velocity(
-            sample.x_m, sample.z_m, p.kv_per_s, p.dead_zone_m, sp.speed_limit_mps
-        )
-        if not self.started and (bx != 0.0 or by != 0.0):
-            self.start_tick = self.tick_index
+        o = self._o
+        # (floats and an int, always: another argument type would compile anew mid-trial)
+        x, y, z = float(sample.x_m), float(sample.y_m), float(sample.z_m)
+        kernel.engine_step(
+            self.state, self.params, self.trees, self.walls, self.targets, self.insp,
+            x, y, z, int(sample.buttons), o, *self._scratch,
+        )  # fmt: skip
+        (
+            t,
+            x2d0,
+            x2d1,
+            p0,
+            p1,
+            v0,
+            v1,
+            yaw,
+            ur0,
+            ur1,
+            uc0,
+            uc1,
+            ua0,
+            ua1,
+            f0,
+            f1,
+            f2,
+            h_min,
+            active,
+            contact,
+            status_code,
+            started_now,
+            begin,
+            end,
+            crash,
+            inspected_now,
+            outcome_code,
+        ) = o.tolist()  # fmt: skip  (the kernel's EO_* layout, in order)
+        events = []
+        if started_now:
             events.append(Event(0.0, "trial_start"))
-        t = self.t_s
-        yaw = self.yaw
-        x2d = body_to_world(bx, by, yaw)
-        vel = (self.vx, self.vy)
-        u_ref = ((x2d[0] - vel[0]) / self.dt, (x2d[1] - vel[1]) / self.dt)
-        res = self.filter((self.px, self.py), vel, u_ref)
-        if res.status == INFEASIBLE:
-            events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
-        applied = res.u if self.condition.command == "u_cbf" else u_ref
-        # Force on the stylus (device frame): restoring force always, haptic term if the
-        # condition has it, saturated at the device's limit.
-        fx, fy, fz = restoring_force(sample.x_m, sample.z_m, p.dead_zone_m, sp.restoring_force_n)
-        if self.condition.haptic:
-            kf = p.control.haptic_gain_n_per_mps2
-            hx, hy, hz = world_force_to_device(
-                kf * (res.u[0] - u_ref[0]), kf * (res.u[1] - u_ref[1]), yaw
-            )
-            fx, fy, fz = fx + hx, fy + hy, fz + hz
-        force = saturate((fx, fy, fz), p.control.force_limit_n)
-        # Yaw from the buttons (both or neither: no rotation).
-        ccw, cw = bool(sample.buttons & YAW_CCW), bool(sample.buttons & YAW_CW)
-        if ccw != cw:
-            self.yaw = yaw + (sp.yaw_rate_radps if ccw else -sp.yaw_rate_radps) * self.dt
-        self._advance_plant(applied)
-        contact, crash_speed = self._resolve_contacts()
-        if contact and not self.in_contact:
+        status = STATUS_NAMES[int(status_code)]
+        if status == INFEASIBLE:
+            events.append(Event(t, "filter_infeasible", {"h_min": h_min}))
+        if begin:
             events.append(Event(t, "contact_begin"))
-        elif self.in_contact and not contact:
+        elif end:
             events.append(Event(t, "contact_end"))
-        self.in_contact = contact
-        if self.started and sample.buttons & INSPECT:
-            self._inspect(t, events)
-        if crash_speed is not None and self.started:
-            events.append(Event(t, "crash", {"normal_speed_mps": crash_speed}))
-            self.outcome = CRASH
-        elif self.started and len(self.inspected) == len(self.layout.targets) > 0:
-            self.outcome = SUCCESS
-        elif self.started and t + self.dt >= p.trial.timeout_s - 1e-9:
-            self.outcome = TIMEOUT
-        if self.outcome is not None:
-            events.append(Event(t, "trial_end", {"outcome": self.outcome}))
+        if inspected_now >= 0:
+            self._inspected = (*self._inspected, int(inspected_now))
+            events.append(Event(t, "inspect", {"target": int(inspected_now)}))
+        if crash >= 0:
+            events.append(Event(t, "crash", {"normal_speed_mps": crash}))
+        outcome = OUTCOMES[int(outcome_code)]
+        if outcome is not None:
+            events.append(Event(t, "trial_end", {"outcome": outcome}))
         tick = Tick(
-            t_s=t,
-            stylus_m=(sample.x_m, sample.y_m, sample.z_m),
-            buttons=sample.buttons,
-            x2d_mps=x2d,
-            pos_m=(self.px, self.py),
-            vel_mps=(self.vx, self.vy),
-            yaw_rad=self.yaw,
-            u_ref=u_ref,
-            u_cbf=res.u,
-            u_applied=applied,
-            force_n=force,
-            h_min=res.h_min,
-            active=res.active,
-            contact=contact,
-            solver_status=res.status,
-            inspected=tuple(self.inspected),
-        )
-        self.tick_index += 1
+            t, (x, y, z), sample.buttons, (x2d0, x2d1), (p0, p1), (v0, v1), yaw, (ur0, ur1),
+            (uc0, uc1), (ua0, ua1), (f0, f1, f2), h_min, int(active), contact != 0.0, status,
+            self._inspected,
+        )  # fmt: skip
         return tick, events
 
     def hover(self) -> None:
         """Hold the UAV in place (the device is lost): velocity and lag acceleration zero."""
-        self.vx = self.vy = 0.0
-        self.ax = self.ay = 0.0
+        self.state[[kernel.ES_VX, kernel.ES_VY, kernel.ES_AX, kernel.ES_AY]] = 0.0
 
     def abort(self, reason: str) -> Event:
         """End the trial as aborted (input ended, device lost too long, operator stop)."""
-        self.outcome = ABORTED
+        self.state[kernel.ES_OUTCOME] = kernel.ABORTED
         return Event(self.t_s, "trial_end", {"outcome": ABORTED, "reason": reason})
 
-    # ---- internals ------------------------------------------------------------------------
     def _advance_plant(self, u) -> None:
         """Integrate the plant exactly over dt with the input u (m/s², world) held."""
-        dt, u0, u1 = self.dt, float(u[0]), float(u[1])
-        if self.plant == "ideal":  # the paper's double integrator
-            self.px += self.vx * dt + 0.5 * u0 * dt * dt
-            self.py += self.vy * dt + 0.5 * u1 * dt * dt
-            self.vx += u0 * dt
-            self.vy += u1 * dt
-            return
-        tau = self.p.plant.lag_tau_s  # first-order lag a' = (u − a)/tau on the acceleration
-        e = math.exp(-dt / tau)
-        kp, kv = tau * (dt - tau * (1 - e)), tau * (1 - e)
-        d0, d1 = self.ax - u0, self.ay - u1
-        self.px += self.vx * dt + 0.5 * u0 * dt * dt + d0 * kp
-        self.py += self.vy * dt + 0.5 * u1 * dt * dt + d1 * kp
-        self.vx += u0 * dt + d0 * kv
-        self.vy += u1 * dt + d1 * kv
-        self.ax, self.ay = u0 + d0 * e, u1 + d1 * e
+        kernel._advance_plant(self.state, self.params, float(u[0]), float(u[1]))
 
-    def _push_out(self, nx: float, ny: float) -> float:
-        """Remove the velocity (and lag acceleration) into a surface of outward normal n.
 
-        Returns the inward normal speed that was removed (m/s, ≥ 0).
-        """
-        vn = self.vx * nx + self.vy * ny
-        an = self.ax * nx + self.ay * ny
-        if an < 0:
-            self.ax -= an * nx
-            self.ay -= an * ny
-        if vn >= 0:
-            return 0.0
-        self.vx -= vn * nx
-        self.vy -= vn * ny
-        return -vn
+OUTCOMES = (None, SUCCESS, CRASH, TIMEOUT, ABORTED)  # indexed by the kernel's outcome codes
+STATUS_NAMES = (SOLVED, INFEASIBLE)  # indexed by the kernel's filter status codes
 
-    def _resolve_contacts(self) -> tuple[bool, float | None]:
-        """Keep the UAV's disc out of trunks and inside the arena.
 
-        A disc that overlaps a trunk (|x1 − x_o| < r − CONTACT_TOL_M) or a wall is moved back
-        onto the surface and its inward normal velocity removed. Returns (contact, crash normal
-        speed or None).
-        """
-        contact, worst = False, 0.0
-        r = self._r
-        r_in2 = (r - CONTACT_TOL_M) ** 2
-        lo = self._r_uav - CONTACT_TOL_M
-        hx, hy = self._w - self._r_uav + CONTACT_TOL_M, self._h - self._r_uav + CONTACT_TOL_M
-        for _ in range(3):  # a push out of one trunk may push into a neighbour
-            moved = False
-            if len(self._tx):
-                dist2 = (self.px - self._tx) ** 2 + (self.py - self._ty) ** 2
-                if dist2.min() < r_in2:
-                    for k in np.flatnonzero(dist2 < r_in2):
-                        cx, cy = float(self._tx[k]), float(self._ty[k])
-                        dx, dy = self.px - cx, self.py - cy
-                        dist = math.hypot(dx, dy)
-                        nx, ny = (dx / dist, dy / dist) if dist > 0 else (1.0, 0.0)
-                        self.px, self.py = cx + nx * r, cy + ny * r
-                        worst = max(worst, self._push_out(nx, ny))
-                        contact = moved = True
-            for inside, nx, ny in (
-                (self.px >= lo, 1.0, 0.0),
-                (self.px <= hx, -1.0, 0.0),
-                (self.py >= lo, 0.0, 1.0),
-                (self.py <= hy, 0.0, -1.0),
-            ):
-                if inside:
-                    continue
-                if nx:
-                    self.px = self._r_uav if nx > 0 else self._w - self._r_uav
-                else:
-                    self.py = self._r_uav if ny > 0 else self._h - self._r_uav
-                worst = max(worst, self._push_out(nx, ny))
-                contact = moved = True
-            if not moved:
-                break
-        crash = worst if worst > self.p.trial.crash_speed_mps else None
-        return contact, crash
+def make_engine(
+    protocol: Protocol,
+    layout: Layout,
+    condition: Condition,
+    filter_kind: str | None = None,
+    plant: str | None = None,
+    dt_s: float | None = None,
+    kind: str = "compiled",
+):
+    """The engine of a trial: compiled (the default), or the reference one (kind="reference",
+    and always for the OSQP filter, which runs in Python)."""
+    if kind == "compiled" and (filter_kind or protocol.control.filter) == "exact":
+        return Engine(protocol, layout, condition, filter_kind, plant, dt_s)
+    from .reference import ReferenceEngine
 
-    def _inspect(self, t: float, events: list[Event]) -> None:
-        targets = self.layout.targets
-        if not len(targets):
-            return
-        d = np.hypot(targets[:, 0] - self.px, targets[:, 1] - self.py)
-        for k in np.flatnonzero(d <= self.p.targets.inspect_radius_m):
-            if int(k) not in self.inspected:
-                self.inspected.append(int(k))
-                events.append(Event(t, "inspect", {"target": int(k)}))
+    return ReferenceEngine(protocol, layout, condition, filter_kind, plant, dt_s)
 
 
 # ---- the trial loop ---------------------------------------------------------------------------

@@ -7,12 +7,15 @@ from hsastudy.metrics import trial_metrics
 
 
 def _ticks(n, dt, vel, contact=None, u_ref=None, u_cbf=None, pre=0):
-    t = (np.arange(n + pre) - pre) * dt
+    """As the engine logs them: `pre` ticks with the stylus in its dead-zone (x2d = 0, and
+    t_s = 0, the trial not yet started), then n ticks flying at vel."""
+    t = np.maximum(np.arange(n + pre) - pre, 0) * dt
     v = np.tile(vel, (n + pre, 1)).astype(float)
     v[:pre] = 0
     pos = np.cumsum(v * dt, axis=0) + [1.0, 7.5]
     return {
         "t_s": t,
+        "x2d_mps": v.copy(),
         "vel_mps": v,
         "pos_m": pos,
         "contact": np.zeros(n + pre, bool) if contact is None else contact,
@@ -22,7 +25,7 @@ def _ticks(n, dt, vel, contact=None, u_ref=None, u_cbf=None, pre=0):
 
 
 def test_straight_flight_2mps_for_10s():
-    ticks = _ticks(1000, 0.01, [2.0, 0.0], pre=50)  # pre-start ticks do not count
+    ticks = _ticks(1000, 0.01, [2.0, 0.0], pre=50)  # 0.5 s before the start: not counted
     m = trial_metrics(ticks, 0.01, [])
     assert m["v_avg_mps"] == pytest.approx(2.0)
     assert m["duration_s"] == pytest.approx(10.0)
@@ -52,3 +55,16 @@ def test_min_clearance_and_infeasible_count():
     m = trial_metrics(ticks, 0.01, ["solved"] * 98 + ["infeasible"] * 2, trees, 0.75)
     d = np.hypot(ticks["pos_m"][:, 0] - 1.5, ticks["pos_m"][:, 1] - 8.5).min()
     assert m["min_clearance_m"] == pytest.approx(d - 0.75) and m["infeasible_ticks"] == 2
+
+
+def test_a_trial_that_starts_on_its_first_tick_measures_its_path_from_the_start():
+    ticks = _ticks(100, 0.01, [1.0, 0.0])  # pos[0] is already 1 cm from the start (1, 7.5)
+    assert trial_metrics(ticks, 0.01, [], start_xy=(1.0, 7.5))["path_length_m"] == pytest.approx(
+        1.0
+    )
+
+
+def test_a_trial_that_never_starts_has_no_duration():
+    ticks = _ticks(0, 0.01, [1.0, 0.0], pre=30)
+    m = trial_metrics(ticks, 0.01, [])
+    assert m["duration_s"] == 0.0 and m["ticks"] == 0 and np.isnan(m["v_avg_mps"])

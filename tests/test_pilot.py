@@ -6,10 +6,12 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
+from hsastudy import kernel, sim
 from hsastudy import protocol as protocol_mod
-from hsastudy import sim
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
+from hsastudy.inputs.pilot_reference import ReferencePilot
 from hsastudy.layout import generate_layout
+from hsastudy.reference import ReferenceEngine
 
 from .conftest import PROTOCOL_PATH
 
@@ -28,11 +30,44 @@ def test_route_keeps_the_planned_clearance(protocol):
 
 
 def test_arm_settles_at_force_over_stiffness(protocol):
+    """A constant force F deflects the hand's stylus by F / k_arm (static compliance)."""
     skill = Skill(2.0, 1.0, 0.2, 0.0, 0.2, 50.0, 0.0)
-    pilot = SyntheticPilot(protocol, generate_layout(1, protocol), skill, seed=0)
+    layout = generate_layout(1, protocol)
+    reference = ReferencePilot(protocol, layout, skill, seed=0)
     for _ in range(300):  # 3 s of a constant 1 N push to the right, 0.5 N toward the user
-        x, z = pilot._arm_step(1.0, 0.5)
+        x, z = reference._arm_step(1.0, 0.5)
     assert (x, z) == pytest.approx((1.0 / 50.0, 0.5 / 50.0), rel=1e-3)
+    pilot, engine = (
+        SyntheticPilot(protocol, layout, skill, seed=0),
+        sim.Engine(protocol, layout, protocol.condition("NA")),
+    )
+    for _ in range(300):
+        pilot.feel((1.0, 0.0, 0.5))
+        pilot.next_sample(engine)
+    arm = pilot.state[kernel.PS_ARM : kernel.PS_ARM + 2]
+    np.testing.assert_allclose(arm, (x, z), rtol=0, atol=1e-15)  # the same arm, compiled
+
+
+def test_the_compiled_pilot_is_the_reference_pilot(protocol):
+    """Fed the same states and forces, the compiled pilot's samples equal the reference's
+    (the motor noise drawn in blocks is the same stream as two draws per tick)."""
+    worst, ticks = 0.0, 0
+    for seed in range(3):
+        layout = generate_layout(seed, protocol)
+        skill = draw_skill(protocol, seed)
+        for cond in ("NA", "HSA"):
+            engine = ReferenceEngine(protocol, layout, protocol.condition(cond))
+            ref = ReferencePilot(protocol, layout, skill, seed)
+            comp = SyntheticPilot(protocol, layout, skill, seed)
+            while not engine.done:
+                a, b = ref.next_sample(engine), comp.next_sample(engine)
+                assert a.buttons == b.buttons
+                worst = max(worst, abs(a.x_m - b.x_m), abs(a.z_m - b.z_m))
+                tick, _ = engine.step(a)
+                ref.feel(tick.force_n)
+                comp.feel(tick.force_n)
+                ticks += 1
+    assert ticks > 5000 and worst <= 1e-12
 
 
 def test_skills_are_seeded_and_differ(protocol):

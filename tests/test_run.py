@@ -147,42 +147,56 @@ def test_seeded_synthetic_trials_are_identical(protocol, tmp_path):
 
 
 def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
+    """A live trial (paced by the wall clock, so it lasts) killed outright mid-trial."""
+    from hsastudy import protocol as protocol_mod
+
+    from .conftest import free_port
+
     root = tmp_path / "participants"
-    _schedule(protocol, root)
-    csv_path = _square_flight_csv(tmp_path / "hover.csv", seconds=300.0)
-    args = [
-        "run",
-        "P01",
-        "--input",
-        "recorded",
-        "--recording",
-        str(csv_path),
-        "--root",
-        str(root),
-        "--protocol",
-        str(PROTOCOL_PATH),
-    ]
-    assert _cli(*args).returncode == 0  # trial 1 complete
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hsastudy", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE
-    )
-    trials = root / "P01" / "trials"
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not list(trials.glob("t02_*")):
-        time.sleep(0.05)
-    time.sleep(1.5)  # mid-trial: at least one chunk flushed
-    assert proc.poll() is None, "the trial ended before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    killed = next(trials.glob("t02_*_a1.mcap"))
-    log = read_trial(killed)
-    assert not log.complete and log.n_ticks > 0 and log.outcome is None
-    assert read_trial(next(trials.glob("t01_*_a1.mcap"))).complete
-    res = _cli(*args)
-    assert res.returncode == 0, res.stderr
-    assert "incomplete" in res.stderr and killed.name in res.stderr
-    assert killed.exists() and len(list(trials.glob("t02_*_a2.mcap"))) == 1
-    assert read_trial(next(trials.glob("t02_*_a2.mcap"))).complete
+    live = tmp_path / "live.toml"
+    live.write_text(PROTOCOL_PATH.read_text().replace("timeout_s = 300.0 ", "timeout_s = 6.0 "))
+    _schedule(protocol_mod.load(live), root)
+    csv_path = _square_flight_csv(tmp_path / "hover.csv", seconds=20.0)
+    recorded = ["--input", "recorded", "--recording", str(csv_path)]
+    common = ["run", "P01", "--root", str(root), "--protocol", str(live)]
+    assert _cli(*common, *recorded).returncode == 0  # trial 1 complete
+    port = free_port()
+    fake = subprocess.Popen(
+        [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port), "--rate",
+         "100", "--duration", "30"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    args = [*common, "--input", "live", "--device", f"udp://127.0.0.1:{port}"]
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hsastudy", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        trials = root / "P01" / "trials"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not list(trials.glob("t02_*")):
+            time.sleep(0.05)
+        time.sleep(2.0)  # mid-trial: at least one chunk flushed
+        assert proc.poll() is None, "the trial ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        killed = next(trials.glob("t02_*_a1.mcap"))
+        log = read_trial(killed)
+        assert not log.complete and log.n_ticks > 0 and log.outcome is None
+        assert read_trial(next(trials.glob("t01_*_a1.mcap"))).complete
+        res = _cli(*args)
+        assert res.returncode == 0, res.stderr
+        assert "incomplete" in res.stderr and killed.name in res.stderr
+        assert killed.exists() and len(list(trials.glob("t02_*_a2.mcap"))) == 1
+        assert read_trial(next(trials.glob("t02_*_a2.mcap"))).complete
+        # the killed attempt is now in the manifest, as it was found
+        manifest = Workspace(root).read_manifest("P01")
+        assert manifest[killed.name]["status"] == "incomplete"
+    finally:
+        fake.kill()
+        fake.wait()
 
 
 @pytest.mark.parametrize("kind", ["empty", "truncated", "half", "foreign", "text"])

@@ -1,4 +1,5 @@
-"""Physics of the engine against closed forms and hand-computed values."""
+"""Physics of the engine against closed forms and hand-computed values: every test runs on the
+compiled engine and on the pure-Python reference."""
 
 import math
 
@@ -7,6 +8,15 @@ import pytest
 
 from hsastudy import sim
 from hsastudy.layout import Layout, empty_layout
+
+KIND = "compiled"
+
+
+@pytest.fixture(autouse=True, params=["compiled", "reference"])
+def engine_kind(request):
+    global KIND
+    KIND = request.param
+    return request.param
 
 
 def _engine(protocol, condition="NA", trees=(), targets=(), start=(5.0, 7.5, 0.0), **kw):
@@ -18,7 +28,7 @@ def _engine(protocol, condition="NA", trees=(), targets=(), start=(5.0, 7.5, 0.0
         np.array(targets, dtype=float).reshape(-1, 2),
         start,
     )
-    return sim.Engine(protocol, layout, protocol.condition(condition), **kw)
+    return sim.make_engine(protocol, layout, protocol.condition(condition), kind=KIND, **kw)
 
 
 def forward(cm):  # stylus pushed forward (away from the user) by `cm`
@@ -204,7 +214,7 @@ def test_determinism(protocol):
     samples = [sim.Sample(*rng.normal(0, 0.02, 3), int(rng.integers(0, 8))) for _ in range(500)]
 
     def run():
-        e = sim.Engine(protocol, layout, protocol.condition("HSA"))
+        e = sim.make_engine(protocol, layout, protocol.condition("HSA"), kind=KIND)
         return [e.step(s)[0] for s in samples if not e.done]
 
     assert run() == run()

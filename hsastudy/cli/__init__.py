@@ -16,7 +16,18 @@ from typer.core import TyperGroup
 
 from .. import __version__
 from ..errors import HsaStudyError
-from . import analysis, demo, device, figures, participants, protocol, study, surveys, trials
+from . import (
+    analysis,
+    demo,
+    device,
+    figures,
+    participants,
+    protocol,
+    simulation,
+    study,
+    surveys,
+    trials,
+)
 from .common import err, error_message, out
 
 
@@ -97,6 +108,7 @@ app.command("stats")(analysis.stats_command)
 app.add_typer(figures.app, name="figures")
 app.add_typer(device.app, name="device")
 app.command()(demo.demo)
+app.command()(simulation.power)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -14,17 +14,17 @@ finite stiffness, and feels the force. Clearly synthetic (ids S01…); a model, 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from .. import kernel
 from ..layout import Layout
 from ..protocol import Protocol
-from ..records import INSPECT, YAW_CCW, YAW_CW, Sample
-from ..sim import Engine
+from ..records import Sample
 from . import SourceBase
 
 GRID_M = 0.2  # planning grid cell
@@ -71,15 +71,18 @@ def draw_skill(protocol: Protocol, participant_seed: int) -> Skill:
 
 
 # ---- route --------------------------------------------------------------------------------
+@njit(cache=True)
 def _segment_clear(a, b, trees: np.ndarray, clearance: float) -> bool:
-    """Whether the segment a-b keeps `clearance` from every trunk centre."""
-    if len(trees) == 0:
-        return True
-    ab = b - a
-    L2 = float(ab @ ab)
-    t = np.clip(((trees - a) @ ab) / L2, 0, 1) if L2 > 0 else np.zeros(len(trees))
-    closest = a + t[:, None] * ab
-    return bool((np.hypot(*(trees - closest).T) >= clearance).all())
+    """Whether the segment a-b (m) keeps `clearance` (m) from every trunk centre (n, 2)."""
+    abx, aby = b[0] - a[0], b[1] - a[1]
+    l2 = abx * abx + aby * aby
+    for i in range(trees.shape[0]):
+        t = 0.0
+        if l2 > 0:
+            t = min(max(((trees[i, 0] - a[0]) * abx + (trees[i, 1] - a[1]) * aby) / l2, 0.0), 1.0)
+        if math.hypot(trees[i, 0] - (a[0] + t * abx), trees[i, 1] - (a[1] + t * aby)) < clearance:
+            return False
+    return True
 
 
 def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
@@ -92,8 +95,11 @@ def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     free = (X > layout.uav_radius_m + margin_m) & (X < w - layout.uav_radius_m - margin_m)
     free &= (Y > layout.uav_radius_m + margin_m) & (Y < h - layout.uav_radius_m - margin_m)
-    for cx, cy in trees:
-        free &= (X - cx) ** 2 + (Y - cy) ** 2 >= clear * clear
+    for cx, cy in trees:  # each inflated trunk within its bounding box (outside it: free anyway)
+        i0, i1 = np.searchsorted(xs, [cx - clear, cx + clear])
+        j0, j1 = np.searchsorted(ys, [cy - clear, cy + clear])
+        box = (X[i0:i1, j0:j1] - cx) ** 2 + (Y[i0:i1, j0:j1] - cy) ** 2 >= clear * clear
+        free[i0:i1, j0:j1] &= box
     nx, ny = free.shape
     ids = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, wts = [], [], []
@@ -160,8 +166,17 @@ def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
 
 
 # ---- the hand -----------------------------------------------------------------------------
+NOISE_BLOCK = 4096  # motor-noise draws are taken from the generator this many ticks at a time
+
+
 class SyntheticPilot(SourceBase):
-    """An input source that flies the trial like a person would (see module docstring)."""
+    """An input source that flies the trial like a person would (see module docstring); its
+    per-tick work compiled (`kernel.pilot_step`; `pilot_reference.ReferencePilot` is the same
+    pilot in pure Python).
+
+    The motor noise is drawn from numpy's generator in blocks: the same numbers, in the same
+    order, as one draw of two normals per tick.
+    """
 
     kind = "synthetic"
 
@@ -173,14 +188,19 @@ class SyntheticPilot(SourceBase):
         self.dt = dt_s or protocol.control.dt_s
         self.layout = layout
         self.legs = plan_route(layout, skill.margin_m)
-        self.leg = 0
+        self.leg_target = np.array([k for k, _ in self.legs], dtype=np.int64)
+        sizes = [len(path) for _, path in self.legs]
+        self.leg_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.leg_points = np.ascontiguousarray(
+            np.vstack([path for _, path in self.legs]) if self.legs else np.zeros((0, 2))
+        )
+        delay = max(0, round(skill.reaction_s / self.dt))
+        self.params = pilot_params(protocol, skill, self.dt, delay)
+        self.state = np.zeros(kernel.PS_SIZE)
+        self.ring = np.zeros((delay + 1, 5))
         self.rng = np.random.default_rng(seed)
-        self._seen: deque = deque()
-        self._delay_ticks = max(0, round(skill.reaction_s / self.dt))
-        self._noise = np.zeros(2)
-        self._force = (0.0, 0.0, 0.0)
-        self._arm = np.zeros(4)  # stylus deflection by the force: x, z (m) and their rates
-        self._hover_ticks = 0
+        self._noise = np.zeros((0, 2))
+        self._k = 0
         self.seed = seed
 
     def describe(self) -> dict:
@@ -192,89 +212,35 @@ class SyntheticPilot(SourceBase):
         }
 
     def feel(self, force_n) -> None:
-        self._force = force_n
+        self.state[kernel.PS_FORCE] = force_n[0]
+        self.state[kernel.PS_FORCE + 1] = force_n[2]
 
-    def next_sample(self, engine: Engine) -> Sample | None:
-        self._seen.append((engine.px, engine.py, engine.vx, engine.vy, engine.yaw))
-        if len(self._seen) > self._delay_ticks + 1:
-            self._seen.popleft()
-        px, py, vx, vy, yaw = self._seen[0]  # what the pilot saw reaction_s ago
-        wx, wy, inspect = self._desired_velocity(np.array([px, py]), engine)
-        buttons = INSPECT if inspect else 0
-        speed = math.hypot(wx, wy)
-        if speed > 0.3:
-            err = math.atan2(wy, wx) - yaw
-            err = (err + math.pi) % (2 * math.pi) - math.pi
-            if err > YAW_DEADBAND_RAD:
-                buttons |= YAW_CCW
-            elif err < -YAW_DEADBAND_RAD:
-                buttons |= YAW_CW
-        # World velocity -> body (forward, left) -> stylus plane, past the dead-zone.
-        c, s = math.cos(yaw), math.sin(yaw)
-        fwd, left = c * wx + s * wy, -s * wx + c * wy
-        dz = self.p.dead_zone_m
-        if speed > 1e-6:
-            # The hand pushes past the wanted deflection by what the constant restoring force
-            # takes back (learned in the practice flight), so only new forces disturb it.
-            reach = (
-                dz
-                + speed / self.p.kv_per_s
-                + self.p.stylus.restoring_force_n / self.skill.arm_stiffness_npm
-            )
-            hand_x, hand_z = -left / speed * reach, -fwd / speed * reach
-        else:
-            hand_x = hand_z = 0.0
-        # Smooth motor noise (Ornstein-Uhlenbeck, 0.2 s correlation), then the arm's compliance.
-        a = math.exp(-self.dt / 0.2)
-        self._noise = a * self._noise + math.sqrt(
-            1 - a * a
-        ) * self.skill.noise_m * self.rng.standard_normal(2)
-        dx, dzf = self._arm_step(self._force[0], self._force[2])
-        return Sample(
-            float(hand_x + self._noise[0] + dx), 0.0, float(hand_z + self._noise[1] + dzf), buttons
-        )
+    def noise(self, n: int) -> np.ndarray:
+        """The next n ticks' motor-noise draws, (n, 2) standard normals."""
+        return self.rng.standard_normal((n, 2))
 
-    def _arm_step(self, fx: float, fz: float) -> tuple[float, float]:
-        """Advance m x'' + b x' + k x = F one tick (semi-implicit Euler); returns the deflection."""
-        k = self.skill.arm_stiffness_npm
-        m = ARM_MASS_KG
-        b = 2.0 * math.sqrt(k * m)  # critically damped
-        x, z, xd, zd = self._arm
-        xd += (fx - b * xd - k * x) / m * self.dt
-        zd += (fz - b * zd - k * z) / m * self.dt
-        x += xd * self.dt
-        z += zd * self.dt
-        self._arm[:] = (x, z, xd, zd)
-        return float(x), float(z)
+    def next_sample(self, engine) -> Sample:
+        if self._k == len(self._noise):
+            self._noise, self._k = self.noise(NOISE_BLOCK), 0
+        n0, n1 = self._noise[self._k]
+        self._k += 1
+        s, insp = engine.kernel_state()
+        x, z, buttons = kernel.pilot_step(
+            self.state, self.params, self.ring, self.leg_target, self.leg_start,
+            self.leg_points, s, insp, float(n0), float(n1),
+        )  # fmt: skip
+        return Sample(x, 0.0, z, buttons)
 
-    def _desired_velocity(self, pos: np.ndarray, engine: Engine):
-        """World velocity the pilot wants now, and whether it presses inspect."""
-        while self.leg < len(self.legs) and self.legs[self.leg][0] in engine.inspected:
-            self.leg += 1
-            self._hover_ticks = 0
-        if self.leg >= len(self.legs):
-            return 0.0, 0.0, False
-        target_index, path = self.legs[self.leg]
-        goal = path[-1]
-        to_goal = float(np.hypot(*(goal - pos)))
-        if to_goal < HOVER_RADIUS_M:
-            self._hover_ticks += 1
-            d = goal - pos
-            return 0.8 * d[0], 0.8 * d[1], True
-        # Pure pursuit: the point lookahead_m further along the path than the closest point.
-        seg_a, seg_b = path[:-1], path[1:]
-        ab = seg_b - seg_a
-        L2 = np.maximum((ab * ab).sum(1), 1e-12)
-        t = np.clip(((pos - seg_a) * ab).sum(1) / L2, 0, 1)
-        closest = seg_a + t[:, None] * ab
-        i = int(np.argmin(np.hypot(*(closest - pos).T)))
-        seg_len = np.sqrt(L2)
-        ahead = self.skill.lookahead_m + t[i] * seg_len[i]
-        while i < len(seg_len) - 1 and ahead > seg_len[i]:
-            ahead -= seg_len[i]
-            i += 1
-        aim = seg_a[i] + min(1.0, ahead / seg_len[i]) * ab[i]
-        d = aim - pos
-        n = float(np.hypot(*d)) or 1.0
-        speed = min(self.skill.speed_mps, math.sqrt(2 * BRAKE_MPS2 * max(0.0, to_goal - 0.2)))
-        return speed * d[0] / n, speed * d[1] / n, False
+
+def pilot_params(protocol: Protocol, skill: Skill, dt_s: float, delay_ticks: int) -> np.ndarray:
+    """The compiled pilot's parameters (kernel.PP_*)."""
+    pp = np.zeros(kernel.PP_SIZE)
+    pp[kernel.PP_SPEED], pp[kernel.PP_LOOKAHEAD] = skill.speed_mps, skill.lookahead_m
+    pp[kernel.PP_NOISE_M], pp[kernel.PP_K_ARM] = skill.noise_m, skill.arm_stiffness_npm
+    pp[kernel.PP_DT], pp[kernel.PP_KV] = dt_s, protocol.kv_per_s
+    pp[kernel.PP_DEAD_ZONE] = protocol.dead_zone_m
+    pp[kernel.PP_RESTORING] = protocol.stylus.restoring_force_n
+    pp[kernel.PP_DELAY], pp[kernel.PP_ARM_MASS] = delay_ticks, ARM_MASS_KG
+    pp[kernel.PP_HOVER_RADIUS], pp[kernel.PP_BRAKE] = HOVER_RADIUS_M, BRAKE_MPS2
+    pp[kernel.PP_YAW_DEADBAND] = YAW_DEADBAND_RAD
+    return pp

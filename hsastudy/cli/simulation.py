@@ -1,0 +1,92 @@
+"""`hsastudy power`: the power of the study design, by simulating whole studies on Dask."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+from rich.table import Table
+
+from .common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
+
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(help="A dask scheduler (tcp://HOST:8786); default: a local cluster."),
+]
+WorkersOpt = Annotated[
+    int | None, typer.Option(min=1, help="Local worker processes (default: every core).")
+]
+
+
+def sizes_option(text: str) -> list[int]:
+    try:
+        sizes = sorted({int(v) for v in text.split(",") if v.strip()})
+    except ValueError:
+        raise typer.BadParameter("a comma-separated list of whole numbers, e.g. 8,12,16") from None
+    if not sizes or sizes[0] < 3 or sizes[-1] > 999:
+        raise typer.BadParameter("participants per study must be between 3 and 999")
+    return sizes
+
+
+def progress_bar():
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err,
+    )
+
+
+def power(
+    participants: Annotated[
+        str, typer.Option("--participants", help="Sample sizes, comma-separated.")
+    ] = "8,12,16,24",
+    studies: Annotated[
+        int, typer.Option(min=1, max=100_000, help="Synthetic studies per sample size.")
+    ] = 100,
+    alpha: Annotated[float, typer.Option(min=1e-6, max=0.5, help="Significance level.")] = 0.05,
+    seed: Annotated[int, typer.Option(min=0, help="Base seed of the studies.")] = 1,
+    scheduler: SchedulerOpt = None,
+    workers: WorkersOpt = None,
+    out_dir: OutDirOpt = None,
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """Power of every task-metric effect by sample size, from simulated studies (Dask)."""
+    from ..power import run_power
+
+    sizes = sizes_option(participants)
+    ctx = context(study, protocol, None, out_dir)
+    t0 = time.perf_counter()
+    with progress_bar() as bar:
+        task = bar.add_task("synthetic studies", total=len(sizes) * studies)
+        try:
+            table = run_power(
+                ctx.protocol,
+                sizes,
+                studies,
+                ctx.results,
+                alpha,
+                seed,
+                scheduler,
+                workers,
+                progress=lambda i, n: bar.update(task, completed=i, total=n),
+            )
+        except KeyboardInterrupt:
+            err.print(
+                "[yellow]interrupted:[/] the studies already done are kept in "
+                f"{escape(str(ctx.results / 'power_studies.jsonl'))}; the same command resumes"
+            )
+            raise typer.Exit(130) from None
+    shown = Table("measure", "effect", *(f"n = {n}" for n in sizes), title="power")
+    for (measure, effect), rows in table.groupby(["measure", "effect"], sort=False):
+        shown.add_row(measure, effect, *(f"{p:.2f}" for p in rows["power"]))
+    out.print(shown)
+    out.print(
+        f"{len(sizes) * studies} studies in {time.perf_counter() - t0:.0f} s: "
+        f"{escape(str(ctx.results / 'power.csv'))}, power.md, power.pdf/.png"
+    )

@@ -1,0 +1,644 @@
+"""The compiled tick (numba): the safety filter, the engine step and the synthetic pilot's step.
+
+Each function here is a compiled twin of pure-Python/numpy reference code that stays beside it
+and that the tests compare it with (to 1e-12 on recorded and random states): the filter of
+`cbf` (constraint build, dual active-set solve), the engine step of `sim.ReferenceEngine`
+(stylus mapping, force law, exact plant step, contact, inspection, outcome) and the pilot step of
+`inputs.pilot.ReferencePilot` (pure pursuit, reaction delay, motor noise, the compliant arm).
+`fly_synthetic` runs a whole synthetic trial in one compiled loop and returns its metrics (the
+batch path of `hsastudy power` and `hsastudy sweep`): it calls the very same step functions, so a
+trial flown there is bit for bit the trial a logged run flies.
+
+Everything is compiled with `cache=True`: once per machine, not per run. Arrays and their layout:
+
+- engine state `s` (ES_* indices), params `prm` (EP_*), trees (n, 2), walls (w, 3) as
+  (normal x, normal y, offset), targets (k, 2), inspected order `insp` (k,) int64 (-1 = none)
+- a tick's outputs `o` (EO_*), scratch arrays for the constraints (n + w,)
+- pilot state `ps` (PS_*), params `pp` (PP_*), the delay ring (d + 1, 5), legs as
+  `leg_target` (L,), `leg_start` (L + 1,) offsets into `leg_points` (P, 2)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+FEAS_TOL = 1e-9
+MAX_ITERATIONS = 64
+CONTACT_TOL_M = 1e-9
+SOLVED, INFEASIBLE = 0, 1  # filter status codes (OSQP's solver_failed never happens here)
+NO_OUTCOME, SUCCESS, CRASH, TIMEOUT, ABORTED = 0, 1, 2, 3, 4
+YAW_CCW, YAW_CW, INSPECT = 1, 2, 4
+
+# engine state
+ES_PX, ES_PY, ES_VX, ES_VY, ES_AX, ES_AY, ES_YAW = 0, 1, 2, 3, 4, 5, 6
+ES_TICK, ES_START, ES_IN_CONTACT, ES_OUTCOME, ES_N_INSPECTED = 7, 8, 9, 10, 11
+ES_SIZE = 12
+# engine parameters
+EP_DT, EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 0, 1, 2, 3, 4, 5
+EP_K1, EP_K2, EP_R_BARRIER, EP_HAPTIC, EP_COMMAND_CBF, EP_KF, EP_FORCE_LIMIT = (
+    6,
+    7,
+    8,
+    9,
+    10,
+    11,
+    12,
+)
+EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H, EP_R_UAV, EP_CRASH_SPEED = 13, 14, 15, 16, 17, 18, 19
+EP_TIMEOUT, EP_INSPECT_RADIUS = 20, 21
+EP_SIZE = 22
+# a tick's outputs (sim.Engine.step unpacks them in this order)
+EO_T, EO_X2D, EO_POS, EO_VEL, EO_YAW, EO_UREF, EO_UCBF, EO_UAPP = 0, 1, 3, 5, 7, 8, 10, 12
+EO_FORCE, EO_HMIN, EO_ACTIVE, EO_CONTACT, EO_STATUS = 14, 17, 18, 19, 20
+EO_STARTED_NOW, EO_CONTACT_BEGIN, EO_CONTACT_END, EO_CRASH_SPEED = 21, 22, 23, 24
+EO_INSPECTED_NOW, EO_OUTCOME = 25, 26
+EO_SIZE = 27
+
+
+# ---- the safety filter ------------------------------------------------------------------------
+@njit(cache=True)
+def constraints(px, py, vx, vy, trees, r, walls, k1, k2, ax, ay, b, h):
+    """Fill ax, ay, b, h ((m,) each) with the unit half-planes ax·u0 + ay·u1 ≥ b of every trunk
+    then every wall (as `cbf.Barriers.constraints`); returns the smallest barrier value h."""
+    nt = trees.shape[0]
+    h_min = np.inf
+    for i in range(nt):
+        dx = px - trees[i, 0]
+        dy = py - trees[i, 1]
+        dist2 = dx * dx + dy * dy
+        dist = math.sqrt(dist2)
+        hh = dist2 - r * r
+        b[i] = (k1 * hh + (2.0 * k2) * (dx * vx + dy * vy) + 2.0 * (vx * vx + vy * vy)) / (
+            -2.0 * dist
+        )
+        ax[i] = dx / dist
+        ay[i] = dy / dist
+        h[i] = hh
+        if hh < h_min:
+            h_min = hh
+    for j in range(walls.shape[0]):
+        n0, n1, c = walls[j, 0], walls[j, 1], walls[j, 2]
+        hh = n0 * px + n1 * py - c
+        b[nt + j] = -(k1 * hh + k2 * (n0 * vx + n1 * vy))
+        ax[nt + j] = n0
+        ay[nt + j] = n1
+        h[nt + j] = hh
+        if hh < h_min:
+            h_min = hh
+    return h_min
+
+
+@njit(cache=True)
+def _feasible(ax, ay, b, idx, n, u0, u1, tol):
+    for q in range(n):
+        k = idx[q]
+        if ax[k] * u0 + ay[k] * u1 - b[k] < -tol:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _small_qp(r0, r1, ax, ay, b, idx, n, out_idx):
+    """Exact argmin ½|u − r|² over the n ≤ 3 half-planes idx[:n] (as `cbf._small_qp`).
+
+    Returns (found, u0, u1, n_active); the active constraints go to out_idx."""
+    tol = FEAS_TOL * (1.0 + abs(r0) + abs(r1))
+    best_d, best_u0, best_u1, best_n = np.inf, 0.0, 0.0, -1
+    for p in range(n):
+        i = idx[p]
+        s = ax[i] * r0 + ay[i] * r1 - b[i]
+        if s < 0:
+            u0, u1 = r0 - s * ax[i], r1 - s * ay[i]
+            if _feasible(ax, ay, b, idx, n, u0, u1, tol):
+                d = s * s
+                if best_n < 0 or d < best_d:
+                    best_d, best_u0, best_u1, best_n = d, u0, u1, 1
+                    out_idx[0] = i
+    if best_n > 0:
+        return True, best_u0, best_u1, best_n
+    for p in range(n):
+        for q in range(p + 1, n):
+            i, j = idx[p], idx[q]
+            a0, a1, bi = ax[i], ay[i], b[i]
+            c0, c1, bj = ax[j], ay[j], b[j]
+            det = a0 * c1 - a1 * c0
+            if abs(det) < 1e-12:
+                continue
+            u0 = (bi * c1 - bj * a1) / det
+            u1 = (a0 * bj - c0 * bi) / det
+            d0, d1 = u0 - r0, u1 - r1
+            li = (d0 * c1 - d1 * c0) / det
+            lj = (a0 * d1 - a1 * d0) / det
+            if li < -tol or lj < -tol:
+                continue
+            if _feasible(ax, ay, b, idx, n, u0, u1, tol):
+                d = d0 * d0 + d1 * d1
+                if best_n < 0 or d < best_d:
+                    best_d, best_u0, best_u1, best_n = d, u0, u1, 2
+                    out_idx[0], out_idx[1] = i, j
+    if best_n < 0:
+        return False, 0.0, 0.0, 0
+    return True, best_u0, best_u1, best_n
+
+
+@njit(cache=True)
+def _enumerate(ax, ay, b, m, r0, r1):
+    """Every 1- and 2-constraint candidate (as `cbf.enumerate_halfplanes`): the fallback."""
+    tol = FEAS_TOL * (1.0 + abs(r0) + abs(r1))
+    every = np.arange(m)
+    if _feasible(ax, ay, b, every, m, r0, r1, tol):
+        return True, r0, r1, 0
+    best_d, bu0, bu1, found = np.inf, 0.0, 0.0, 0
+    for k in range(m):
+        s = ax[k] * r0 + ay[k] * r1 - b[k]
+        if s < -tol:
+            u0, u1 = r0 - s * ax[k], r1 - s * ay[k]
+            if _feasible(ax, ay, b, every, m, u0, u1, tol):
+                d = (u0 - r0) ** 2 + (u1 - r1) ** 2
+                if found == 0 or d < best_d:
+                    best_d, bu0, bu1, found = d, u0, u1, 1
+    if found:
+        return True, bu0, bu1, 1
+    for i in range(m):
+        for j in range(i + 1, m):
+            det = ax[i] * ay[j] - ay[i] * ax[j]
+            if abs(det) < 1e-12:
+                continue
+            u0 = (b[i] * ay[j] - b[j] * ay[i]) / det
+            u1 = (ax[i] * b[j] - ax[j] * b[i]) / det
+            d0, d1 = u0 - r0, u1 - r1
+            li = (d0 * ay[j] - d1 * ax[j]) / det
+            lj = (ax[i] * d1 - ay[i] * d0) / det
+            if li >= -tol and lj >= -tol and _feasible(ax, ay, b, every, m, u0, u1, tol):
+                d = d0 * d0 + d1 * d1
+                if found == 0 or d < best_d:
+                    best_d, bu0, bu1, found = d, u0, u1, 2
+    if found:
+        return True, bu0, bu1, 2
+    return False, 0.0, 0.0, 0
+
+
+@njit(cache=True)
+def solve_halfplanes(ax, ay, b, r0, r1):
+    """argmin ½|u − (r0, r1)|² s.t. ax·u0 + ay·u1 ≥ b (as `cbf.solve_halfplanes`).
+
+    Returns (feasible, u0, u1, n_active)."""
+    m = b.shape[0]
+    if m == 0:
+        return True, r0, r1, 0
+    tol = FEAS_TOL * (1.0 + abs(r0) + abs(r1))
+    u0, u1 = r0, r1
+    working = np.empty(3, np.int64)
+    active = np.empty(2, np.int64)
+    nw = 0
+    for _ in range(MAX_ITERATIONS):
+        j, sj = 0, np.inf
+        for k in range(m):
+            sk = ax[k] * u0 + ay[k] * u1 - b[k]
+            if sk < sj:
+                j, sj = k, sk
+        in_working = False
+        for q in range(nw):
+            if working[q] == j:
+                in_working = True
+        if sj >= -tol or in_working:
+            return True, u0, u1, nw
+        if nw == 0:
+            u0, u1 = r0 - sj * ax[j], r1 - sj * ay[j]
+            working[0] = j
+            nw = 1
+            continue
+        working[nw] = j
+        ok, u0, u1, na = _small_qp(r0, r1, ax, ay, b, working, nw + 1, active)
+        if not ok:
+            return False, 0.0, 0.0, 0
+        for q in range(na):
+            working[q] = active[q]
+        nw = na
+    return _enumerate(ax, ay, b, m, r0, r1)
+
+
+@njit(cache=True)
+def exact_filter(px, py, vx, vy, r0, r1, trees, r, walls, k1, k2, dt, ax, ay, b, h):
+    """u_CBF of one tick (as `cbf.ExactFilter`): (u0, u1, n_active, h_min, status); braking
+    u = −x2/Δt when the constraints cannot all hold."""
+    h_min = constraints(px, py, vx, vy, trees, r, walls, k1, k2, ax, ay, b, h)
+    ok, u0, u1, na = solve_halfplanes(ax, ay, b, r0, r1)
+    if not ok:
+        return -vx / dt, -vy / dt, 0, h_min, INFEASIBLE
+    return u0, u1, na, h_min, SOLVED
+
+
+# ---- the engine step --------------------------------------------------------------------------
+@njit(cache=True)
+def _push_out(s, nx, ny):
+    """Remove the velocity (and lag acceleration) into a surface of outward normal n; returns
+    the inward normal speed removed (as `ReferenceEngine._push_out`)."""
+    vn = s[ES_VX] * nx + s[ES_VY] * ny
+    an = s[ES_AX] * nx + s[ES_AY] * ny
+    if an < 0:
+        s[ES_AX] -= an * nx
+        s[ES_AY] -= an * ny
+    if vn >= 0:
+        return 0.0
+    s[ES_VX] -= vn * nx
+    s[ES_VY] -= vn * ny
+    return -vn
+
+
+@njit(cache=True)
+def _resolve_contacts(s, prm, trees):
+    """Keep the disc out of trunks and inside the arena; (contact, worst inward speed)."""
+    contact, worst = False, 0.0
+    r = prm[EP_R_CONTACT]
+    r_in2 = (r - CONTACT_TOL_M) ** 2
+    r_uav = prm[EP_R_UAV]
+    w, hgt = prm[EP_W], prm[EP_H]
+    lo = r_uav - CONTACT_TOL_M
+    hx, hy = w - r_uav + CONTACT_TOL_M, hgt - r_uav + CONTACT_TOL_M
+    nt = trees.shape[0]
+    inside = np.empty(nt, np.bool_)
+    for _ in range(3):  # a push out of one trunk may push into a neighbour
+        moved = False
+        any_inside = False
+        for k in range(nt):
+            dx, dy = s[ES_PX] - trees[k, 0], s[ES_PY] - trees[k, 1]
+            inside[k] = dx * dx + dy * dy < r_in2
+            any_inside = any_inside or inside[k]
+        if any_inside:
+            for k in range(nt):
+                if not inside[k]:
+                    continue
+                cx, cy = trees[k, 0], trees[k, 1]
+                dx, dy = s[ES_PX] - cx, s[ES_PY] - cy
+                dist = math.hypot(dx, dy)
+                if dist > 0:
+                    nx, ny = dx / dist, dy / dist
+                else:
+                    nx, ny = 1.0, 0.0
+                s[ES_PX], s[ES_PY] = cx + nx * r, cy + ny * r
+                worst = max(worst, _push_out(s, nx, ny))
+                contact = moved = True
+        walls_ok = (s[ES_PX] >= lo, s[ES_PX] <= hx, s[ES_PY] >= lo, s[ES_PY] <= hy)
+        for side in range(4):
+            if walls_ok[side]:
+                continue
+            nx = 1.0 if side == 0 else (-1.0 if side == 1 else 0.0)
+            ny = 1.0 if side == 2 else (-1.0 if side == 3 else 0.0)
+            if nx != 0.0:
+                s[ES_PX] = r_uav if nx > 0 else w - r_uav
+            else:
+                s[ES_PY] = r_uav if ny > 0 else hgt - r_uav
+            worst = max(worst, _push_out(s, nx, ny))
+            contact = moved = True
+        if not moved:
+            break
+    return contact, worst
+
+
+@njit(cache=True)
+def _advance_plant(s, prm, u0, u1):
+    """Integrate the plant exactly over dt with the input held (ideal, or first-order lag)."""
+    dt = prm[EP_DT]
+    if prm[EP_LAG] == 0.0:
+        s[ES_PX] += s[ES_VX] * dt + 0.5 * u0 * dt * dt
+        s[ES_PY] += s[ES_VY] * dt + 0.5 * u1 * dt * dt
+        s[ES_VX] += u0 * dt
+        s[ES_VY] += u1 * dt
+        return
+    tau = prm[EP_LAG_TAU]
+    e = math.exp(-dt / tau)
+    kp, kv = tau * (dt - tau * (1 - e)), tau * (1 - e)
+    d0, d1 = s[ES_AX] - u0, s[ES_AY] - u1
+    s[ES_PX] += s[ES_VX] * dt + 0.5 * u0 * dt * dt + d0 * kp
+    s[ES_PY] += s[ES_VY] * dt + 0.5 * u1 * dt * dt + d1 * kp
+    s[ES_VX] += u0 * dt + d0 * kv
+    s[ES_VY] += u1 * dt + d1 * kv
+    s[ES_AX], s[ES_AY] = u0 + d0 * e, u1 + d1 * e
+
+
+@njit(cache=True)
+def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay, b, h):
+    """One tick of the engine (as `sim.ReferenceEngine.step`); the tick's values go to `o`."""
+    dt = prm[EP_DT]
+    # stylus -> desired body velocity (forward, left): radial dead-zone with offset, speed cap
+    fwd, left = -z, -x
+    rr = math.hypot(fwd, left)
+    dz = prm[EP_DEAD_ZONE]
+    if rr <= dz:
+        bx, by = 0.0, 0.0
+    else:
+        speed = min(prm[EP_KV] * (rr - dz), prm[EP_SPEED_LIMIT])
+        bx, by = speed * fwd / rr, speed * left / rr
+    started_now = False
+    if s[ES_START] < 0 and (bx != 0.0 or by != 0.0):
+        s[ES_START] = s[ES_TICK]
+        started_now = True
+    started = s[ES_START] >= 0
+    t = (s[ES_TICK] - s[ES_START]) * dt if started else 0.0
+    yaw = s[ES_YAW]
+    c, sn = math.cos(yaw), math.sin(yaw)
+    x2d0, x2d1 = c * bx - sn * by, sn * bx + c * by
+    v0, v1 = s[ES_VX], s[ES_VY]
+    ur0, ur1 = (x2d0 - v0) / dt, (x2d1 - v1) / dt
+    uc0, uc1, active, h_min, status = exact_filter(
+        s[ES_PX], s[ES_PY], v0, v1, ur0, ur1, trees, prm[EP_R_BARRIER], walls,
+        prm[EP_K1], prm[EP_K2], dt, ax, ay, b, h,
+    )  # fmt: skip
+    if prm[EP_COMMAND_CBF] != 0.0:
+        ua0, ua1 = uc0, uc1
+    else:
+        ua0, ua1 = ur0, ur1
+    # force on the stylus (device frame): the restoring force always, the haptic term where
+    # the condition has it, saturated at the device's limit
+    rxz = math.hypot(x, z)
+    if rxz <= dz:
+        fx, fy, fz = 0.0, 0.0, 0.0
+    else:
+        mag = prm[EP_RESTORING]
+        fx, fy, fz = -mag * x / rxz, 0.0, -mag * z / rxz
+    if prm[EP_HAPTIC] != 0.0:
+        kf = prm[EP_KF]
+        wx, wy = kf * (uc0 - ur0), kf * (uc1 - ur1)
+        f_fwd, f_left = c * wx + sn * wy, -sn * wx + c * wy
+        fx, fy, fz = fx + -f_left, fy + 0.0, fz + -f_fwd
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    limit = prm[EP_FORCE_LIMIT]
+    if norm > limit:
+        k = limit / norm
+        fx, fy, fz = fx * k, fy * k, fz * k
+    ccw, cw = (buttons & YAW_CCW) != 0, (buttons & YAW_CW) != 0
+    if ccw != cw:
+        s[ES_YAW] = yaw + (prm[EP_YAW_RATE] if ccw else -prm[EP_YAW_RATE]) * dt
+    _advance_plant(s, prm, ua0, ua1)
+    contact, worst = _resolve_contacts(s, prm, trees)
+    was = s[ES_IN_CONTACT] != 0.0
+    s[ES_IN_CONTACT] = 1.0 if contact else 0.0
+    inspected_now = -1
+    if started and (buttons & INSPECT) != 0:
+        r_insp = prm[EP_INSPECT_RADIUS]
+        for k in range(targets.shape[0]):
+            d = math.hypot(targets[k, 0] - s[ES_PX], targets[k, 1] - s[ES_PY])
+            if d <= r_insp:
+                seen = False
+                for q in range(int(s[ES_N_INSPECTED])):
+                    if insp[q] == k:
+                        seen = True
+                if not seen:
+                    insp[int(s[ES_N_INSPECTED])] = k
+                    s[ES_N_INSPECTED] += 1
+                    inspected_now = k
+    crash = worst > prm[EP_CRASH_SPEED]
+    outcome = NO_OUTCOME
+    if crash and started:
+        outcome = CRASH
+    elif started and s[ES_N_INSPECTED] == targets.shape[0] and targets.shape[0] > 0:
+        outcome = SUCCESS
+    elif started and t + dt >= prm[EP_TIMEOUT] - 1e-9:
+        outcome = TIMEOUT
+    s[ES_OUTCOME] = outcome
+    o[EO_T] = t
+    o[EO_X2D], o[EO_X2D + 1] = x2d0, x2d1
+    o[EO_POS], o[EO_POS + 1] = s[ES_PX], s[ES_PY]
+    o[EO_VEL], o[EO_VEL + 1] = s[ES_VX], s[ES_VY]
+    o[EO_YAW] = s[ES_YAW]
+    o[EO_UREF], o[EO_UREF + 1] = ur0, ur1
+    o[EO_UCBF], o[EO_UCBF + 1] = uc0, uc1
+    o[EO_UAPP], o[EO_UAPP + 1] = ua0, ua1
+    o[EO_FORCE], o[EO_FORCE + 1], o[EO_FORCE + 2] = fx, fy, fz
+    o[EO_HMIN] = h_min
+    o[EO_ACTIVE] = active
+    o[EO_CONTACT] = 1.0 if contact else 0.0
+    o[EO_STATUS] = status
+    o[EO_STARTED_NOW] = 1.0 if started_now else 0.0
+    o[EO_CONTACT_BEGIN] = 1.0 if contact and not was else 0.0
+    o[EO_CONTACT_END] = 1.0 if was and not contact else 0.0
+    o[EO_CRASH_SPEED] = worst if crash and started else -1.0
+    o[EO_INSPECTED_NOW] = inspected_now
+    o[EO_OUTCOME] = outcome
+    s[ES_TICK] += 1
+
+
+# ---- the synthetic pilot's step ---------------------------------------------------------------
+PS_LEG, PS_K, PS_NOISE, PS_ARM, PS_FORCE = 0, 1, 2, 4, 8  # noise x,z; arm x,z,xd,zd; force x,z
+PS_SIZE = 10
+PP_SPEED, PP_LOOKAHEAD, PP_NOISE_M, PP_K_ARM, PP_DT, PP_KV, PP_DEAD_ZONE = 0, 1, 2, 3, 4, 5, 6
+PP_RESTORING, PP_DELAY, PP_ARM_MASS, PP_HOVER_RADIUS, PP_BRAKE, PP_YAW_DEADBAND = (
+    7,
+    8,
+    9,
+    10,
+    11,
+    12,
+)
+PP_SIZE = 13
+
+
+@njit(cache=True)
+def _desired_velocity(ps, pp, leg_target, leg_start, pts, insp, n_insp, px, py):
+    """World velocity the pilot wants now and whether it presses inspect (as
+    `ReferencePilot._desired_velocity`)."""
+    n_legs = leg_target.shape[0]
+    leg = int(ps[PS_LEG])
+    while leg < n_legs:
+        done = False
+        for q in range(n_insp):
+            if insp[q] == leg_target[leg]:
+                done = True
+        if not done:
+            break
+        leg += 1
+    ps[PS_LEG] = leg
+    if leg >= n_legs:
+        return 0.0, 0.0, False
+    a, e = leg_start[leg], leg_start[leg + 1]
+    gx, gy = pts[e - 1, 0], pts[e - 1, 1]
+    to_goal = math.hypot(gx - px, gy - py)
+    if to_goal < pp[PP_HOVER_RADIUS]:
+        return 0.8 * (gx - px), 0.8 * (gy - py), True
+    n_seg = e - a - 1
+    best, best_d, best_t = 0, np.inf, 0.0
+    for q in range(n_seg):
+        a0, a1 = pts[a + q, 0], pts[a + q, 1]
+        ab0, ab1 = pts[a + q + 1, 0] - a0, pts[a + q + 1, 1] - a1
+        l2 = max(ab0 * ab0 + ab1 * ab1, 1e-12)
+        t = min(max(((px - a0) * ab0 + (py - a1) * ab1) / l2, 0.0), 1.0)
+        d = math.hypot(a0 + t * ab0 - px, a1 + t * ab1 - py)
+        if d < best_d:
+            best, best_d, best_t = q, d, t
+    i = best
+    seg_len = math.sqrt(max(_sq(pts, a + i), 1e-12))
+    ahead = pp[PP_LOOKAHEAD] + best_t * seg_len
+    while i < n_seg - 1 and ahead > seg_len:
+        ahead -= seg_len
+        i += 1
+        seg_len = math.sqrt(max(_sq(pts, a + i), 1e-12))
+    a0, a1 = pts[a + i, 0], pts[a + i, 1]
+    ab0, ab1 = pts[a + i + 1, 0] - a0, pts[a + i + 1, 1] - a1
+    f = min(1.0, ahead / seg_len)
+    d0, d1 = a0 + f * ab0 - px, a1 + f * ab1 - py
+    n = math.hypot(d0, d1)
+    if n == 0.0:
+        n = 1.0
+    speed = min(pp[PP_SPEED], math.sqrt(2 * pp[PP_BRAKE] * max(0.0, to_goal - 0.2)))
+    return speed * d0 / n, speed * d1 / n, False
+
+
+@njit(cache=True)
+def _sq(pts, q):
+    ab0, ab1 = pts[q + 1, 0] - pts[q, 0], pts[q + 1, 1] - pts[q, 1]
+    return ab0 * ab0 + ab1 * ab1
+
+
+@njit(cache=True)
+def pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp, noise0, noise1):
+    """The stylus sample of the tick about to run (as `ReferencePilot.next_sample`), from the
+    engine state `s` (read now; what the pilot acts on is the one seen PP_DELAY ticks ago).
+    noise0, noise1: this tick's two standard normal draws. Returns (x_m, z_m, buttons)."""
+    k = int(ps[PS_K])
+    delay = int(pp[PP_DELAY])
+    slot = k % (delay + 1)
+    ring[slot, 0], ring[slot, 1] = s[ES_PX], s[ES_PY]
+    ring[slot, 2], ring[slot, 3], ring[slot, 4] = s[ES_VX], s[ES_VY], s[ES_YAW]
+    seen = (k - delay) % (delay + 1) if k >= delay else 0
+    px, py, yaw = ring[seen, 0], ring[seen, 1], ring[seen, 4]
+    ps[PS_K] = k + 1
+    wx, wy, inspect = _desired_velocity(
+        ps, pp, leg_target, leg_start, pts, insp, int(s[ES_N_INSPECTED]), px, py
+    )
+    buttons = INSPECT if inspect else 0
+    speed = math.hypot(wx, wy)
+    if speed > 0.3:
+        err = math.atan2(wy, wx) - yaw
+        err = (err + math.pi) % (2 * math.pi) - math.pi
+        if err > pp[PP_YAW_DEADBAND]:
+            buttons |= YAW_CCW
+        elif err < -pp[PP_YAW_DEADBAND]:
+            buttons |= YAW_CW
+    c, sn = math.cos(yaw), math.sin(yaw)
+    fwd, left = c * wx + sn * wy, -sn * wx + c * wy
+    if speed > 1e-6:
+        reach = pp[PP_DEAD_ZONE] + speed / pp[PP_KV] + pp[PP_RESTORING] / pp[PP_K_ARM]
+        hand_x, hand_z = -left / speed * reach, -fwd / speed * reach
+    else:
+        hand_x = hand_z = 0.0
+    dt = pp[PP_DT]
+    a = math.exp(-dt / 0.2)
+    g = math.sqrt(1 - a * a) * pp[PP_NOISE_M]
+    ps[PS_NOISE] = a * ps[PS_NOISE] + g * noise0
+    ps[PS_NOISE + 1] = a * ps[PS_NOISE + 1] + g * noise1
+    # the compliant arm: m x'' + b x' + k x = F, critically damped, semi-implicit Euler
+    kk, m = pp[PP_K_ARM], pp[PP_ARM_MASS]
+    bb = 2.0 * math.sqrt(kk * m)
+    x, z, xd, zd = ps[PS_ARM], ps[PS_ARM + 1], ps[PS_ARM + 2], ps[PS_ARM + 3]
+    xd += (ps[PS_FORCE] - bb * xd - kk * x) / m * dt
+    zd += (ps[PS_FORCE + 1] - bb * zd - kk * z) / m * dt
+    x += xd * dt
+    z += zd * dt
+    ps[PS_ARM], ps[PS_ARM + 1], ps[PS_ARM + 2], ps[PS_ARM + 3] = x, z, xd, zd
+    return hand_x + ps[PS_NOISE] + x, hand_z + ps[PS_NOISE + 1] + z, buttons
+
+
+# ---- a whole synthetic trial, metrics only ---------------------------------------------------
+M_DURATION, M_V_AVG, M_T_COLLISION, M_DISAGREEMENT, M_PATH, M_CONTACTS = 0, 1, 2, 3, 4, 5
+M_MIN_CLEARANCE, M_INFEASIBLE, M_TICKS, M_OUTCOME, M_TICKS_FLOWN = 6, 7, 8, 9, 10
+M_SIZE = 11
+
+
+@njit(cache=True)
+def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target, leg_start, pts,
+                  noise, start_x, start_y, r_clear):  # fmt: skip
+    """A synthetic trial flown to its end in one loop (pilot step, engine step, the pilot feels
+    the force: `sim.fly` with a SyntheticPilot), accumulating `metrics.trial_metrics` as it goes.
+    noise: (n, 2) standard normals, at least one row per tick the trial can last."""
+    m = trees.shape[0] + walls.shape[0]
+    ax, ay, b, h = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    o = np.empty(EO_SIZE)
+    n = 0
+    v_sum, dis_sum, contact_ticks, path, onsets, infeasible = 0.0, 0.0, 0, 0.0, 0, 0
+    min_d2 = np.inf
+    last_x, last_y = start_x, start_y
+    prev_contact = False
+    k = 0
+    while s[ES_OUTCOME] == NO_OUTCOME:
+        x, z, buttons = pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp,
+                                   noise[k, 0], noise[k, 1])  # fmt: skip
+        engine_step(s, prm, trees, walls, targets, insp, x, 0.0, z, buttons, o, ax, ay, b, h)
+        ps[PS_FORCE], ps[PS_FORCE + 1] = o[EO_FORCE], o[EO_FORCE + 2]
+        k += 1
+        px, py = o[EO_POS], o[EO_POS + 1]
+        if s[ES_START] >= 0:
+            path += math.sqrt((px - last_x) ** 2 + (py - last_y) ** 2)
+            n += 1
+            v_sum += math.sqrt(o[EO_VEL] ** 2 + o[EO_VEL + 1] ** 2)
+            d0, d1 = o[EO_UREF] - o[EO_UCBF], o[EO_UREF + 1] - o[EO_UCBF + 1]
+            dis_sum += math.sqrt(d0 * d0 + d1 * d1)
+            c = o[EO_CONTACT] != 0.0
+            contact_ticks += c
+            if c and (n == 1 or not prev_contact):
+                onsets += 1
+            prev_contact = c
+            infeasible += o[EO_STATUS] == INFEASIBLE
+            for q in range(trees.shape[0]):
+                d2 = (px - trees[q, 0]) ** 2 + (py - trees[q, 1]) ** 2
+                if d2 < min_d2:
+                    min_d2 = d2
+        last_x, last_y = px, py
+    out = np.empty(M_SIZE)
+    dt = prm[EP_DT]
+    out[M_DURATION] = n * dt
+    out[M_V_AVG] = v_sum / n if n else np.nan
+    out[M_T_COLLISION] = contact_ticks * dt
+    out[M_DISAGREEMENT] = dis_sum / n if n else np.nan
+    out[M_PATH] = path
+    out[M_CONTACTS] = onsets
+    out[M_MIN_CLEARANCE] = math.sqrt(min_d2) - r_clear if n and trees.shape[0] else np.nan
+    out[M_INFEASIBLE] = infeasible
+    out[M_TICKS] = n
+    out[M_OUTCOME] = s[ES_OUTCOME]
+    out[M_TICKS_FLOWN] = k
+    return out
+
+
+# ---- parameter arrays, from the protocol (plain Python) ---------------------------------------
+def engine_params(protocol, layout, condition, dt_s: float, plant: str) -> np.ndarray:
+    """The engine's parameters (EP_*) for one trial of a protocol, layout and condition."""
+    p, c = protocol, protocol.control
+    prm = np.zeros(EP_SIZE)
+    prm[EP_DT] = dt_s
+    prm[EP_KV], prm[EP_DEAD_ZONE] = p.kv_per_s, p.dead_zone_m
+    prm[EP_SPEED_LIMIT], prm[EP_YAW_RATE] = p.stylus.speed_limit_mps, p.stylus.yaw_rate_radps
+    prm[EP_RESTORING] = p.stylus.restoring_force_n
+    prm[EP_K1], prm[EP_K2] = c.cbf_k1, c.cbf_k2
+    prm[EP_R_BARRIER] = layout.tree_radius_m + layout.uav_radius_m + c.cbf_margin_m
+    prm[EP_HAPTIC] = 1.0 if condition.haptic else 0.0
+    prm[EP_COMMAND_CBF] = 1.0 if condition.command == "u_cbf" else 0.0
+    prm[EP_KF], prm[EP_FORCE_LIMIT] = c.haptic_gain_n_per_mps2, c.force_limit_n
+    prm[EP_LAG], prm[EP_LAG_TAU] = (0.0 if plant == "ideal" else 1.0), p.plant.lag_tau_s
+    prm[EP_R_CONTACT] = layout.tree_radius_m + layout.uav_radius_m
+    prm[EP_W], prm[EP_H] = layout.arena_m
+    prm[EP_R_UAV] = layout.uav_radius_m
+    prm[EP_CRASH_SPEED], prm[EP_TIMEOUT] = p.trial.crash_speed_mps, p.trial.timeout_s
+    prm[EP_INSPECT_RADIUS] = p.targets.inspect_radius_m
+    return prm
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel now, not on a live trial's first tick."""
+    s = np.zeros(ES_SIZE)
+    s[ES_START] = -1.0
+    prm = np.ones(EP_SIZE)
+    prm[EP_TIMEOUT], prm[EP_CRASH_SPEED] = 1.0, 10.0
+    trees, walls, targets = np.array([[5.0, 5.0]]), np.zeros((0, 3)), np.array([[2.0, 2.0]])
+    insp = np.full(1, -1, np.int64)
+    scratch = [np.empty(1) for _ in range(4)]
+    engine_step(s, prm, trees, walls, targets, insp, 0.0, 0.0, -0.02, 0, np.empty(EO_SIZE),
+                *scratch)  # fmt: skip
+    ps, pp = np.zeros(PS_SIZE), np.ones(PP_SIZE)
+    pp[PP_DELAY] = 0
+    ring = np.zeros((1, 5))
+    pts = np.array([[0.0, 0.0], [1.0, 1.0]])
+    pilot_step(ps, pp, ring, np.array([0]), np.array([0, 2]), pts, s, insp, 0.0, 0.0)

@@ -1,0 +1,125 @@
+"""The compiled tick against its pure-Python reference: filter, engine, whole trials."""
+
+import numpy as np
+import pytest
+
+from hsastudy import cbf, kernel, sim
+from hsastudy.analysis import log_metrics
+from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
+from hsastudy.layout import generate_layout
+from hsastudy.mcaplog import TrialLogWriter, read_trial
+from hsastudy.reference import ReferenceEngine
+from hsastudy.simulate import fly_trial
+
+from .test_cbf import _random_states
+
+
+def _compiled_filter(B, pos, vel, u_ref, dt=0.01):
+    walls = np.column_stack([B.wall_normals, B.wall_offsets]).reshape(-1, 3)
+    m = B.count
+    scratch = [np.empty(m) for _ in range(4)]
+    return kernel.exact_filter(
+        float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u_ref[0]),
+        float(u_ref[1]), np.ascontiguousarray(B.trees), B.r_m, walls, B.k1, B.k2, dt, *scratch,
+    )  # fmt: skip
+
+
+def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
+    """Random states in real layouts (often unsafe commands, many corners of two constraints)."""
+    seen = {0: 0, 1: 0, 2: 0, "infeasible": 0}
+    barriers = {}
+    for layout, pos, vel, u_ref in _random_states(protocol, 3000, seed=11):
+        B = barriers.setdefault(id(layout), cbf.Barriers.from_layout(layout, 4.0, 4.0))
+        ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
+        u0, u1, active, h_min, status = _compiled_filter(B, pos, vel, u_ref)
+        scale = 1.0 + np.abs(u_ref).sum()
+        assert abs(u0 - ref.u[0]) <= 1e-12 * scale and abs(u1 - ref.u[1]) <= 1e-12 * scale
+        assert active == ref.active and abs(h_min - ref.h_min) <= 1e-12 * (1 + abs(ref.h_min))
+        assert (status == kernel.INFEASIBLE) == (ref.status == cbf.INFEASIBLE)
+        seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
+    # and states inside two overlapping barriers (after a contact): where no command is safe,
+    # both brake
+    rng = np.random.default_rng(12)
+    trees = np.array([[5.0, 5.0], [6.0, 5.0], [5.5, 5.8]])
+    B = cbf.Barriers(trees, 0.75, np.zeros((0, 2)), np.zeros(0), 4.0, 4.0)
+    for _ in range(1000):
+        pos = np.array([5.5, 5.2]) + rng.normal(0, 0.15, 2)
+        vel, u_ref = rng.normal(0, 2.0, 2), rng.normal(0, 200, 2)
+        ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
+        u0, u1, active, _, status = _compiled_filter(B, pos, vel, u_ref)
+        assert (status == kernel.INFEASIBLE) == (ref.status == cbf.INFEASIBLE)
+        np.testing.assert_allclose((u0, u1), ref.u, rtol=0, atol=1e-12 * (1 + np.abs(u_ref).sum()))
+        seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
+    assert seen[2] > 100 and seen[1] > 100 and seen["infeasible"] > 10, seen
+
+
+def test_the_compiled_filter_brakes_where_no_command_is_safe():
+    normals = np.array([[1.0, 0.0], [-1.0, 0.0]])  # x >= 1 and x <= 0: empty
+    B = cbf.Barriers(np.zeros((0, 2)), 0.75, normals, np.array([1.0, 0.0]), 4.0, 4.0)
+    u0, u1, active, _, status = _compiled_filter(B, (0.5, 0.0), (0.3, -0.4), (1.0, 1.0))
+    assert status == kernel.INFEASIBLE and (u0, u1) == pytest.approx((-30.0, 40.0))
+    assert active == 0
+
+
+def _sync(c, r):
+    """Put the reference engine's state into the compiled one."""
+    k = kernel
+    c.state[[k.ES_PX, k.ES_PY, k.ES_VX, k.ES_VY, k.ES_AX, k.ES_AY, k.ES_YAW]] = (
+        r.px, r.py, r.vx, r.vy, r.ax, r.ay, r.yaw,
+    )  # fmt: skip
+    c.state[k.ES_TICK] = r.tick_index
+    c.start_tick = r.start_tick
+    c.state[k.ES_IN_CONTACT] = r.in_contact
+    c.state[k.ES_N_INSPECTED] = len(r.inspected)
+    c.insp[: len(r.inspected)] = r.inspected
+
+
+@pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8,))])
+def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protocol, plant, seeds):
+    """Every tick of synthetic flights (contacts, crashes, inspections, successes included):
+    the compiled step from the reference's state gives the reference's tick and events."""
+    ticks, kinds = 0, set()
+    for seed in seeds:  # (4 and 8: NA crashes into a trunk)
+        layout = generate_layout(seed, protocol)
+        for cond in ("NA", "HSC", "HSA"):
+            ref = ReferenceEngine(protocol, layout, protocol.condition(cond), plant=plant)
+            comp = sim.Engine(protocol, layout, protocol.condition(cond), plant=plant)
+            pilot = SyntheticPilot(protocol, layout, draw_skill(protocol, seed), seed)
+            while not ref.done:
+                sample = pilot.next_sample(ref)
+                _sync(comp, ref)
+                a, ea = ref.step(sample)
+                b, eb = comp.step(sample)
+                pilot.feel(a.force_n)
+                for f in ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf", "u_applied", "force_n"):
+                    x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+                    np.testing.assert_allclose(y, x, rtol=0, atol=1e-12 * (1 + np.abs(x).max()))
+                assert (a.active, a.contact, a.solver_status, a.inspected, a.buttons) == (
+                    b.active, b.contact, b.solver_status, b.inspected, b.buttons,
+                )  # fmt: skip
+                assert [e.kind for e in ea] == [e.kind for e in eb]
+                kinds |= {e.kind for e in ea}
+                ticks += 1
+            assert comp.outcome == ref.outcome
+    assert ticks > 5_000 and {"crash", "inspect", "trial_end", "contact_begin"} <= kinds
+
+
+def test_a_trial_flown_without_a_log_has_the_metrics_of_its_log(protocol, tmp_path):
+    """The metrics-only path (one compiled loop) flies the same trial as a logged run."""
+    for seed in range(3):
+        layout = generate_layout(100 + seed, protocol)
+        skill = draw_skill(protocol, seed)
+        for cond in protocol.condition_names:
+            row = fly_trial(protocol, layout, protocol.condition(cond), skill, seed)
+            engine = sim.Engine(protocol, layout, protocol.condition(cond))
+            path = tmp_path / f"{seed}_{cond}.mcap"
+            header = {"layout": layout.to_dict(), "dt_s": protocol.control.dt_s}
+            with TrialLogWriter(path, header, protocol.control.dt_s) as w:
+                sim.fly(engine, SyntheticPilot(protocol, layout, skill, seed), (w,))
+            expected = log_metrics(read_trial(path))
+            assert row["outcome"] == engine.outcome
+            for key, want in expected.items():
+                got = row[key]
+                assert (np.isnan(got) and np.isnan(want)) or got == pytest.approx(
+                    want, rel=1e-9, abs=1e-12
+                ), key

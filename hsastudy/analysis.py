@@ -25,6 +25,7 @@ from .attempts import COMPLETE, UNREADABLE, assess, parse_trial_file_name
 from .errors import HsaStudyError
 from .mcaplog import TrialLog, read_trial
 from .metrics import trial_metrics
+from .replication import replication_table
 from .workers import worker_pool
 from .workspace import Workspace, atomic_write_text, file_sha256, json_text
 
@@ -262,6 +263,21 @@ def task_statistics(
     return out
 
 
+def task_mixed_models(trials: pd.DataFrame, conditions: list[str]) -> dict[str, dict]:
+    """The trial-level mixed model per task measure (`lmm.fit`): every successful trial of
+    every participant who has one, whatever the other conditions hold."""
+    from . import lmm
+
+    ok = trials[trials["used"] & (trials["outcome"] == "success")]
+    out = {}
+    for m in TASK_MEASURES:
+        try:
+            out[m] = lmm.fit(ok, m, "condition", "participant", conditions)
+        except HsaStudyError as exc:
+            out[m] = {"error": str(exc)}
+    return out
+
+
 def survey_tables(root: Path, conditions: list[str]):
     """(tlx, post, rankings) long tables from every participant's stored questionnaires."""
     from .surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, SurveyStore, rank_scores
@@ -360,6 +376,8 @@ TRIAL_COLUMNS = [
     "contacts",
     "min_clearance_m",
     "infeasible_ticks",
+    "t_wall_contact_s",
+    "wall_contacts",
     "protocol_hash",
     "sha256",
     "file",
@@ -392,7 +410,8 @@ def analyse(
     progress: Callable[[int, int], None] | None = None,
     mixed_protocols: bool = False,
 ) -> dict:
-    """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex; return the summary.
+    """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex and replication.csv (the
+    paper's findings against this study); return the summary.
 
     Logs made under different protocols are refused unless mixed_protocols; a log that fails its
     checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
@@ -406,6 +425,7 @@ def analyse(
     fails = failures(trials, conditions)
     means = participant_means(trials)
     results = task_statistics(means, trials, conditions)
+    mixed = task_mixed_models(trials, conditions)
     tlx, post, ranks = survey_tables(root, conditions)
     surveys = survey_statistics(tlx, post, ranks, conditions)
     # Everything is computed before anything is written: no half-updated results folder.
@@ -415,6 +435,7 @@ def analyse(
         atomic_write_text(out / f"{name}.csv", table.to_csv(index=False))
     summary = {
         "measures": results,
+        "lmm": mixed,
         **surveys,
         "failures": fails[fails["participant"] == "all"].to_dict("records"),
         "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
@@ -422,12 +443,20 @@ def analyse(
         "cache": cache_info,
         "conditions": conditions,
     }
+    synthetic = bool(len(trials)) and trials["participant"].astype(str).str.startswith("S").all()
+    replication = replication_table(summary, modelled_surveys=synthetic)
+    atomic_write_text(out / "replication.csv", replication.to_csv(index=False))
+    summary["replication"] = replication.to_dict("records")
     atomic_write_text(out / "stats.json", json_text(summary))
     every = {
         **results,
         **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
         **{k.upper(): v for k, v in surveys["post"].items()},
     }
-    atomic_write_text(out / "stats.md", stats.markdown(every))
-    atomic_write_text(out / "stats.tex", stats.latex(every))
+    md = stats.markdown(every)
+    md += "\nThe listwise rANOVA beside the trial-level mixed model (successful trials):\n\n"
+    md += stats.side_by_side(results, mixed, TASK_MEASURES)
+    md += "\n" + stats.lmm_markdown(mixed)
+    atomic_write_text(out / "stats.md", md)
+    atomic_write_text(out / "stats.tex", stats.latex(every) + "\n" + stats.lmm_latex(mixed))
     return summary

@@ -355,3 +355,29 @@ def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -
     _mark_synthetic(fig, True)
     _save_both(fig, path_stem)
     return fig
+
+
+@_styled
+def sweep_figure(table, key: str, path_stem: Path) -> Figure:
+    """One swept protocol key: each measure's condition means against the key's values
+    (averaged over the other swept keys, bars ± 1 sd over the study seeds)."""
+    measures = [m for m in ("v_avg_mps", "t_collision_s", "disagreement", "failures")
+                if (table["measure"] == m).any()]  # fmt: skip
+    values = list(dict.fromkeys(table[key]))
+    fig, axes = _figure(1, len(measures), figsize=(2 * COLUMN_WIDTH_IN, 2.4), squeeze=False)
+    for ax, m in zip(axes[0], measures, strict=True):
+        sub = table[table["measure"] == m]
+        for c in dict.fromkeys(sub["condition"]):
+            per_seed = sub[sub["condition"] == c].groupby([key, "seed"], sort=False)["value"].mean()
+            mean = [per_seed.loc[v].mean() for v in values]
+            sd = [per_seed.loc[v].std(ddof=1) if len(per_seed.loc[v]) > 1 else 0.0 for v in values]
+            ax.errorbar(range(len(values)), mean, yerr=sd, marker="o", ms=3, capsize=2,
+                        color=color(c), label=c)  # fmt: skip
+        ax.set_xticks(range(len(values)), values, rotation=30 if len(values) > 4 else 0)
+        ax.set_xlabel(key)
+        ax.set_title(m)
+    axes[0][0].legend(fontsize=6, frameon=False)
+    fig.tight_layout()
+    _mark_synthetic(fig, True)
+    _save_both(fig, path_stem)
+    return fig

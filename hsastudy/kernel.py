@@ -32,30 +32,24 @@ SOLVED, INFEASIBLE = 0, 1  # filter status codes (OSQP's solver_failed never hap
 NO_OUTCOME, SUCCESS, CRASH, TIMEOUT, ABORTED = 0, 1, 2, 3, 4
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4
 
+# fmt: off
 # engine state
 ES_PX, ES_PY, ES_VX, ES_VY, ES_AX, ES_AY, ES_YAW = 0, 1, 2, 3, 4, 5, 6
-ES_TICK, ES_START, ES_IN_CONTACT, ES_OUTCOME, ES_N_INSPECTED = 7, 8, 9, 10, 11
-ES_SIZE = 12
+ES_TICK, ES_START, ES_IN_CONTACT, ES_OUTCOME, ES_N_INSPECTED, ES_AT_WALL = 7, 8, 9, 10, 11, 12
+ES_SIZE = 13
 # engine parameters
 EP_DT, EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 0, 1, 2, 3, 4, 5
-EP_K1, EP_K2, EP_R_BARRIER, EP_HAPTIC, EP_COMMAND_CBF, EP_KF, EP_FORCE_LIMIT = (
-    6,
-    7,
-    8,
-    9,
-    10,
-    11,
-    12,
-)
-EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H, EP_R_UAV, EP_CRASH_SPEED = 13, 14, 15, 16, 17, 18, 19
-EP_TIMEOUT, EP_INSPECT_RADIUS = 20, 21
-EP_SIZE = 22
+EP_K1, EP_K2, EP_R_BARRIER, EP_HAPTIC, EP_COMMAND_CBF, EP_KF = 6, 7, 8, 9, 10, 11
+EP_FORCE_LIMIT, EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H = 12, 13, 14, 15, 16, 17
+EP_R_UAV, EP_CRASH_SPEED, EP_TIMEOUT, EP_INSPECT_RADIUS, EP_TAU = 18, 19, 20, 21, 22
+EP_SIZE = 23
 # a tick's outputs (sim.Engine.step unpacks them in this order)
 EO_T, EO_X2D, EO_POS, EO_VEL, EO_YAW, EO_UREF, EO_UCBF, EO_UAPP = 0, 1, 3, 5, 7, 8, 10, 12
 EO_FORCE, EO_HMIN, EO_ACTIVE, EO_CONTACT, EO_STATUS = 14, 17, 18, 19, 20
 EO_STARTED_NOW, EO_CONTACT_BEGIN, EO_CONTACT_END, EO_CRASH_SPEED = 21, 22, 23, 24
-EO_INSPECTED_NOW, EO_OUTCOME = 25, 26
-EO_SIZE = 27
+EO_INSPECTED_NOW, EO_OUTCOME, EO_WALL, EO_WALL_BEGIN, EO_WALL_END = 25, 26, 27, 28, 29
+EO_SIZE = 30
+# fmt: on
 
 
 # ---- the safety filter ------------------------------------------------------------------------
@@ -251,8 +245,9 @@ def _push_out(s, nx, ny):
 
 @njit(cache=True)
 def _resolve_contacts(s, prm, trees):
-    """Keep the disc out of trunks and inside the arena; (contact, worst inward speed)."""
-    contact, worst = False, 0.0
+    """Keep the disc out of trunks and inside the arena: (trunk contact, wall contact, the
+    fastest inward speed into a trunk, m/s). Only trunks can crash the UAV."""
+    contact, wall, worst = False, False, 0.0
     r = prm[EP_R_CONTACT]
     r_in2 = (r - CONTACT_TOL_M) ** 2
     r_uav = prm[EP_R_UAV]
@@ -292,11 +287,11 @@ def _resolve_contacts(s, prm, trees):
                 s[ES_PX] = r_uav if nx > 0 else w - r_uav
             else:
                 s[ES_PY] = r_uav if ny > 0 else hgt - r_uav
-            worst = max(worst, _push_out(s, nx, ny))
-            contact = moved = True
+            _push_out(s, nx, ny)
+            wall = moved = True
         if not moved:
             break
-    return contact, worst
+    return contact, wall, worst
 
 
 @njit(cache=True)
@@ -343,7 +338,8 @@ def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay
     c, sn = math.cos(yaw), math.sin(yaw)
     x2d0, x2d1 = c * bx - sn * by, sn * bx + c * by
     v0, v1 = s[ES_VX], s[ES_VY]
-    ur0, ur1 = (x2d0 - v0) / dt, (x2d1 - v1) / dt
+    tau = prm[EP_TAU]  # the velocity tracker's time constant (the paper: tau = dt)
+    ur0, ur1 = (x2d0 - v0) / tau, (x2d1 - v1) / tau
     uc0, uc1, active, h_min, status = exact_filter(
         s[ES_PX], s[ES_PY], v0, v1, ur0, ur1, trees, prm[EP_R_BARRIER], walls,
         prm[EP_K1], prm[EP_K2], dt, ax, ay, b, h,
@@ -374,9 +370,11 @@ def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay
     if ccw != cw:
         s[ES_YAW] = yaw + (prm[EP_YAW_RATE] if ccw else -prm[EP_YAW_RATE]) * dt
     _advance_plant(s, prm, ua0, ua1)
-    contact, worst = _resolve_contacts(s, prm, trees)
+    contact, wall, worst = _resolve_contacts(s, prm, trees)
     was = s[ES_IN_CONTACT] != 0.0
+    was_wall = s[ES_AT_WALL] != 0.0
     s[ES_IN_CONTACT] = 1.0 if contact else 0.0
+    s[ES_AT_WALL] = 1.0 if wall else 0.0
     inspected_now = -1
     if started and (buttons & INSPECT) != 0:
         r_insp = prm[EP_INSPECT_RADIUS]
@@ -419,22 +417,21 @@ def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay
     o[EO_CRASH_SPEED] = worst if crash and started else -1.0
     o[EO_INSPECTED_NOW] = inspected_now
     o[EO_OUTCOME] = outcome
+    o[EO_WALL] = 1.0 if wall else 0.0
+    o[EO_WALL_BEGIN] = 1.0 if wall and not was_wall else 0.0
+    o[EO_WALL_END] = 1.0 if was_wall and not wall else 0.0
     s[ES_TICK] += 1
 
 
 # ---- the synthetic pilot's step ---------------------------------------------------------------
+# fmt: off
 PS_LEG, PS_K, PS_NOISE, PS_ARM, PS_FORCE = 0, 1, 2, 4, 8  # noise x,z; arm x,z,xd,zd; force x,z
 PS_SIZE = 10
 PP_SPEED, PP_LOOKAHEAD, PP_NOISE_M, PP_K_ARM, PP_DT, PP_KV, PP_DEAD_ZONE = 0, 1, 2, 3, 4, 5, 6
-PP_RESTORING, PP_DELAY, PP_ARM_MASS, PP_HOVER_RADIUS, PP_BRAKE, PP_YAW_DEADBAND = (
-    7,
-    8,
-    9,
-    10,
-    11,
-    12,
-)
+PP_RESTORING, PP_DELAY, PP_ARM_MASS, PP_HOVER_RADIUS, PP_BRAKE = 7, 8, 9, 10, 11
+PP_YAW_DEADBAND = 12
 PP_SIZE = 13
+# fmt: on
 
 
 @njit(cache=True)
@@ -543,9 +540,12 @@ def pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp, noise0, noise1
 
 
 # ---- a whole synthetic trial, metrics only ---------------------------------------------------
+# fmt: off
 M_DURATION, M_V_AVG, M_T_COLLISION, M_DISAGREEMENT, M_PATH, M_CONTACTS = 0, 1, 2, 3, 4, 5
 M_MIN_CLEARANCE, M_INFEASIBLE, M_TICKS, M_OUTCOME, M_TICKS_FLOWN = 6, 7, 8, 9, 10
-M_SIZE = 11
+M_T_WALL, M_WALL_CONTACTS = 11, 12
+M_SIZE = 13
+# fmt: on
 
 
 @njit(cache=True)
@@ -559,6 +559,7 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
     o = np.empty(EO_SIZE)
     n = 0
     v_sum, dis_sum, contact_ticks, path, onsets, infeasible = 0.0, 0.0, 0, 0.0, 0, 0
+    wall_ticks, wall_onsets, prev_wall = 0, 0, False
     min_d2 = np.inf
     last_x, last_y = start_x, start_y
     prev_contact = False
@@ -581,6 +582,11 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
             if c and (n == 1 or not prev_contact):
                 onsets += 1
             prev_contact = c
+            wl = o[EO_WALL] != 0.0
+            wall_ticks += wl
+            if wl and (n == 1 or not prev_wall):
+                wall_onsets += 1
+            prev_wall = wl
             infeasible += o[EO_STATUS] == INFEASIBLE
             for q in range(trees.shape[0]):
                 d2 = (px - trees[q, 0]) ** 2 + (py - trees[q, 1]) ** 2
@@ -600,6 +606,8 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
     out[M_TICKS] = n
     out[M_OUTCOME] = s[ES_OUTCOME]
     out[M_TICKS_FLOWN] = k
+    out[M_T_WALL] = wall_ticks * dt
+    out[M_WALL_CONTACTS] = wall_onsets
     return out
 
 
@@ -623,6 +631,7 @@ def engine_params(protocol, layout, condition, dt_s: float, plant: str) -> np.nd
     prm[EP_R_UAV] = layout.uav_radius_m
     prm[EP_CRASH_SPEED], prm[EP_TIMEOUT] = p.trial.crash_speed_mps, p.trial.timeout_s
     prm[EP_INSPECT_RADIUS] = p.targets.inspect_radius_m
+    prm[EP_TAU] = c.velocity_tau_s
     return prm
 
 
@@ -632,6 +641,7 @@ def warm_up() -> None:
     s[ES_START] = -1.0
     prm = np.ones(EP_SIZE)
     prm[EP_TIMEOUT], prm[EP_CRASH_SPEED] = 1.0, 10.0
+    prm[EP_TAU] = 1.0
     trees, walls, targets = np.array([[5.0, 5.0]]), np.zeros((0, 3)), np.array([[2.0, 2.0]])
     insp = np.full(1, -1, np.int64)
     scratch = [np.empty(1) for _ in range(4)]

@@ -96,7 +96,7 @@ HSA_SCHEMAS["hsa.Tick"] = {
     "title": "hsa.Tick",
     "description": "One control tick; world frame unless named device; SI units.",
     "properties": {f.name: _field_schema(f) for f in (*TICK_FIELDS, *TICK_EXTRAS)},
-    "required": [f.name for f in TICK_FIELDS],
+    "required": [f.name for f in TICK_FIELDS if f.since is None],
 }
 TOPICS = {
     "/hsa/trial": "hsa.Trial",
@@ -427,15 +427,21 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
 
 
 def _tick_arrays(raw: list[bytes]):
-    """The decoded ticks: arrays of TICK_ARRAYS (and of each TICK_EXTRAS field the ticks carry;
-    null becomes NaN), n_inspected, and the list of solver statuses."""
+    """The decoded ticks: arrays of TICK_ARRAYS (a field added after a log was written reads as
+    its kind's zero), of each TICK_EXTRAS field the ticks carry (null becomes NaN), n_inspected,
+    and the list of solver statuses. A missing field of the original table is malformed."""
     decoded = [json.loads(b) for b in raw]
-    columns = dict(TICK_ARRAYS)
-    columns |= {f.name: (float, 1) for f in TICK_EXTRAS if any(f.name in d for d in decoded)}
+    later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
+    extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
     arrays = {}
-    for name, (dtype, width) in columns.items():
-        values = [d.get(name) for d in decoded]
+    for name, (dtype, width) in TICK_ARRAYS.items():
+        if name in later:
+            values = [d.get(name, later[name]) for d in decoded]
+        else:
+            values = [d[name] for d in decoded]
         shape = (len(values),) if width == 1 else (len(values), width)
         arrays[name] = np.array(values, dtype=dtype).reshape(shape)
+    for name in extras:
+        arrays[name] = np.array([d.get(name) for d in decoded], dtype=float)
     arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)
     return arrays, [d["solver_status"] for d in decoded]

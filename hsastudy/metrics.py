@@ -19,6 +19,8 @@ METRIC_UNITS = {
     "min_clearance_m": "m",
     "infeasible_ticks": "count",
     "ticks": "count",
+    "t_wall_contact_s": "s",
+    "wall_contacts": "count",
 }
 
 
@@ -34,12 +36,13 @@ def trial_metrics(
 
     - duration_s: number of trial ticks × dt
     - v_avg_mps: time-average of |x2| over the trial
-    - t_collision_s: time in contact with a trunk or wall
+    - t_collision_s: time in contact with a trunk (the paper's obstacles; SPEC §4)
     - disagreement: ∫|u_ref − u_CBF| dt / duration (m/s²)
     - path_length_m: from where the UAV was when the trial started (start_xy, the layout's
       start, if it started on the first tick), contacts (contact onsets), min_clearance_m
       (trunk surface to UAV disc, needs `trees` and `barrier_radius_m`, else NaN),
-      infeasible_ticks
+      infeasible_ticks; t_wall_contact_s and wall_contacts, the same for the arena's walls
+      (logs of hsastudy 0.1 have no wall flag: their `contact` held walls too)
     """
     moving = np.flatnonzero((ticks["x2d_mps"] != 0).any(axis=1))
     first = int(moving[0]) if len(moving) else len(ticks["t_s"])
@@ -56,13 +59,16 @@ def trial_metrics(
             "min_clearance_m": np.nan,
             "infeasible_ticks": 0,
             "ticks": 0,
+            "t_wall_contact_s": 0.0,
+            "wall_contacts": 0,
         }
     vel = ticks["vel_mps"][on]
     pos = ticks["pos_m"]
     before = pos[first - 1 : first] if first > 0 else np.reshape(start_xy or pos[0], (1, 2))
     track = np.vstack([before, pos[on]])
     contact = ticks["contact"][on].astype(bool)
-    onsets = int(np.count_nonzero(contact[1:] & ~contact[:-1]) + contact[0])
+    onsets = _onsets(contact)
+    wall = ticks["wall_contact"][on].astype(bool) if "wall_contact" in ticks else contact & False
     dis = np.linalg.norm(ticks["u_ref"][on] - ticks["u_cbf"][on], axis=1)
     status = np.asarray(solver_status, dtype=object)[on] if len(solver_status) else np.array([])
     if trees is not None and len(trees) and barrier_radius_m is not None:
@@ -81,4 +87,11 @@ def trial_metrics(
         "min_clearance_m": clearance,
         "infeasible_ticks": int((status == "infeasible").sum()),
         "ticks": n,
+        "t_wall_contact_s": float(wall.sum() * dt_s),
+        "wall_contacts": _onsets(wall),
     }
+
+
+def _onsets(flag: np.ndarray) -> int:
+    """How many times a boolean (n,) turns on (counting an initial True)."""
+    return int(np.count_nonzero(flag[1:] & ~flag[:-1]) + flag[0]) if len(flag) else 0

@@ -92,9 +92,34 @@ def _md_table_to_html(md: str) -> str:
     return "\n".join(out)
 
 
+def _replication_html(path: Path) -> str:
+    """The replication table (finding, paper, ours, reproduced), if the analysis wrote one."""
+    if not path.exists():
+        return ""
+    table = _read(path.parent, path.name)
+    rows = []
+    for r in table.itertuples():
+        yes = str(r.reproduced).lower() == "true"
+        mark = f"<td class='{'yes' if yes else 'no'}'>{'yes' if yes else 'no'}</td>"
+        cls = " class='modelled'" if r.evidence == "modelled" else ""
+        rows.append(
+            f"<tr{cls}><td>{escape(str(r.finding))}</td><td>{escape(str(r.paper))}</td>"
+            f"<td>{escape(str(r.ours))}</td>{mark}<td>{escape(str(r.evidence))}</td>"
+            f"<td>{escape(str(r.note or ''))}</td></tr>"
+        )
+    head = "".join(f"<th>{c}</th>" for c in ("finding", "paper", "ours", "reproduced",
+                                             "evidence", "note"))  # fmt: skip
+    return (
+        "<h2>Replication of the paper's findings</h2><p>Rows marked <i>modelled</i> come from "
+        "the synthetic pilot's questionnaire model: agreement there is built in, not evidence."
+        f"</p><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
 def write_report(tables: Path, figures_dir: Path, path: Path, synthetic: bool) -> Path:
     """results/report.html: the statistics tables and the figures, for co-authors."""
     md = (tables / "stats.md").read_text()
+    replication = _replication_html(tables / "replication.csv")
     rel = Path(os.path.relpath(figures_dir, path.parent))
     imgs = "\n".join(
         f'<h2>{name}</h2><img src="{rel / (name + ".png")}" alt="{name}">' for name in FIGURES
@@ -105,8 +130,10 @@ def write_report(tables: Path, figures_dir: Path, path: Path, synthetic: bool) -
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
 table{{border-collapse:collapse;font-size:13px;margin:1em 0}}
 td,th{{border:1px solid #ccc;padding:3px 6px}}img{{max-width:100%}}
-.synthetic{{color:#b00020;font-style:italic}}</style></head><body>
+.synthetic{{color:#b00020;font-style:italic}}.yes{{color:#1b7f3b}}.no{{color:#b00020}}
+.modelled{{color:#777}}</style></head><body>
 <h1>hsastudy — results</h1>{note}
+{replication}
 {_md_table_to_html(md)}
 {imgs}
 </body></html>

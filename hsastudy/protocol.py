@@ -87,6 +87,7 @@ class Control:
     haptic_gain_n_per_mps2: float
     force_limit_n: float
     filter: str
+    velocity_tau_s: float  # the velocity tracker: u_ref = (x2d − x2) / tau (the paper: tau = dt)
 
 
 @dataclass(frozen=True)
@@ -237,6 +238,8 @@ def _sha256(data) -> str:
 # be a function of the section's other values. A file may omit them; see the module docstring.
 LATER_KEYS: dict[tuple[str, str], tuple[typing.Any, str]] = {
     ("stylus", "workspace_m"): (0.2, "0.2"),
+    # The paper's u_ref = (x2d − x2)/Δt: a file written before the key flies tau = its dt_s.
+    ("control", "velocity_tau_s"): (lambda control: control.get("dt_s"), "0.2"),
 }
 
 

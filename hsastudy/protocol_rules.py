@@ -1,8 +1,8 @@
 """The rules a usable protocol must meet: one message per broken rule (key, value, rule).
 
-Besides signs and types: geometry that fits (a packing bound on the trees), gains that keep the
-CBF's characteristic polynomial Hurwitz, and bounds on every value that would make a run hang or
-exhaust memory.
+Besides signs and types: geometry that fits (a packing bound on the trees), CBF gains whose
+characteristic polynomial has real negative roots (what the safety guarantee needs), and bounds on
+every value that would make a run hang or exhaust memory.
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ def validate(p: Protocol) -> list[str]:
         ("live.device_timeout_s", p.live.device_timeout_s),
         ("live.abort_after_s", p.live.abort_after_s),
         ("stylus.workspace_m", p.stylus.workspace_m),
+        ("control.velocity_tau_s", p.control.velocity_tau_s),
     ]
     for key, value in positive:
         need(value > 0, key, value, "must be > 0")
@@ -104,6 +105,13 @@ def validate(p: Protocol) -> list[str]:
         "control.dt_s",
         p.control.dt_s,
         f"must be >= {MIN_DT_S:g} s (a control loop faster than 10 kHz is not a study setting)",
+    )
+    need(
+        p.control.velocity_tau_s >= p.control.dt_s,
+        "control.velocity_tau_s",
+        p.control.velocity_tau_s,
+        f"must be >= control.dt_s = {p.control.dt_s:g} s (a tracker faster than the control loop "
+        "overshoots every tick)",
     )
     need(
         p.layout.reachability_cell_m >= MIN_CELL_M,
@@ -161,7 +169,11 @@ def validate(p: Protocol) -> list[str]:
         p.control.dt_s,
         "must be <= 0.1 s (a haptic loop runs at 10 Hz or faster)",
     )
-    # s^2 + k2 s + k1 is Hurwitz iff both coefficients are positive.
+    # s^2 + k2 s + k1 is Hurwitz iff both coefficients are positive. The exponential CBF's
+    # guarantee (h >= 0 for all time, from a safe start at rest) needs more: real roots -p1, -p2,
+    # so that h' + p1 h >= 0 and then h >= 0 follow one after the other (Nguyen & Sreenath 2016).
+    # With complex roots h overshoots through zero: measured, SA flights crash into trunks
+    # (k1 = 16, k2 = 4: 32 of 96 SA trials; docs/calibration.md).
     need(
         p.control.cbf_k1 > 0,
         "control.cbf_k1",
@@ -173,6 +185,13 @@ def validate(p: Protocol) -> list[str]:
         "control.cbf_k2",
         p.control.cbf_k2,
         "must be > 0 (s^2 + k2 s + k1 must be Hurwitz)",
+    )
+    need(
+        p.control.cbf_k2**2 >= 4 * p.control.cbf_k1,
+        "control.cbf_k2",
+        p.control.cbf_k2,
+        f"must be >= 2 sqrt(cbf_k1) = {2 * math.sqrt(max(p.control.cbf_k1, 0)):.4g}: with complex "
+        "roots of s^2 + k2 s + k1 the barrier overshoots and SA and HSA can hit a trunk",
     )
     need(
         p.control.filter in FILTERS,

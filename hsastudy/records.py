@@ -47,10 +47,14 @@ class TickField:
     width: int
     description: str
     nullable: bool = False
+    since: str | None = None  # the version that added it: older logs lack it
 
 
-def _f(kind: str, width: int, description: str):
-    return field(metadata={"kind": kind, "width": width, "description": description})
+def _f(kind: str, width: int, description: str, since: str | None = None):
+    """A tick field's metadata; `since`: the version that added it (older logs lack it, and
+    read it as its kind's zero)."""
+    meta = {"kind": kind, "width": width, "description": description, "since": since}
+    return field(metadata=meta)
 
 
 @dataclass(slots=True)
@@ -72,13 +76,20 @@ class Tick:
     force_n: tuple[float, float, float] = _f("float", 3, "force on the stylus (N), device frame")
     h_min: float = _f("float", 1, "smallest barrier value (m² trunks, m walls; 1e999: none)")
     active: int = _f("int", 1, "constraints active at u_cbf (0, 1 or 2)")
-    contact: bool = _f("bool", 1, "the UAV's disc touches a trunk or a wall")
+    contact: bool = _f("bool", 1, "the UAV's disc touches a trunk (0.1 logs: a trunk or a wall)")
     solver_status: str = _f("str", 1, "solved, infeasible (braking) or solver_failed")
     inspected: tuple[int, ...] = _f("int_list", 0, "indices of the targets inspected so far")
+    wall_contact: bool = _f("bool", 1, "the UAV's disc touches an arena wall", since="0.2")
 
 
 TICK_FIELDS: tuple[TickField, ...] = tuple(
-    TickField(f.name, f.metadata["kind"], f.metadata["width"], f.metadata["description"])
+    TickField(
+        f.name,
+        f.metadata["kind"],
+        f.metadata["width"],
+        f.metadata["description"],
+        since=f.metadata["since"],
+    )
     for f in fields(Tick)
 )
 # Optional fields a source may add to every tick of its trials (see InputSource.tick_extra).

@@ -69,6 +69,7 @@ class ReferenceEngine:
         self.start_tick: int | None = None
         self.inspected: list[int] = []
         self.in_contact = False
+        self.at_wall = False
         self.outcome: str | None = None
         self._r = layout.tree_radius_m + layout.uav_radius_m  # contact: the true surfaces
         self._w, self._h = layout.arena_m
@@ -121,7 +122,8 @@ class ReferenceEngine:
         yaw = self.yaw
         x2d = body_to_world(bx, by, yaw)
         vel = (self.vx, self.vy)
-        u_ref = ((x2d[0] - vel[0]) / self.dt, (x2d[1] - vel[1]) / self.dt)
+        tau = p.control.velocity_tau_s  # the velocity tracker's time constant (paper: tau = dt)
+        u_ref = ((x2d[0] - vel[0]) / tau, (x2d[1] - vel[1]) / tau)
         res = self.filter((self.px, self.py), vel, u_ref)
         if res.status == INFEASIBLE:
             events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
@@ -141,12 +143,16 @@ class ReferenceEngine:
         if ccw != cw:
             self.yaw = yaw + (sp.yaw_rate_radps if ccw else -sp.yaw_rate_radps) * self.dt
         self._advance_plant(applied)
-        contact, crash_speed = self._resolve_contacts()
+        contact, wall, crash_speed = self._resolve_contacts()
         if contact and not self.in_contact:
             events.append(Event(t, "contact_begin"))
         elif self.in_contact and not contact:
             events.append(Event(t, "contact_end"))
-        self.in_contact = contact
+        if wall and not self.at_wall:
+            events.append(Event(t, "wall_contact_begin"))
+        elif self.at_wall and not wall:
+            events.append(Event(t, "wall_contact_end"))
+        self.in_contact, self.at_wall = contact, wall
         if self.started and sample.buttons & INSPECT:
             self._inspect(t, events)
         if crash_speed is not None and self.started:
@@ -175,6 +181,7 @@ class ReferenceEngine:
             contact=contact,
             solver_status=res.status,
             inspected=tuple(self.inspected),
+            wall_contact=wall,
         )
         self.tick_index += 1
         return tick, events
@@ -225,14 +232,14 @@ class ReferenceEngine:
         self.vy -= vn * ny
         return -vn
 
-    def _resolve_contacts(self) -> tuple[bool, float | None]:
+    def _resolve_contacts(self) -> tuple[bool, bool, float | None]:
         """Keep the UAV's disc out of trunks and inside the arena.
 
         A disc that overlaps a trunk (|x1 − x_o| < r − CONTACT_TOL_M) or a wall is moved back
-        onto the surface and its inward normal velocity removed. Returns (contact, crash normal
-        speed or None).
+        onto the surface and its inward normal velocity removed. Returns (trunk contact, wall
+        contact, crash normal speed or None): only a trunk can crash the UAV.
         """
-        contact, worst = False, 0.0
+        contact, wall, worst = False, False, 0.0
         r = self._r
         r_in2 = (r - CONTACT_TOL_M) ** 2
         lo = self._r_uav - CONTACT_TOL_M
@@ -262,12 +269,12 @@ class ReferenceEngine:
                     self.px = self._r_uav if nx > 0 else self._w - self._r_uav
                 else:
                     self.py = self._r_uav if ny > 0 else self._h - self._r_uav
-                worst = max(worst, self._push_out(nx, ny))
-                contact = moved = True
+                self._push_out(nx, ny)
+                wall = moved = True
             if not moved:
                 break
         crash = worst if worst > self.p.trial.crash_speed_mps else None
-        return contact, crash
+        return contact, wall, crash
 
     def _inspect(self, t: float, events: list[Event]) -> None:
         targets = self.layout.targets

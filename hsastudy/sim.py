@@ -217,35 +217,11 @@ class Engine:
             self.state, self.params, self.trees, self.walls, self.targets, self.insp,
             x, y, z, int(sample.buttons), o, *self._scratch,
         )  # fmt: skip
-        (
-            t,
-            x2d0,
-            x2d1,
-            p0,
-            p1,
-            v0,
-            v1,
-            yaw,
-            ur0,
-            ur1,
-            uc0,
-            uc1,
-            ua0,
-            ua1,
-            f0,
-            f1,
-            f2,
-            h_min,
-            active,
-            contact,
-            status_code,
-            started_now,
-            begin,
-            end,
-            crash,
-            inspected_now,
-            outcome_code,
-        ) = o.tolist()  # fmt: skip  (the kernel's EO_* layout, in order)
+        # fmt: off
+        (t, x2d0, x2d1, p0, p1, v0, v1, yaw, ur0, ur1, uc0, uc1, ua0, ua1, f0, f1, f2, h_min,
+         active, contact, status_code, started_now, begin, end, crash, inspected_now,
+         outcome_code, wall, wall_begin, wall_end) = o.tolist()  # the kernel's EO_*, in order
+        # fmt: on
         events = []
         if started_now:
             events.append(Event(0.0, "trial_start"))
@@ -256,6 +232,10 @@ class Engine:
             events.append(Event(t, "contact_begin"))
         elif end:
             events.append(Event(t, "contact_end"))
+        if wall_begin:
+            events.append(Event(t, "wall_contact_begin"))
+        elif wall_end:
+            events.append(Event(t, "wall_contact_end"))
         if inspected_now >= 0:
             self._inspected = (*self._inspected, int(inspected_now))
             events.append(Event(t, "inspect", {"target": int(inspected_now)}))
@@ -267,7 +247,7 @@ class Engine:
         tick = Tick(
             t, (x, y, z), sample.buttons, (x2d0, x2d1), (p0, p1), (v0, v1), yaw, (ur0, ur1),
             (uc0, uc1), (ua0, ua1), (f0, f1, f2), h_min, int(active), contact != 0.0, status,
-            self._inspected,
+            self._inspected, wall != 0.0,
         )  # fmt: skip
         return tick, events
 

@@ -30,8 +30,10 @@ METRIC_NAMES = {  # metrics row key -> kernel.fly_synthetic's output index
     "min_clearance_m": kernel.M_MIN_CLEARANCE,
     "infeasible_ticks": kernel.M_INFEASIBLE,
     "ticks": kernel.M_TICKS,
+    "t_wall_contact_s": kernel.M_T_WALL,
+    "wall_contacts": kernel.M_WALL_CONTACTS,
 }
-COUNTS = ("contacts", "infeasible_ticks", "ticks")
+COUNTS = ("contacts", "infeasible_ticks", "ticks", "wall_contacts")
 
 
 def fly_trial(

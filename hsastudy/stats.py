@@ -43,15 +43,7 @@ def to_wide(
     data: pd.DataFrame, dv: str, within: str, subject: str, levels: list[str] | None = None
 ):
     """(wide table subjects x levels with complete rows, dropped [{subject, reason}])."""
-    for col in (dv, within, subject):
-        if col not in data.columns:
-            raise HsaStudyError(f"no column {col!r} (columns: {', '.join(map(str, data.columns))})")
-    values = pd.to_numeric(data[dv], errors="coerce")
-    bad = data[values.isna() & data[dv].notna() & (data[dv].astype(str).str.strip() != "")]
-    if len(bad):
-        raise HsaStudyError(
-            f"column {dv!r} has a non-numeric value {bad[dv].iloc[0]!r} (row {bad.index[0] + 2})"
-        )
+    values = numeric_column(data, dv, within, subject)
     d = pd.DataFrame({"s": data[subject].astype(str), "w": data[within].astype(str), "y": values})
     dup = d.dropna().duplicated(["s", "w"])
     if dup.any():
@@ -71,6 +63,21 @@ def to_wide(
         if missing:
             dropped.append({"subject": s, "reason": f"no value for {', '.join(missing)}"})
     return wide.dropna(), dropped
+
+
+def numeric_column(data: pd.DataFrame, dv: str, *others: str) -> pd.Series:
+    """The dv column as numbers (an empty cell is missing); refuses a missing column or a
+    non-numeric value, naming it and its CSV row."""
+    for col in (dv, *others):
+        if col not in data.columns:
+            raise HsaStudyError(f"no column {col!r} (columns: {', '.join(map(str, data.columns))})")
+    values = pd.to_numeric(data[dv], errors="coerce")
+    bad = data[values.isna() & data[dv].notna() & (data[dv].astype(str).str.strip() != "")]
+    if len(bad):
+        raise HsaStudyError(
+            f"column {dv!r} has a non-numeric value {bad[dv].iloc[0]!r} (row {bad.index[0] + 2})"
+        )
+    return values
 
 
 def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
@@ -261,3 +268,83 @@ def latex(results: dict[str, dict]) -> str:
 
 def _tex(s: str) -> str:
     return s.replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+
+
+def lmm_markdown(results: dict[str, dict]) -> str:
+    """The mixed models (`lmm.fit`): F with Satterthwaite df, variance components, who was
+    used; then the Tukey-adjusted pairs."""
+    lines = [
+        "| measure | F(df1, df2) | p | var participant | var residual | participants | trials |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        if "lmm" not in r:
+            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | |")
+            continue
+        m = r["lmm"]
+        lines.append(
+            f"| {name} | F({m['df1']},{m['df2']:.2f}) = {m['F']:.5g} | {fmt_p(m['p'])} | "
+            f"{m['var_subject']:.4g} | {m['var_residual']:.4g} | {m['n_subjects']} | "
+            f"{m['n_obs']} |"
+        )
+    lines += [
+        "",
+        "Mixed model, pairwise contrasts (Satterthwaite df, Tukey-adjusted p):",
+        "",
+        "| measure | pair | estimate | SE | df | t | p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for t in r.get("posthoc", []):
+            mark = " *" if t["p"] < ALPHA else ""
+            lines.append(
+                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
+                f"{t['df']:.2f} | {t['t']:.3f} | {fmt_p(t['p'])}{mark} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def lmm_latex(results: dict[str, dict]) -> str:
+    rows = []
+    for name, r in results.items():
+        if "lmm" not in r:
+            reason = _tex(r.get("error", "not testable"))
+            rows.append(f"{_tex(name)} & \\multicolumn{{4}}{{l}}{{{reason}}} \\\\")
+            continue
+        m = r["lmm"]
+        rows.append(
+            f"{_tex(name)} & $F({m['df1']},{m['df2']:.1f}) = {m['F']:.4g}$ & {fmt_p(m['p'])} & "
+            f"{m['n_subjects']} & {m['n_obs']} \\\\"
+        )
+    return (
+        "\\begin{tabular}{lllll}\n\\toprule\nMeasure & $F$ (Satterthwaite) & $p$ & "
+        "participants & trials \\\\\n\\midrule\n" + "\n".join(rows) + "\n\\bottomrule\n"
+        "\\end{tabular}\n"
+    )
+
+
+def side_by_side(ranova: dict[str, dict], lmm_results: dict[str, dict], labels=None) -> str:
+    """The listwise rANOVA beside the trial-level mixed model, with whom each one used."""
+    lines = [
+        "| measure | rANOVA (listwise) | participants used | mixed model (every trial) | "
+        "participants, trials used |",
+        "|---|---|---|---|---|",
+    ]
+    for key, r in ranova.items():
+        name = (labels or {}).get(key, key)
+        if "anova" in r:
+            a = r["anova"]
+            left = f"F({a['df1']},{a['df2']}) = {a['F']:.4g}, p = {fmt_p(a['p'])}"
+            dropped = ", ".join(d["subject"] for d in a["dropped"])
+            used = f"{a['n_subjects']}" + (f" (dropped: {dropped})" if dropped else "")
+        else:
+            left, used = r.get("error", "not testable"), "–"
+        m = lmm_results.get(key, {})
+        if "lmm" in m:
+            x = m["lmm"]
+            right = f"F({x['df1']},{x['df2']:.1f}) = {x['F']:.4g}, p = {fmt_p(x['p'])}"
+            used_m = f"{x['n_subjects']}, {x['n_obs']} trials"
+        else:
+            right, used_m = m.get("error", "not fitted"), "–"
+        lines.append(f"| {name} | {left} | {used} | {right} | {used_m} |")
+    return "\n".join(lines) + "\n"

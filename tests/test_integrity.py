@@ -96,7 +96,7 @@ def test_a_log_copied_into_another_folder_is_named_and_excluded(protocol, study,
 def test_analyze_refuses_logs_of_different_protocols_unless_asked(protocol, study, tmp_path):
     import dataclasses
 
-    other = dataclasses.replace(protocol, control=dataclasses.replace(protocol.control, cbf_k1=8.0))
+    other = dataclasses.replace(protocol, control=dataclasses.replace(protocol.control, cbf_k1=3.0))
     study.save_schedules([participant_schedule(other, "S03", 2, 5)], force=False)
     run_trial(other, study, "S03", 1, synthetic_source(other, "S03", 5))
     res = run_cli("analyze", "--root", study.root, "--out", tmp_path / "out")

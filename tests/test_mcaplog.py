@@ -5,6 +5,7 @@ import math
 from dataclasses import fields
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
 from hsastudy.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
@@ -29,6 +30,7 @@ def _tick(**changes) -> Tick:
         contact=True,
         solver_status="solved",
         inspected=(2, 0),
+        wall_contact=False,
     )
     return Tick(**{**values, **changes})
 
@@ -37,13 +39,17 @@ def test_table_is_the_tick_dataclass():
     assert [f.name for f in TICK_FIELDS] == [f.name for f in fields(Tick)]
     schema = HSA_SCHEMAS["hsa.Tick"]
     assert list(schema["properties"]) == [f.name for f in (*TICK_FIELDS, *TICK_EXTRAS)]
-    assert schema["required"] == [f.name for f in TICK_FIELDS]
+    assert schema["required"] == [f.name for f in TICK_FIELDS if f.since is None]
+    assert "wall_contact" not in schema["required"]  # (added in 0.2: older logs lack it)
     numeric = [f.name for f in TICK_FIELDS if f.kind in ("float", "int", "bool")]
     assert list(TICK_ARRAYS) == numeric
 
 
 def test_a_tick_written_and_read_back_is_field_for_field_equal(tmp_path):
-    ticks = [_tick(), _tick(t_s=1.26, contact=False, inspected=(), h_min=math.inf, active=0)]
+    ticks = [
+        _tick(),
+        _tick(t_s=1.26, contact=False, inspected=(), h_min=math.inf, active=0, wall_contact=True),
+    ]
     path = tmp_path / "t.mcap"
     header = {
         "layout": {
@@ -88,3 +94,17 @@ def test_encoder_writes_shortest_round_trip_floats():
     d = json.loads(encode_tick(tick))
     assert d["t_s"] == 0.1 + 0.2 and encode_tick(tick).startswith(b'{"t_s":0.30000000000000004,')
     assert d["stylus_m"][2] == -0.0150000000000001 and d["vel_mps"][1] == -1e-300
+
+
+def test_a_log_without_the_fields_added_later_still_reads(tmp_path):
+    """A tick of hsastudy 0.1 has no wall_contact: it reads as False."""
+    old = json.loads(encode_tick(_tick()))
+    del old["wall_contact"]
+    from hsastudy.mcaplog import _tick_arrays
+
+    arrays, status = _tick_arrays([json.dumps(old).encode()])
+    assert arrays["wall_contact"].tolist() == [False] and status == ["solved"]
+    missing = dict(old)
+    del missing["pos_m"]  # a field of the original table: the log is malformed
+    with pytest.raises(KeyError):
+        _tick_arrays([json.dumps(missing).encode()])

@@ -43,7 +43,7 @@ def test_hash_is_canonical(protocol):
     reordered = "\n".join(line.split("#")[0] for line in text.splitlines())
     reordered = reordered.replace("width_m = 25.0", "width_m = 25")
     assert protocol_mod.loads(reordered).hash == protocol.hash
-    changed = text.replace("cbf_k1 = 4.0", "cbf_k1 = 5.0")
+    changed = text.replace("cbf_k1 = 4.0", "cbf_k1 = 3.0")
     assert protocol_mod.loads(changed).hash != protocol.hash
     assert protocol_mod.from_dict(protocol.to_dict()) == protocol
 
@@ -96,19 +96,21 @@ _gain = st.floats(-10, 10).filter(lambda k: k == 0 or abs(k) > 1e-6)
 
 
 @given(k1=_gain, k2=_gain)
-def test_gain_rule_is_exactly_hurwitz(k1, k2):
-    """Accepted gains are exactly those with both roots of s^2 + k2 s + k1 in the left half."""
+def test_gain_rule_is_exactly_real_negative_roots(k1, k2):
+    """Accepted gains are exactly those whose s^2 + k2 s + k1 has two real negative roots (the
+    exponential CBF's guarantee needs real poles; Hurwitz alone is not enough)."""
     import numpy as np
 
     data = _data()
     data["control"]["cbf_k1"], data["control"]["cbf_k2"] = k1, k2
-    is_hurwitz = bool(np.all(np.roots([1.0, k2, k1]).real < 0))
+    roots = np.roots([1.0, k2, k1])
+    real_negative = bool(np.all(roots.real < 0) and (k2 * k2 >= 4 * k1))
     try:
         protocol_mod.from_dict(data)
         accepted = True
     except ProtocolError:
         accepted = False
-    assert accepted == is_hurwitz
+    assert accepted == real_negative
 
 
 def test_cli_check_exit_codes(tmp_path):
@@ -150,7 +152,7 @@ def test_pilot_parameters_do_not_change_the_hash_that_guards_participants(protoc
     tuned = protocol_mod.loads(text.replace("speed_mps = [2.2, 0.3]", "speed_mps = [1.5, 0.2]"))
     assert tuned.pilot.speed_mps == (1.5, 0.2)
     assert tuned.hash == protocol.hash and tuned.pilot_hash != protocol.pilot_hash
-    retuned = protocol_mod.loads(text.replace("cbf_k1 = 4.0", "cbf_k1 = 5.0"))
+    retuned = protocol_mod.loads(text.replace("cbf_k1 = 4.0", "cbf_k1 = 3.0"))
     assert retuned.hash != protocol.hash and retuned.pilot_hash == protocol.pilot_hash
     ws = Workspace(tmp_path)
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], force=False)

@@ -76,7 +76,7 @@ def adversarial_run(
         h_tree = float(np.sqrt(((px - tx) ** 2 + (py - ty) ** 2).min()) - r)
         h_wall = float(min(px - lo, py - lo, hi[0] - px, hi[1] - py))
         h_min = min(h_min, h_tree, h_wall)
-        contacts += tick.contact
+        contacts += tick.contact or tick.wall_contact
         if e.done:
             break
     return h_min, contacts, e.outcome

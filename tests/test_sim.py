@@ -205,7 +205,19 @@ def test_walls_keep_the_disc_inside(protocol):
     e = _engine(protocol, "NA", start=(24.0, 7.5, 0.0))
     for _ in range(100):
         tick, _ = e.step(forward(1.4))  # 0.8 m/s at the +x wall: light contact
-    assert tick.pos_m[0] == pytest.approx(25.0 - 0.25) and tick.contact
+    assert tick.pos_m[0] == pytest.approx(25.0 - 0.25)
+    assert tick.wall_contact and not tick.contact  # a wall, not a trunk: never a crash
+
+
+def test_a_fast_wall_hit_is_no_crash_but_a_fast_trunk_hit_is(protocol):
+    """Failures count trunk contacts, the paper's obstacles (SPEC §4); walls are logged apart."""
+    e = _engine(protocol, "NA", start=(22.0, 7.5, 0.0))
+    kinds = []
+    for _ in range(200):  # 3 m/s into the +x wall
+        tick, ev = e.step(forward(2.5))
+        kinds += [x.kind for x in ev]
+    assert e.outcome is None and "crash" not in kinds and "wall_contact_begin" in kinds
+    assert "contact_begin" not in kinds and tick.wall_contact
 
 
 def test_determinism(protocol):

@@ -109,6 +109,7 @@ app.add_typer(figures.app, name="figures")
 app.add_typer(device.app, name="device")
 app.command()(demo.demo)
 app.command()(simulation.power)
+app.command()(simulation.sweep)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

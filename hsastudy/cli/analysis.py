@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -103,14 +104,27 @@ def print_summary(summary: dict) -> None:
             out.print(f"  {escape(e['file'])}: {e['status']} — {escape(str(e['reason']))}")
 
 
+class Model(StrEnum):
+    ranova = "ranova"
+    lmm = "lmm"
+
+
 def stats_command(
     file: Annotated[Path, typer.Argument(help="A tidy (long) CSV table.")],
     dv: Annotated[str, typer.Option(help="Column of the measure.")],
     within: Annotated[str, typer.Option(help="Column of the within-subject factor.")],
     subject: Annotated[str, typer.Option(help="Column of the subject id.")],
     fmt: Annotated[TableFormat, typer.Option("--format", help="Output format.")] = TableFormat.json,
+    model: Annotated[
+        Model,
+        typer.Option(
+            help="ranova: one value per subject and condition (MATLAB's ranova + multcompare); "
+            "lmm: every row, y ~ within + (1 | subject) (lme4 + lmerTest + emmeans)."
+        ),
+    ] = Model.ranova,
 ):
-    """rANOVA + Tukey (as MATLAB's repeated-measures multcompare) on any long table."""
+    """rANOVA + Tukey (as MATLAB's repeated-measures multcompare), or the mixed model, on any
+    long table."""
     import pandas as pd
 
     from .. import stats
@@ -121,7 +135,18 @@ def stats_command(
         raise HsaStudyError(f"{file}: no such file") from None
     except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
         raise HsaStudyError(f"{file}: not a readable CSV ({type(exc).__name__})") from None
-    result = stats.analyse_measure(data, dv, within, subject)
+    if model is Model.lmm:
+        from .. import lmm
+
+        result = {"model": "lmm", **lmm.fit(data, dv, within, subject)}
+        if fmt is TableFormat.json:
+            print(json_text(result))
+        elif fmt is TableFormat.md:
+            print(stats.lmm_markdown({dv: result}), end="")
+        else:
+            print(stats.lmm_latex({dv: result}), end="")
+        return
+    result = {"model": "ranova", **stats.analyse_measure(data, dv, within, subject)}
     if fmt is TableFormat.json:
         print(json_text(result))
     elif fmt is TableFormat.md:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -89,4 +90,52 @@ def power(
     out.print(
         f"{len(sizes) * studies} studies in {time.perf_counter() - t0:.0f} s: "
         f"{escape(str(ctx.results / 'power.csv'))}, power.md, power.pdf/.png"
+    )
+
+
+def sweep(
+    settings: Annotated[
+        list[str],
+        typer.Option("--set", help="A protocol key and its values: control.cbf_k1=4,16 (repeat)."),
+    ],
+    seeds: Annotated[int, typer.Option(min=1, max=1000, help="Studies per cell.")] = 3,
+    participants: Annotated[int, typer.Option(min=3, max=999, help="Per study.")] = 12,
+    alpha: Annotated[float, typer.Option(min=1e-6, max=0.5, help="Significance level.")] = 0.05,
+    seed: Annotated[int, typer.Option(min=0, help="Base seed of the studies.")] = 1,
+    scheduler: SchedulerOpt = None,
+    workers: WorkersOpt = None,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Folder (default: results/sweep).")
+    ] = None,
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """The synthetic study over a grid of protocol values: every finding per cell (Dask)."""
+    from ..sweep import parse_setting, run_sweep
+
+    parsed = [parse_setting(s) for s in settings]
+    ctx = context(study, protocol, None)
+    out_dir = out_dir or ctx.results / "sweep"
+    n_cells = 1
+    for _, values in parsed:
+        n_cells *= len(values)
+    t0 = time.perf_counter()
+    with progress_bar() as bar:
+        task = bar.add_task("cells x seeds", total=n_cells * seeds)
+        try:
+            table, refused = run_sweep(
+                ctx.protocol, parsed, seeds, out_dir, participants, alpha, seed, scheduler,
+                workers, progress=lambda i, n: bar.update(task, completed=i, total=n),
+            )  # fmt: skip
+        except KeyboardInterrupt:
+            err.print(
+                "[yellow]interrupted:[/] the studies already done are kept in "
+                f"{escape(str(out_dir / 'sweep_cells.jsonl'))}; the same command resumes"
+            )
+            raise typer.Exit(130) from None
+    for cell, why in refused:
+        err.print(f"[yellow]skipped[/] {escape(str(cell))}: {escape(why)}")
+    out.print(
+        f"{n_cells - len(refused)} cells x {seeds} seeds in {time.perf_counter() - t0:.0f} s: "
+        f"{escape(str(out_dir / 'sweep.csv'))} ({len(table)} rows) and a figure per key"
     )

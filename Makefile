@@ -2,7 +2,7 @@
 PY      := .venv/bin/python
 VENV_OK := .venv/.installed
 
-.PHONY: install test test-slow demo paper-figures bench lint clean
+.PHONY: install test test-slow demo paper-figures bench calibration lint clean
 
 install: $(VENV_OK)
 
@@ -37,6 +37,23 @@ paper-figures: install
 
 bench: .venv-bench/.installed
 	.venv-bench/bin/python benchmarks/run.py --out results/bench.json
+
+# The sweeps behind the shipped free parameters (docs/calibration.md; ~20 min on 2 cores).
+CAL := .venv/bin/hsastudy sweep --seed 7
+calibration: install
+	$(CAL) --out results/calibration/gains --seeds 10 \
+	  --set control.cbf_k1=36,64,100,144 --set control.cbf_k2=12,16,20,24
+	$(CAL) --out results/calibration/gains_low --seeds 10 \
+	  --set control.cbf_k1=4,16 --set control.cbf_k2=4,8
+	$(CAL) --out results/calibration/haptic_gain --seeds 20 \
+	  --set control.haptic_gain_n_per_mps2=0.0075,0.01,0.015
+	$(CAL) --out results/calibration/pilot --seeds 6 \
+	  --set 'pilot.margin_m=[0.03,0.01],[0.045,0.015],[0.06,0.02],[0.12,0.03]' \
+	  --set trial.crash_speed_mps=1.0,1.3,1.5
+	$(CAL) --out results/calibration/velocity_tau --seeds 10 \
+	  --set control.velocity_tau_s=0.01,0.02,0.05
+	$(CAL) --out results/calibration/lag --seeds 4 \
+	  --set 'plant.model="lag"' --set plant.lag_tau_s=0.005,0.01,0.02,0.05,0.1
 
 lint: install
 	$(PY) -m ruff check hsastudy tests benchmarks

@@ -361,11 +361,16 @@ def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -
 def sweep_figure(table, key: str, path_stem: Path) -> Figure:
     """One swept protocol key: each measure's condition means against the key's values
     (averaged over the other swept keys, bars ± 1 sd over the study seeds)."""
-    measures = [m for m in ("v_avg_mps", "t_collision_s", "disagreement", "failures")
+    measures = [m for m in ("v_avg_mps", "t_collision_s", "disagreement", "failures",
+                            "contact_rate", "min_clearance_m")
                 if (table["measure"] == m).any()]  # fmt: skip
     values = list(dict.fromkeys(table[key]))
-    fig, axes = _figure(1, len(measures), figsize=(2 * COLUMN_WIDTH_IN, 2.4), squeeze=False)
-    for ax, m in zip(axes[0], measures, strict=True):
+    cols = min(len(measures), 3)
+    rows = -(-len(measures) // cols)
+    fig, axes = _figure(rows, cols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * rows), squeeze=False)
+    for ax in axes.flat[len(measures) :]:
+        ax.set_visible(False)
+    for ax, m in zip(axes.flat, measures, strict=False):
         sub = table[table["measure"] == m]
         for c in dict.fromkeys(sub["condition"]):
             per_seed = sub[sub["condition"] == c].groupby([key, "seed"], sort=False)["value"].mean()

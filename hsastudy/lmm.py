@@ -193,7 +193,7 @@ def fit(data: pd.DataFrame, dv: str, within: str, subject: str, levels=None) -> 
             "df1": p - 1,
             "df2": df2,
             "p": p_value,
-            "var_subject": sb2,
+            "var_subject": 0.0 if boundary else sb2,  # (a singular fit: 0, as lme4)
             "var_residual": s2,
             "n_obs": n,
             "n_subjects": len(subjects),

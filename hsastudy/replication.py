@@ -80,6 +80,27 @@ def _judge_anova(f: dict, result: dict, conditions: list[str]):
     return ours, ok, note
 
 
+def failure_pattern_holds(failures: dict[str, int]) -> bool:
+    """The paper's failure pattern: NA > HSC > 0 and SA = HSA = 0 (crash counts per condition)."""
+    n = {c: failures.get(c) for c in ("NA", "HSC", "SA", "HSA")}
+    if any(v is None for v in n.values()):
+        return False
+    return n["NA"] > n["HSC"] > 0 and n["SA"] == 0 and n["HSA"] == 0
+
+
+def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions) -> dict:
+    """{finding id: reproduced} for the task-metric findings (failures and the task rANOVAs),
+    from crash counts per condition and `analysis.task_statistics` results."""
+    out = {}
+    for f in paper_findings():
+        if f["kind"] == "failures":
+            out[f["id"]] = failure_pattern_holds(failures)
+        elif f["kind"] == "anova" and f["group"] == "task":
+            result = results.get(f["measure"])
+            out[f["id"]] = result is not None and _judge_anova(f, result, conditions)[1]
+    return out
+
+
 def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
     """One row per finding of the paper, judged on an analysis summary (`analysis.analyse`)."""
     conditions = summary["conditions"]
@@ -94,9 +115,7 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
             of = {c: by.get(c, {}).get("trials", 0) for c in conditions}
             paper = ", ".join(f"{c} {f['counts'][c]}/{f['of']}" for c in f["counts"])
             ours = ", ".join(f"{c} {n[c]}/{of[c]}" for c in f["counts"] if c in n)
-            ok = all(c in n for c in f["counts"]) and (
-                n["NA"] > n["HSC"] > 0 and n["SA"] == 0 and n["HSA"] == 0
-            )
+            ok = failure_pattern_holds(n)
             note = "the pattern NA > HSC > SA = HSA = 0 is judged, not the counts"
         elif f["kind"] == "anova":
             evidence = "modelled" if modelled_surveys and f["group"] != "task" else "data"

@@ -16,7 +16,7 @@ from .protocol import Protocol
 from .runner import pending_trials, run_trial
 from .schedule import participant_ids, participant_number, participant_schedule
 from .workers import worker_pool
-from .workspace import Workspace
+from .workspace import Workspace, read_json, write_json
 
 DEMO_SEED = 2021
 
@@ -128,6 +128,35 @@ def run_synthetic_study(
     return flown
 
 
+DEMO_MARKER = "demo.json"
+
+
+def _claim_demo_folder(out_dir: Path, protocol: Protocol, participants: int, seed: int) -> None:
+    """A demo resumes only the study it started: the same protocol, pilot, size and seed.
+
+    Otherwise its finished participants would be kept (a participant who has flown is never
+    changed) and analysed as if flown under this protocol."""
+    what = {"protocol_hash": protocol.hash, "pilot_hash": protocol.pilot_hash,
+            "participants": participants, "seed": seed}  # fmt: skip
+    marker = out_dir / DEMO_MARKER
+    if marker.exists():
+        before = read_json(marker)
+        if before != what:
+            changed = ", ".join(k.replace("_hash", "") for k in what if before.get(k) != what[k])
+            raise HsaStudyError(
+                f"{out_dir} holds a demo study flown with another {changed}; give another "
+                "--out, or remove that folder to fly it again"
+            )
+        return
+    if (out_dir / "participants").exists() and any((out_dir / "participants").iterdir()):
+        raise HsaStudyError(
+            f"{out_dir}/participants holds a study this demo did not start (no {DEMO_MARKER}); "
+            "give another --out, or remove that folder"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(marker, what)
+
+
 def run_demo(
     protocol: Protocol,
     out_dir: Path,
@@ -145,6 +174,7 @@ def run_demo(
     from .paper import draw_paper_figures, write_report
 
     root = out_dir / "participants"
+    _claim_demo_folder(out_dir, protocol, participants, seed)
     flown = run_synthetic_study(protocol, root, participants, seed, workers, progress)
     trials, _ = collect_trials(root, out_dir / ".cache" / "metrics.json")
     answer_synthetic_surveys(protocol, root, trials, seed)

@@ -9,7 +9,11 @@ machinery of `power` (Dask; a local cluster by default) and are kept as they fin
 
 Output: `sweep.csv`, one row per cell × seed × measure × condition (value: the mean over the
 study's participants of their per-condition means; failures: the crash count), with the
-measure's F, df, p and significant Tukey pairs; and `sweep_<key>.png|pdf` per swept key.
+measure's F, df, p and significant Tukey pairs (contact_rate and min_clearance_m: the share of
+all trials with a trunk contact and the smallest clearance, for how the guarantee holds);
+`sweep_replication.csv`, per cell the share of its studies that reproduce each task-metric finding
+of the paper (judged as in `replication.csv`) and all of them at once; and `sweep_<key>.png|pdf`
+per swept key.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from .analysis import TASK_MEASURES, participant_means, task_statistics
 from .batch import Task, run_tasks
 from .errors import HsaStudyError, ProtocolError
 from .protocol import Protocol
+from .replication import task_verdicts
 from .simulate import fly_study, study_seeds
 from .workspace import atomic_write_text, json_text
 
@@ -118,8 +123,12 @@ def cell_summary(protocol: Protocol, participants: int, seed: int, alpha: float)
         elif "error" in r:
             entry["error"] = r["error"]
         out["measures"][m] = entry
-    out["failures"] = {c: int((trials.loc[trials["condition"] == c, "outcome"] == "crash").sum())
-                       for c in conditions}  # fmt: skip
+    by = {c: trials[trials["condition"] == c] for c in conditions}
+    out["failures"] = {c: int((t["outcome"] == "crash").sum()) for c, t in by.items()}
+    # the guarantee: the share of all trials with a trunk contact, and the smallest clearance
+    out["contact_rate"] = {c: float((t["contacts"] > 0).mean()) for c, t in by.items()}
+    out["min_clearance_m"] = {c: float(t["min_clearance_m"].min()) for c, t in by.items()}
+    out["reproduced"] = task_verdicts(out["failures"], results, conditions)
     return out
 
 
@@ -129,7 +138,8 @@ def _kept(path: Path) -> dict[str, dict]:
         for line in path.read_text(encoding="utf-8").splitlines():
             try:
                 record = json.loads(line)
-                kept[record["key"]] = record
+                if "reproduced" in record["summary"]:  # (a record of an older sweep: fly again)
+                    kept[record["key"]] = record
             except (ValueError, KeyError, TypeError):
                 continue
     return kept
@@ -146,11 +156,13 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> tuple[pd.DataFrame, list[tuple[dict, str]]]:
-    """Fly and analyse every cell × seed; write sweep.csv and one figure per swept key.
+) -> tuple[pd.DataFrame, pd.DataFrame, list[tuple[dict, str]]]:
+    """Fly and analyse every cell × seed; write sweep.csv, sweep_replication.csv and one figure
+    per swept key.
 
-    Returns (the table, the cells the protocol rules refuse, each with the reason): a grid may
-    hold combinations no protocol file could (e.g. CBF gains with complex roots)."""
+    Returns (the table, the replication shares, the cells the protocol rules refuse, each with
+    the reason): a grid may hold combinations no protocol file could (e.g. CBF gains with
+    complex roots)."""
     cells, protocols, refused = [], [], []
     for c in grid(settings):
         try:
@@ -189,13 +201,17 @@ def run_sweep(
                 progress(before + i, len(wanted))
 
         run_tasks(tasks, keep, scheduler, workers, tell)
-    table = sweep_table([kept[w[0]] for w in wanted], [k for k, _ in settings])
+    records = [kept[w[0]] for w in wanted]
+    keys = [k for k, _ in settings]
+    table = sweep_table(records, keys)
+    shares = replication_shares(records, keys)
     atomic_write_text(out / "sweep.csv", table.to_csv(index=False))
+    atomic_write_text(out / "sweep_replication.csv", shares.to_csv(index=False))
     from .figures import sweep_figure
 
     for key, _ in settings:
         sweep_figure(table, key, out / f"sweep_{key.replace('.', '_')}")
-    return table, refused
+    return table, shares, refused
 
 
 def sweep_table(records: list[dict], keys: list[str]) -> pd.DataFrame:
@@ -210,6 +226,30 @@ def sweep_table(records: list[dict], keys: list[str]) -> pd.DataFrame:
             stat |= {"significant_pairs": " ".join(e.get("pairs", [])), "note": e.get("error", "")}
             for c, v in e["values"].items():
                 rows.append({**base, "measure": m, "condition": c, "value": v, **stat})
-        for c, v in summary["failures"].items():
-            rows.append({**base, "measure": "failures", "condition": c, "value": v})
+        for m in ("failures", "contact_rate", "min_clearance_m"):
+            for c, v in summary[m].items():
+                rows.append({**base, "measure": m, "condition": c, "value": v})
     return pd.DataFrame(rows)
+
+
+ALL_TASK_FINDINGS = "all task findings"
+
+
+def replication_shares(records: list[dict], keys: list[str]) -> pd.DataFrame:
+    """Per cell and task-metric finding, the share of its studies that reproduce it
+    (columns: the swept keys, finding, reproduced, studies), and the share reproducing all."""
+    per_cell: dict[str, list[dict]] = {}
+    settings: dict[str, dict] = {}
+    for r in records:
+        label = json.dumps(r["setting"], sort_keys=True)
+        settings[label] = r["setting"]
+        per_cell.setdefault(label, []).append(r["summary"].get("reproduced", {}))
+    rows = []
+    for label, verdicts in per_cell.items():
+        base = {k: json.dumps(settings[label][k]) for k in keys}
+        findings = list(verdicts[0])
+        for f in [*findings, ALL_TASK_FINDINGS]:
+            hits = [all(v.values()) if f == ALL_TASK_FINDINGS else v[f] for v in verdicts]
+            rows.append({**base, "finding": f, "reproduced": sum(hits) / len(hits),
+                         "studies": len(hits)})  # fmt: skip
+    return pd.DataFrame(rows, columns=[*keys, "finding", "reproduced", "studies"])

@@ -66,6 +66,15 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
             "error": "not testable: a repeated-measures ANOVA needs at least 3 complete "
             f"subjects, got {complete}"
         }, key
+    # The trial-level mixed model uses every participant with a successful trial (issue 19)
+    for m in ("v_avg_mps", "t_collision_s", "disagreement"):
+        fit = stats["lmm"][m]
+        if "error" in fit:
+            assert fit["error"].startswith("not testable"), (m, fit)
+            continue
+        assert fit["lmm"]["n_subjects"] == ok["participant"].nunique() > complete
+        assert fit["lmm"]["n_obs"] == len(ok)
+    assert "lmm" in stats["lmm"]["v_avg_mps"]  # speed varies: this one is always testable
     assert (tmp_path / "stats.md").read_text().startswith("| measure |")
     assert "\\toprule" in (tmp_path / "stats.tex").read_text()
 

@@ -268,3 +268,29 @@ def _alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_demo_folder_resumes_only_the_study_it_started(protocol, tmp_path):
+    """Its finished participants are never re-flown, so another protocol, pilot, size or seed
+    would analyse old logs as new ones: refused, naming what changed."""
+    import dataclasses
+
+    from hsastudy.study import _claim_demo_folder
+
+    out = tmp_path / "demo"
+    _claim_demo_folder(out, protocol, 12, 2021)
+    _claim_demo_folder(out, protocol, 12, 2021)  # the same study: resumes
+    with pytest.raises(HsaStudyError, match="another seed"):
+        _claim_demo_folder(out, protocol, 12, 7)
+    with pytest.raises(HsaStudyError, match="another participants"):
+        _claim_demo_folder(out, protocol, 4, 2021)
+    gains = dataclasses.replace(protocol.control, cbf_k1=36.0)
+    with pytest.raises(HsaStudyError, match="another protocol;"):
+        _claim_demo_folder(out, dataclasses.replace(protocol, control=gains), 12, 2021)
+    pilot = dataclasses.replace(protocol.pilot, speed_mps=(1.5, 0.2))
+    with pytest.raises(HsaStudyError, match="another pilot;"):
+        _claim_demo_folder(out, dataclasses.replace(protocol, pilot=pilot), 12, 2021)
+    older = tmp_path / "older"
+    (older / "participants" / "S01").mkdir(parents=True)
+    with pytest.raises(HsaStudyError, match="did not start"):
+        _claim_demo_folder(older, protocol, 12, 2021)

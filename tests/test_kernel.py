@@ -74,7 +74,7 @@ def _sync(c, r):
     c.insp[: len(r.inspected)] = r.inspected
 
 
-@pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8,))])
+@pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8, 9))])
 def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protocol, plant, seeds):
     """Every tick of synthetic flights (contacts, crashes, inspections, successes included):
     the compiled step from the reference's state gives the reference's tick and events."""

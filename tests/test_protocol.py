@@ -43,7 +43,7 @@ def test_hash_is_canonical(protocol):
     reordered = "\n".join(line.split("#")[0] for line in text.splitlines())
     reordered = reordered.replace("width_m = 25.0", "width_m = 25")
     assert protocol_mod.loads(reordered).hash == protocol.hash
-    changed = text.replace("cbf_k1 = 4.0", "cbf_k1 = 3.0")
+    changed = text.replace("cbf_k1 = 64.0", "cbf_k1 = 36.0")
     assert protocol_mod.loads(changed).hash != protocol.hash
     assert protocol_mod.from_dict(protocol.to_dict()) == protocol
 
@@ -152,7 +152,7 @@ def test_pilot_parameters_do_not_change_the_hash_that_guards_participants(protoc
     tuned = protocol_mod.loads(text.replace("speed_mps = [2.2, 0.3]", "speed_mps = [1.5, 0.2]"))
     assert tuned.pilot.speed_mps == (1.5, 0.2)
     assert tuned.hash == protocol.hash and tuned.pilot_hash != protocol.pilot_hash
-    retuned = protocol_mod.loads(text.replace("cbf_k1 = 4.0", "cbf_k1 = 3.0"))
+    retuned = protocol_mod.loads(text.replace("cbf_k1 = 64.0", "cbf_k1 = 36.0"))
     assert retuned.hash != protocol.hash and retuned.pilot_hash == protocol.pilot_hash
     ws = Workspace(tmp_path)
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], force=False)

@@ -145,3 +145,21 @@ def test_assisted_never_touches_1000_layouts_60s(dt):
         results = list(pool.map(_sweep_chunk, chunks))
     h_min, where = min(results, key=lambda w: w[0])
     assert h_min >= -TOL_M, where
+
+
+@pytest.mark.parametrize(("k1", "k2"), [(64.0, 12.0), (16.0, 4.0)])
+def test_gains_with_complex_roots_let_the_adversaries_through(protocol, k1, k2):
+    """Why the protocol rules demand k2^2 >= 4 k1: with complex roots of s^2 + k2 s + k1, h
+    overshoots through zero and SA touches trunks; the real-root gains shipped (and k1 = k2 = 4)
+    hold every flight at the 2 mm margin."""
+    import dataclasses
+
+    def runs(k1, k2):
+        gains = dataclasses.replace(protocol.control, cbf_k1=k1, cbf_k2=k2)  # (past the rules)
+        p = dataclasses.replace(protocol, control=gains)
+        return [adversarial_run(s, "SA", a, 0.01, 10.0, p) for s in range(3) for a in ADVERSARIES]
+
+    assert k2 * k2 < 4 * k1
+    assert sum(contacts for _, contacts, _ in runs(k1, k2)) > 0
+    for real in ((protocol.control.cbf_k1, protocol.control.cbf_k2), (4.0, 4.0)):
+        assert all(h >= -TOL_M and contacts == 0 for h, contacts, _ in runs(*real)), real

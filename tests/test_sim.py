@@ -130,15 +130,25 @@ def test_restoring_force_without_haptics(protocol):
 
 
 def test_haptic_force_is_kf_times_disagreement(protocol):
-    # Head-on at a trunk 1.5 m ahead at 3 m/s: the filter brakes; HSC feels it, NA does not.
+    # Head-on at a trunk 0.5 m ahead (surface to surface) at 3 m/s, holding 3 m/s (u_ref = 0):
+    # the filter brakes to the barrier's closed form; HSC feels it, NA does not.
+    c = protocol.control
     for cond, haptic in (("NA", False), ("HSC", True), ("SA", False), ("HSA", True)):
-        e = _engine(protocol, cond, trees=[(7.25, 7.5)], start=(5.0, 7.5, 0.0))
+        e = _engine(protocol, cond, trees=[(6.25, 7.5)], start=(5.0, 7.5, 0.0))
         e.vel = np.array([3.0, 0.0])
         e.start_tick = 0
         tick, _ = e.step(forward(2.5))
+        # h = d^2 - r^2, h' = 2 (p - c).v, h'' = 2|v|^2 + 2 (p - c).u >= -k2 h' - k1 h
+        r = 0.5 + 0.25 + c.cbf_margin_m
+        h, hd = 1.25**2 - r**2, 2 * -1.25 * 3.0
+        assert tick.u_ref == pytest.approx((0.0, 0.0), abs=1e-9)
+        assert tick.u_cbf[0] == pytest.approx(
+            (2 * 3.0**2 + c.cbf_k2 * hd + c.cbf_k1 * h) / (2 * 1.25), rel=1e-9
+        )
         dux = tick.u_cbf[0] - tick.u_ref[0]
         assert dux < -1.0 and tick.active == 1
-        expected_z = 0.3 + (-0.02 * dux if haptic else 0.0)  # world -x = backward = device +z
+        kf = c.haptic_gain_n_per_mps2
+        expected_z = 0.3 + (-kf * dux if haptic else 0.0)  # world -x = backward = device +z
         assert tick.force_n[2] == pytest.approx(min(expected_z, 3.3), abs=1e-9)
         applied = tick.u_cbf if cond in ("SA", "HSA") else tick.u_ref
         assert tick.u_applied == applied

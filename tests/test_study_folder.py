@@ -55,10 +55,10 @@ def test_init_makes_a_study_folder_whose_gitignore_keeps_data_out(tmp_path):
 
 def test_commands_in_a_study_folder_use_its_protocol(tmp_path, monkeypatch):
     other = tmp_path / "other.toml"
-    other.write_text(PROTOCOL_PATH.read_text().replace("cbf_k1 = 4.0", "cbf_k1 = 3.0"))
+    other.write_text(PROTOCOL_PATH.read_text().replace("cbf_k1 = 64.0", "cbf_k1 = 36.0"))
     assert run_cli("init", tmp_path / "s", "--protocol", other).exit_code == 0
     study = StudyFolder(tmp_path / "s")
-    assert study.protocol().control.cbf_k1 == 3.0
+    assert study.protocol().control.cbf_k1 == 36.0
     monkeypatch.chdir(study.participants)  # anywhere inside the folder
     res = run_cli("schedule", "--participants", "2", "--prefix", "S")
     assert res.exit_code == 0, res.stderr

@@ -111,7 +111,7 @@ def sweep(
     study: StudyOpt = None,
 ):
     """The synthetic study over a grid of protocol values: every finding per cell (Dask)."""
-    from ..sweep import parse_setting, run_sweep
+    from ..sweep import ALL_TASK_FINDINGS, parse_setting, run_sweep
 
     parsed = [parse_setting(s) for s in settings]
     ctx = context(study, protocol, None)
@@ -123,7 +123,7 @@ def sweep(
     with progress_bar() as bar:
         task = bar.add_task("cells x seeds", total=n_cells * seeds)
         try:
-            table, refused = run_sweep(
+            table, shares, refused = run_sweep(
                 ctx.protocol, parsed, seeds, out_dir, participants, alpha, seed, scheduler,
                 workers, progress=lambda i, n: bar.update(task, completed=i, total=n),
             )  # fmt: skip
@@ -135,7 +135,12 @@ def sweep(
             raise typer.Exit(130) from None
     for cell, why in refused:
         err.print(f"[yellow]skipped[/] {escape(str(cell))}: {escape(why)}")
+    best = shares[shares["finding"] == ALL_TASK_FINDINGS].sort_values("reproduced")
+    for _, row in best.tail(5).iterrows():
+        label = " ".join(f"{k}={row[k]}" for k, _ in parsed)
+        out.print(f"{label}: all task findings reproduced in {row['reproduced']:.0%} of studies")
     out.print(
         f"{n_cells - len(refused)} cells x {seeds} seeds in {time.perf_counter() - t0:.0f} s: "
-        f"{escape(str(out_dir / 'sweep.csv'))} ({len(table)} rows) and a figure per key"
+        f"{escape(str(out_dir / 'sweep.csv'))} ({len(table)} rows), "
+        f"{escape(str(out_dir / 'sweep_replication.csv'))} and a figure per key"
     )

@@ -1,0 +1,75 @@
+"""The same protocol means the same experiment at another control rate (issue 18).
+
+A stylus stream recorded at 1 kHz (a synthetic participant's hand, flown closed loop) is flown
+again, open loop, at dt = 0.01 s and at dt = 0.001 s, changing only `control.dt_s`. With the
+velocity tracker's time constant a protocol value of its own (u_ref = (x2d - x2)/tau), the mean
+force on the stylus stays within 20 %; with the paper's literal tau = dt it does not (the
+tracker's gain 1/dt grows tenfold), which shows the comparison can tell the two apart.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hsastudy import sim
+from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
+from hsastudy.inputs.recorded import RecordedInput
+from hsastudy.layout import generate_layout
+
+RECORD_DT_S = 0.001
+
+
+def _with(protocol, **control):
+    return dataclasses.replace(protocol, control=dataclasses.replace(protocol.control, **control))
+
+
+def _record(protocol, seed: int, condition: str):
+    """(layout, sample times (n,) s, samples): a closed-loop synthetic flight at 1 kHz."""
+    layout = generate_layout(seed, protocol)
+    q = _with(protocol, dt_s=RECORD_DT_S)
+    engine = sim.Engine(q, layout, q.condition(condition))
+    pilot = SyntheticPilot(q, layout, draw_skill(protocol, seed), seed)
+    samples = []
+    while not engine.done:
+        s = pilot.next_sample(engine)
+        samples.append(s)
+        tick, _ = engine.step(s)
+        pilot.feel(tick.force_n)
+    return layout, np.arange(len(samples)) * RECORD_DT_S, samples
+
+
+def _mean_force_n(protocol, layout, times, samples, condition: str, dt_s: float) -> float:
+    """Mean |force| on the stylus (N) over the started ticks of the recording flown at dt_s."""
+    q = _with(protocol, dt_s=dt_s)
+    engine = sim.Engine(q, layout, q.condition(condition))
+    source = RecordedInput(times, samples, dt_s, {})
+    forces = []
+    while not engine.done and (sample := source.next_sample(engine)) is not None:
+        tick, _ = engine.step(sample)
+        if engine.started:
+            forces.append(np.linalg.norm(tick.force_n))
+    return float(np.mean(forces))
+
+
+@pytest.fixture(scope="module")
+def recordings(protocol):
+    return [_record(protocol, seed, cond) for seed, cond in ((6, "HSA"), (8, "HSC"))]
+
+
+@pytest.mark.parametrize("condition", ["HSA", "HSC"])
+def test_mean_force_does_not_depend_on_the_control_rate(protocol, recordings, condition):
+    for layout, times, samples in recordings:
+        slow = _mean_force_n(protocol, layout, times, samples, condition, 0.01)
+        fast = _mean_force_n(protocol, layout, times, samples, condition, 0.001)
+        assert slow > protocol.stylus.restoring_force_n  # the haptic force is there at all
+        assert fast / slow == pytest.approx(1.0, abs=0.2)
+
+
+def test_the_papers_literal_tau_equal_to_dt_does_depend_on_it(protocol, recordings):
+    layout, times, samples = recordings[0]
+    slow = _mean_force_n(_with(protocol, velocity_tau_s=0.01), layout, times, samples, "HSA", 0.01)
+    fast = _mean_force_n(
+        _with(protocol, velocity_tau_s=0.001), layout, times, samples, "HSA", 0.001
+    )
+    assert fast / slow > 1.2

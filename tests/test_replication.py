@@ -1,0 +1,124 @@
+"""The paper's findings as data, checked against the paper's own numbers, and how a study is
+judged against them (replication.csv)."""
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+from scipy import stats as sps
+
+from hsastudy.replication import failure_pattern_holds, paper_findings, replication_table
+
+CONDITIONS = ["NA", "HSC", "SA", "HSA"]
+PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_ecc10d2b73fa9809.txt"
+
+
+def _printed_digits(x: float) -> int:
+    return len(re.sub(r"e.*", "", f"{x:g}").replace(".", "").lstrip("0"))
+
+
+def test_every_finding_the_issue_lists_is_there():
+    ids = [f["id"] for f in paper_findings()]
+    tlx = ["mental", "physical", "temporal", "performance", "effort", "frustration"]
+    expected = ["failures", "t_collision", "disagreement", "v_avg"] + [f"tlx_{s}" for s in tlx]
+    expected += [f"q{i}" for i in range(1, 7)] + ["ranking_first", "ranking_second"]
+    assert ids == expected
+    failures = paper_findings()[0]
+    assert failures["counts"] == {"NA": 26, "HSC": 8, "SA": 0, "HSA": 0} and failures["of"] == 48
+
+
+@pytest.mark.parametrize(
+    "finding", [f for f in paper_findings() if "F" in f], ids=lambda f: f["id"]
+)
+def test_each_printed_p_is_the_tail_of_its_F_except_q1(finding):
+    """The upper tail of F(df1, df2) at the printed F, to the printed p's digits (a printed F has
+    at most 5 significant digits, so allow its rounding too)."""
+    df1, df2 = finding["df"]
+    F, p = finding["F"], finding["p"]
+    half = 0.5 * 10 ** (math.floor(math.log10(F)) - _printed_digits(F) + 1)
+    lo, hi = sps.f.sf(F + half, df1, df2), sps.f.sf(F - half, df1, df2)
+    p_half = 0.5 * 10 ** (math.floor(math.log10(p)) - _printed_digits(p) + 1)
+    consistent = lo - p_half <= p <= hi + p_half
+    if finding["id"] == "q1":  # recorded in the file: 13.055 gives 8.7e-6, printed 1.198e-4
+        assert not consistent and sps.f.sf(F, df1, df2) == pytest.approx(8.7e-6, rel=0.01)
+        assert "does not follow" in finding["note"]
+    else:
+        assert consistent, (finding["id"], lo, hi)
+    assert finding["significant"] == (p < 0.05)
+
+
+@pytest.mark.skipif(not PAPER.exists(), reason="the paper's text is not beside this checkout")
+def test_each_source_sentence_is_the_papers():
+    text = re.sub(r"\s+", " ", PAPER.read_text(encoding="utf-8"))
+    for f in paper_findings():
+        for part in f["source"].split("..."):
+            assert re.sub(r"\s+", " ", part.strip(" .")) in text, f["id"]
+
+
+def test_failure_pattern():
+    assert failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 0, "HSA": 0})
+    assert failure_pattern_holds({"NA": 3, "HSC": 1, "SA": 0, "HSA": 0})
+    assert not failure_pattern_holds({"NA": 8, "HSC": 8, "SA": 0, "HSA": 0})
+    assert not failure_pattern_holds({"NA": 26, "HSC": 0, "SA": 0, "HSA": 0})
+    assert not failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 1, "HSA": 0})
+    assert not failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 0})
+
+
+def _result(p, pairs=()):
+    """An rANOVA result where each (lo, hi) in pairs is significant with lo < hi."""
+    posthoc = [{"a": lo, "b": hi, "diff": -1.0, "significant": True} for lo, hi in pairs]
+    return {"anova": {"F": 9.0, "df1": 3, "df2": 27, "p": p}, "posthoc": posthoc}
+
+
+def _summary(**measures):
+    counts = {"NA": 26, "HSC": 8, "SA": 0, "HSA": 0}
+    task = {
+        "t_collision_s": _result(
+            0.001, [("HSA", "HSC"), ("HSA", "NA"), ("SA", "HSC"), ("SA", "NA")]
+        ),
+        "disagreement": _result(
+            1e-7, [("HSC", "HSA"), ("HSC", "SA"), ("NA", "HSA"), ("NA", "SA"), ("HSA", "SA")]
+        ),  # fmt: skip
+        "v_avg_mps": _result(0.43),
+    } | measures
+    return {
+        "conditions": CONDITIONS,
+        "failures": [{"condition": c, "failures": n, "trials": 48} for c, n in counts.items()],
+        "measures": task,
+    }
+
+
+def test_a_study_like_the_paper_reproduces_every_task_finding():
+    table = replication_table(_summary(), modelled_surveys=True).set_index("finding")
+    for f in ("failures", "t_collision", "disagreement", "v_avg"):
+        assert table.loc[f, "reproduced"] and table.loc[f, "evidence"] == "data", f
+    assert "NA 26/48" in table.loc["failures", "ours"]
+    # no questionnaires in this summary: those rows say so, and a synthetic study's are modelled
+    assert not table.loc["tlx_mental", "reproduced"]
+    assert table.loc["tlx_mental", "note"] == "no answers or logs for this measure"
+    assert set(table.loc[["tlx_mental", "q1", "q6", "ranking_first"], "evidence"]) == {"modelled"}
+    assert (
+        replication_table(_summary(), modelled_surveys=False)
+        .set_index("finding")
+        .loc["q1", "evidence"]
+        == "data"
+    )
+
+
+def test_what_is_not_reproduced_says_why():
+    table = replication_table(
+        _summary(
+            v_avg_mps=_result(0.001, [("HSA", "NA")]),
+            # SA < NA found in the other direction, HSA < HSC not at all
+            t_collision_s=_result(0.001, [("HSA", "NA"), ("SA", "HSC"), ("NA", "SA")]),
+            disagreement={"error": "not testable: zero variance"},
+        ),
+        modelled_surveys=True,
+    ).set_index("finding")
+    assert not table.loc["v_avg", "reproduced"]
+    assert table.loc["v_avg", "note"] == "significant here, not in the paper"
+    assert not table.loc["t_collision", "reproduced"]
+    assert table.loc["t_collision", "note"] == "not found here: HSA < HSC, SA < NA"
+    assert not table.loc["disagreement", "reproduced"]
+    assert table.loc["disagreement", "ours"] == "not testable: zero variance"

@@ -285,7 +285,7 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
 def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
     """The compiled engine without a log: synthetic trials flown in one compiled loop
     (`simulate.fly_trial`), timed over the flight alone (its layout and route come first)."""
-    from hsastudy import kernel
+    from hsastudy import kernel_pilot
 
     ticks, walls = 0, []
     layouts = [generate_layout(s, p) for s in range(4)]
@@ -299,14 +299,14 @@ def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
                 pilot = SyntheticPilot(p, layout, skill, k)
                 noise = pilot.noise(int(p.trial.timeout_s / engine.dt) + 2)
                 t0 = time.perf_counter()
-                out = kernel.fly_synthetic(
+                out = kernel_pilot.fly_synthetic(
                     engine.state, engine.params, engine.trees, engine.walls, engine.targets,
                     engine.insp, pilot.state, pilot.params, pilot.ring, pilot.leg_target,
                     pilot.leg_start, pilot.leg_points, noise, float(layout.start[0]),
                     float(layout.start[1]), 0.75,
                 )  # fmt: skip
                 t_all += time.perf_counter() - t0
-                n_all += int(out[kernel.M_TICKS_FLOWN])
+                n_all += int(out[kernel_pilot.M_TICKS_FLOWN])
         walls.append(t_all)
         ticks = n_all
     wall = statistics.median(walls)

@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import __version__
+from . import __version__, kernel
 from .attempts import (
     COMPLETE,
     INCOMPLETE,
@@ -206,6 +206,7 @@ def run_trial(
         layout = generate_layout(row["layout_seed"], protocol)
         source = make_source(layout, row)
         engine = make_engine(protocol, layout, protocol.condition(row["condition"]))
+        kernel.warm_up()  # the compiled tick loaded now, not on a live trial's first tick
         path = ws.trials_dir(participant) / trial_file_name(index, row["condition"], attempt)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.exists():  # never overwrite

@@ -1,6 +1,6 @@
 """The metrics-only path: synthetic trials, participants and whole studies flown without a log.
 
-A trial here is flown by `kernel.fly_synthetic` (one compiled loop: the same engine and pilot
+A trial here is flown by `kernel_pilot.fly_synthetic` (one compiled loop: the same engine and pilot
 steps as a logged `hsastudy run`, so the same trial, bit for bit) and returns the metrics row
 `analysis.log_metrics` would give for its log. A study is the real design: Williams-square
 block orders, every participant's skill drawn from the protocol's pilot population, one fresh
@@ -13,25 +13,25 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import kernel
+from . import kernel_pilot
 from .inputs.pilot import Skill, SyntheticPilot, draw_skill
 from .layout import Layout, generate_layout
 from .protocol import Condition, Protocol
 from .schedule import participant_ids, participant_number, participant_schedule
 from .sim import OUTCOMES, Engine
 
-METRIC_NAMES = {  # metrics row key -> kernel.fly_synthetic's output index
-    "duration_s": kernel.M_DURATION,
-    "v_avg_mps": kernel.M_V_AVG,
-    "t_collision_s": kernel.M_T_COLLISION,
-    "disagreement": kernel.M_DISAGREEMENT,
-    "path_length_m": kernel.M_PATH,
-    "contacts": kernel.M_CONTACTS,
-    "min_clearance_m": kernel.M_MIN_CLEARANCE,
-    "infeasible_ticks": kernel.M_INFEASIBLE,
-    "ticks": kernel.M_TICKS,
-    "t_wall_contact_s": kernel.M_T_WALL,
-    "wall_contacts": kernel.M_WALL_CONTACTS,
+METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
+    "duration_s": kernel_pilot.M_DURATION,
+    "v_avg_mps": kernel_pilot.M_V_AVG,
+    "t_collision_s": kernel_pilot.M_T_COLLISION,
+    "disagreement": kernel_pilot.M_DISAGREEMENT,
+    "path_length_m": kernel_pilot.M_PATH,
+    "contacts": kernel_pilot.M_CONTACTS,
+    "min_clearance_m": kernel_pilot.M_MIN_CLEARANCE,
+    "infeasible_ticks": kernel_pilot.M_INFEASIBLE,
+    "ticks": kernel_pilot.M_TICKS,
+    "t_wall_contact_s": kernel_pilot.M_T_WALL,
+    "wall_contacts": kernel_pilot.M_WALL_CONTACTS,
 }
 COUNTS = ("contacts", "infeasible_ticks", "ticks", "wall_contacts")
 
@@ -43,7 +43,7 @@ def fly_trial(
     engine = Engine(protocol, layout, condition)
     pilot = SyntheticPilot(protocol, layout, skill, seed)
     max_ticks = int(np.ceil(protocol.trial.timeout_s / engine.dt)) + 2
-    out = kernel.fly_synthetic(
+    out = kernel_pilot.fly_synthetic(
         engine.state, engine.params, engine.trees, engine.walls, engine.targets, engine.insp,
         pilot.state, pilot.params, pilot.ring, pilot.leg_target, pilot.leg_start,
         pilot.leg_points, pilot.noise(max_ticks), float(layout.start[0]), float(layout.start[1]),
@@ -52,7 +52,7 @@ def fly_trial(
     row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}
     for name in COUNTS:
         row[name] = int(row[name])
-    row["outcome"] = OUTCOMES[int(out[kernel.M_OUTCOME])]
+    row["outcome"] = OUTCOMES[int(out[kernel_pilot.M_OUTCOME])]
     return row
 
 

@@ -6,7 +6,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from hsastudy import kernel, sim
+from hsastudy import kernel_pilot, sim
 from hsastudy import protocol as protocol_mod
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
 from hsastudy.inputs.pilot_reference import ReferencePilot
@@ -44,7 +44,7 @@ def test_arm_settles_at_force_over_stiffness(protocol):
     for _ in range(300):
         pilot.feel((1.0, 0.0, 0.5))
         pilot.next_sample(engine)
-    arm = pilot.state[kernel.PS_ARM : kernel.PS_ARM + 2]
+    arm = pilot.state[kernel_pilot.PS_ARM : kernel_pilot.PS_ARM + 2]
     np.testing.assert_allclose(arm, (x, z), rtol=0, atol=1e-15)  # the same arm, compiled
 
 

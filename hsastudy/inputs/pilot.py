@@ -21,7 +21,7 @@ from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .. import kernel
+from .. import kernel_pilot
 from ..layout import Layout
 from ..protocol import Protocol
 from ..records import Sample
@@ -171,7 +171,7 @@ NOISE_BLOCK = 4096  # motor-noise draws are taken from the generator this many t
 
 class SyntheticPilot(SourceBase):
     """An input source that flies the trial like a person would (see module docstring); its
-    per-tick work compiled (`kernel.pilot_step`; `pilot_reference.ReferencePilot` is the same
+    per-tick work compiled (`kernel_pilot.pilot_step`; `pilot_reference.ReferencePilot` is the same
     pilot in pure Python).
 
     The motor noise is drawn from numpy's generator in blocks: the same numbers, in the same
@@ -196,7 +196,7 @@ class SyntheticPilot(SourceBase):
         )
         delay = max(0, round(skill.reaction_s / self.dt))
         self.params = pilot_params(protocol, skill, self.dt, delay)
-        self.state = np.zeros(kernel.PS_SIZE)
+        self.state = np.zeros(kernel_pilot.PS_SIZE)
         self.ring = np.zeros((delay + 1, 5))
         self.rng = np.random.default_rng(seed)
         self._noise = np.zeros((0, 2))
@@ -212,8 +212,8 @@ class SyntheticPilot(SourceBase):
         }
 
     def feel(self, force_n) -> None:
-        self.state[kernel.PS_FORCE] = force_n[0]
-        self.state[kernel.PS_FORCE + 1] = force_n[2]
+        self.state[kernel_pilot.PS_FORCE] = force_n[0]
+        self.state[kernel_pilot.PS_FORCE + 1] = force_n[2]
 
     def noise(self, n: int) -> np.ndarray:
         """The next n ticks' motor-noise draws, (n, 2) standard normals."""
@@ -225,7 +225,7 @@ class SyntheticPilot(SourceBase):
         n0, n1 = self._noise[self._k]
         self._k += 1
         s, insp = engine.kernel_state()
-        x, z, buttons = kernel.pilot_step(
+        x, z, buttons = kernel_pilot.pilot_step(
             self.state, self.params, self.ring, self.leg_target, self.leg_start,
             self.leg_points, s, insp, float(n0), float(n1),
         )  # fmt: skip
@@ -233,14 +233,14 @@ class SyntheticPilot(SourceBase):
 
 
 def pilot_params(protocol: Protocol, skill: Skill, dt_s: float, delay_ticks: int) -> np.ndarray:
-    """The compiled pilot's parameters (kernel.PP_*)."""
-    pp = np.zeros(kernel.PP_SIZE)
-    pp[kernel.PP_SPEED], pp[kernel.PP_LOOKAHEAD] = skill.speed_mps, skill.lookahead_m
-    pp[kernel.PP_NOISE_M], pp[kernel.PP_K_ARM] = skill.noise_m, skill.arm_stiffness_npm
-    pp[kernel.PP_DT], pp[kernel.PP_KV] = dt_s, protocol.kv_per_s
-    pp[kernel.PP_DEAD_ZONE] = protocol.dead_zone_m
-    pp[kernel.PP_RESTORING] = protocol.stylus.restoring_force_n
-    pp[kernel.PP_DELAY], pp[kernel.PP_ARM_MASS] = delay_ticks, ARM_MASS_KG
-    pp[kernel.PP_HOVER_RADIUS], pp[kernel.PP_BRAKE] = HOVER_RADIUS_M, BRAKE_MPS2
-    pp[kernel.PP_YAW_DEADBAND] = YAW_DEADBAND_RAD
+    """The compiled pilot's parameters (kernel_pilot.PP_*)."""
+    pp = np.zeros(kernel_pilot.PP_SIZE)
+    pp[kernel_pilot.PP_SPEED], pp[kernel_pilot.PP_LOOKAHEAD] = skill.speed_mps, skill.lookahead_m
+    pp[kernel_pilot.PP_NOISE_M], pp[kernel_pilot.PP_K_ARM] = skill.noise_m, skill.arm_stiffness_npm
+    pp[kernel_pilot.PP_DT], pp[kernel_pilot.PP_KV] = dt_s, protocol.kv_per_s
+    pp[kernel_pilot.PP_DEAD_ZONE] = protocol.dead_zone_m
+    pp[kernel_pilot.PP_RESTORING] = protocol.stylus.restoring_force_n
+    pp[kernel_pilot.PP_DELAY], pp[kernel_pilot.PP_ARM_MASS] = delay_ticks, ARM_MASS_KG
+    pp[kernel_pilot.PP_HOVER_RADIUS], pp[kernel_pilot.PP_BRAKE] = HOVER_RADIUS_M, BRAKE_MPS2
+    pp[kernel_pilot.PP_YAW_DEADBAND] = YAW_DEADBAND_RAD
     return pp

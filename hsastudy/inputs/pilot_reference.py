@@ -1,6 +1,6 @@
 """The synthetic pilot in pure Python and numpy: the reference for the compiled one.
 
-`pilot.SyntheticPilot` flies with `kernel.pilot_step`; this class is the same pilot, step for
+`pilot.SyntheticPilot` flies with `kernel_pilot.pilot_step`; this class is the same pilot, step for
 step, kept so that the tests can hold the compiled one to it (see `pilot` for the model).
 """
 

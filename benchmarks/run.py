@@ -5,7 +5,8 @@
 Uses hsastudy's public API only (it is not part of the package). Rows: the safety filter's back
 ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
 logged 120 s trial, the whole synthetic study, analyze cold/cached, the live loop at 1 kHz
-against the fake device, and layout generation. Non-finite values are written as null.
+against the fake device (alone, and with the status console and a Foxglove client), and layout
+generation. Non-finite values are written as null.
 """
 
 from __future__ import annotations
@@ -393,9 +394,39 @@ def _free_port() -> int:
     return port
 
 
-def bench_live(p: Protocol, rate_hz: float = 1000.0, seconds: float = 30.0) -> dict:
+def _foxglove_client(url: str, seconds: float):
+    """The independent TypeScript Foxglove client (tests/interop), counting what it receives;
+    None where node or its packages are missing."""
+    import subprocess
+
+    interop = Path(__file__).resolve().parent.parent / "tests" / "interop"
+    if shutil.which("node") is None:
+        return None
+    if not (interop / "node_modules" / "@foxglove" / "ws-protocol").exists():
+        if shutil.which("npm") is None:
+            return None
+        subprocess.run(["npm", "ci", "--no-audit", "--no-fund"], cwd=interop,
+                       capture_output=True, timeout=300)  # fmt: skip
+    return subprocess.Popen(
+        ["node", "foxglove_client.cjs", url, str(seconds), "--count"],
+        cwd=interop,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+
+
+def bench_live(
+    p: Protocol,
+    rate_hz: float = 1000.0,
+    seconds: float = 30.0,
+    console: bool = False,
+    foxglove: bool = False,
+) -> dict:
     """Overruns and tick latency of the live loop at rate_hz against the fake device (in its own
-    process), with another process keeping the second core busy."""
+    process), with another process keeping the second core busy; console: with the operator's
+    status panel drawn (into /dev/null) by its process; foxglove: serving the trial to a
+    connected Foxglove client (the TypeScript one, subscribed to every topic)."""
     import multiprocessing
 
     from hsastudy.inputs.live import LiveInput
@@ -408,26 +439,84 @@ def bench_live(p: Protocol, rate_hz: float = 1000.0, seconds: float = 30.0) -> d
     )
     busy = ctx.Process(target=_spin, daemon=True)
     src = LiveInput(f"udp://127.0.0.1:{port}", 1.0 / rate_hz, p.live.device_timeout_s)
-    fake.start()
-    busy.start()
     layout = generate_layout(1, p)
     # The trial lasts `seconds`: a time-out that long (the pilot-free stylus never finishes).
     timed = dataclasses.replace(p, trial=dataclasses.replace(p.trial, timeout_s=seconds))
     engine = sim.Engine(timed, layout, p.condition("HSA"), dt_s=1.0 / rate_hz)
+    record = {"participant": "P00", "trial": 1, "block": 1, "condition": "HSA", "attempt": 1,
+              "layout": layout.to_dict(), "input": src.describe()}  # fmt: skip
+    watchers, client, received = [], None, None
     try:
+        if console:
+            from hsastudy.cli.console import OperatorConsole
+
+            watchers.append(OperatorConsole(1, seconds, src.stats.counters, True, devnull=True))
+        if foxglove:
+            from hsastudy.livestream import LiveStream
+
+            stream = LiveStream("127.0.0.1", 0)
+            watchers.append(stream)
+            client = _foxglove_client(stream.url, seconds + 20.0)
+            if client is None:
+                return {"skipped": "node or tests/interop packages missing: no Foxglove client"}
+            deadline = time.perf_counter() + 20.0
+            while not stream.has_subscribers("/hsa/tick") and time.perf_counter() < deadline:
+                time.sleep(0.05)
+        fake.start()
+        busy.start()
         deadline = time.perf_counter() + 10.0
         while src.last is None and time.perf_counter() < deadline:  # the device is up
             src.poll()
             time.sleep(0.01)
         src.restart()
+        start_ns = time.time_ns()
+        sinks = [w.begin(record, engine.dt, start_ns) for w in watchers]
         with src.pacing():
-            sim.fly(engine, src)
+            sim.fly(engine, src, sinks)
     finally:
         for proc in (fake, busy):
-            proc.terminate()
-            proc.join(timeout=2)
+            if proc.pid is not None:
+                proc.terminate()
+                proc.join(timeout=2)
+        for w in watchers:
+            w.close()
+        if client is not None:
+            client.terminate()
+            received = json.loads(client.communicate(timeout=10)[0] or "{}").get("counts")
         src.close()
-    return {"rate_hz": rate_hz, "seconds": seconds, "busy_second_core": True, **src.stats.summary()}
+    out = {"rate_hz": rate_hz, "seconds": seconds, "busy_second_core": True,
+           "console": console, "foxglove": foxglove, **src.stats.summary()}  # fmt: skip
+    if received is not None:
+        out["foxglove_ticks_received"] = received.get("/hsa/tick", 0)
+    return out
+
+
+LIVE_SETUPS = {"neither": {}, "console": {"console": True}, "foxglove": {"foxglove": True},
+               "both": {"console": True, "foxglove": True}}  # fmt: skip
+
+
+def bench_live_operator(p: Protocol, seconds: float, rounds: int) -> dict:
+    """The live 1 kHz loop without and with the operator's side, interleaved (neither, console,
+    Foxglove, both; `rounds` times) so a noisy machine weighs on all alike: medians per setup."""
+    runs: dict[str, list[dict]] = {k: [] for k in LIVE_SETUPS}
+    for _ in range(rounds):
+        for name, kw in LIVE_SETUPS.items():
+            runs[name].append(bench_live(p, seconds=seconds, **kw))
+    out = {}
+    for name, rs in runs.items():
+        if any("skipped" in r for r in rs):
+            out[name] = {"skipped": rs[0].get("skipped", "")}
+            continue
+        out[name] = {
+            "overrun_pct_median": statistics.median(r["overrun_pct"] for r in rs),
+            "p99_tick_ms_median": statistics.median(r["p99_tick_ms"] for r in rs),
+            "overrun_pct_runs": [r["overrun_pct"] for r in rs],
+            "p99_tick_ms_runs": [r["p99_tick_ms"] for r in rs],
+        }
+        if "foxglove_ticks_received" in rs[0]:
+            out[name]["foxglove_ticks_received"] = [r["foxglove_ticks_received"] for r in rs]
+    out["seconds"], out["rounds"] = seconds, rounds
+    return out
 
 
 def versions() -> dict:
@@ -458,6 +547,7 @@ def run(quick: bool = False) -> dict:
     results["power"] = bench_power(p, 3 if quick else 10)
     results.update(bench_study_and_analyze(p, 1))
     results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
+    results["live_operator"] = bench_live_operator(p, 5.0 if quick else 20.0, 1 if quick else 2)
     f = results["filter_dt_0.01"]
     headline = {
         "filter_exact_median_us": f["exact"]["median_us"],
@@ -552,6 +642,17 @@ def main(argv=None) -> int:
         f"4 sizes x 100 studies ≈ {pw['scaled_4x100_min']:.1f} min"
     )
     con.print(f"live 1 kHz: {results['live_1khz']}")
+    t = Table("live 1 kHz with", "overruns % (median)", "p99 tick ms (median)", "runs",
+              title="the operator's side (interleaved)")  # fmt: skip
+    for name in LIVE_SETUPS:
+        r = results["live_operator"][name]
+        if "skipped" in r:
+            t.add_row(name, r["skipped"], "", "")
+            continue
+        pairs = zip(r["overrun_pct_runs"], r["p99_tick_ms_runs"], strict=True)
+        runs = ", ".join(f"{a:.3f}/{b:.3f}" for a, b in pairs)
+        t.add_row(name, f"{r['overrun_pct_median']:.3f}", f"{r['p99_tick_ms_median']:.3f}", runs)
+    con.print(t)
     con.print(f"wrote {args.out} ({os.cpu_count()} cores)")
     return 0
 

@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol as _Protocol
 
 from . import __version__, kernel
 from .attempts import (
@@ -35,6 +36,15 @@ from .mcaplog import TrialLogWriter, read_trial
 from .protocol import Protocol
 from .sim import InputSource, TickSink, fly, make_engine
 from .workspace import Workspace, file_sha256
+
+
+class TrialObserver(_Protocol):
+    """Watches a run's trials as they fly: a status console, a live Foxglove stream."""
+
+    def begin(self, record: dict, dt_s: float, start_ns: int) -> TickSink:
+        """A trial attempt starts: its /hsa/trial record, control period (s) and the log's start
+        time (ns since the epoch). Returns the sink that sees its ticks and events."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -174,11 +184,12 @@ def run_trial(
     index: int,
     make_source: Callable[[Layout, dict], InputSource],
     again: bool = False,
-    observers: Iterable[TickSink] = (),
+    observers: Iterable[TrialObserver] = (),
 ) -> Path:
     """Run one scheduled trial as a new attempt and log it. Returns the log's path.
 
-    observers: more sinks that see every tick and event (a status console, a view).
+    observers: watchers of the trial (a status console, a live stream), each handed its sink
+    when the log has started.
     """
     schedule = ws.read_schedule(participant)
     if not protocol.matches(schedule["protocol_hash"]):
@@ -215,10 +226,10 @@ def run_trial(
         record["engine"] = engine.kind
         try:
             with _sigterm_as_interrupt(), _opened_log(path, record, protocol) as log:
+                dt = protocol.control.dt_s
+                watching = [o.begin(record, dt, log.start_ns) for o in observers]
                 with source.pacing():
-                    fly(
-                        engine, source, (log, *observers), abort_after_s=protocol.live.abort_after_s
-                    )
+                    fly(engine, source, (log, *watching), abort_after_s=protocol.live.abort_after_s)
                 link = source.link_summary()
                 if link is not None:
                     log.metadata("hsa.live", link)

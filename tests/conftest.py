@@ -1,4 +1,7 @@
+import json
+import shutil
 import socket
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -41,3 +44,24 @@ def run_cli(*args, input: str | None = None):
     from hsastudy.cli import app
 
     return CliRunner().invoke(app, [str(a) for a in args], input=input, env={"COLUMNS": "250"})
+
+
+INTEROP = ROOT / "tests" / "interop"
+
+
+def node_interop() -> Path:
+    """The folder of the independent TypeScript tools (tests/interop), its packages installed
+    from its lock file (npm ci) if any is missing; skips the test where node/npm are absent."""
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("node/npm are not installed: the TypeScript tools cannot run")
+    wanted = json.loads((INTEROP / "package.json").read_text())["dependencies"]
+    if not all((INTEROP / "node_modules" / name / "package.json").exists() for name in wanted):
+        res = subprocess.run(
+            ["npm", "ci", "--no-audit", "--no-fund"],
+            cwd=INTEROP,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert res.returncode == 0, res.stderr
+    return INTEROP

@@ -209,6 +209,9 @@ def test_a_full_disk_keeps_earlier_trials_and_adds_no_empty_attempts(protocol, t
             def event(self, event: Event):
                 pass
 
+            def begin(self, record, dt_s, start_ns):
+                return self
+
         with pytest.raises(HsaStudyError, match="could not be written"):
             run_trial(protocol, ws, "S01", 2, make, observers=(FillTheDisk(),))
         for _ in range(3):  # retries while the disk is still full: refused, nothing added

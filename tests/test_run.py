@@ -2,7 +2,6 @@
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -23,9 +22,7 @@ from hsastudy.sim import Sample
 from hsastudy.study import synthetic_source
 from hsastudy.workspace import Workspace
 
-from .conftest import PROTOCOL_PATH, ROOT, run_cli
-
-INTEROP = ROOT / "tests" / "interop"
+from .conftest import INTEROP, PROTOCOL_PATH, node_interop, run_cli
 
 
 def _cli(*args, cwd=None, **kw):
@@ -78,17 +75,7 @@ def test_recorded_csv_trial_end_to_end(protocol, tmp_path):
 
 def _independent_reader(path: Path, expected_ticks: int):
     """Decode the file with the TypeScript MCAP library (@mcap/core) under node."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("node/npm are not installed: the TypeScript reader cannot run")
-    if not (INTEROP / "node_modules" / "@mcap" / "core").exists():
-        res = subprocess.run(
-            ["npm", "ci", "--no-audit", "--no-fund"],
-            cwd=INTEROP,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert res.returncode == 0, res.stderr
+    node_interop()
     res = subprocess.run(
         ["node", "read_mcap.cjs", str(path)],
         cwd=INTEROP,

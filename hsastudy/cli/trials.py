@@ -7,29 +7,11 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import Progress
 from rich.table import Table
 
 from ..attempts import COMPLETE, attempt_status
 from ..errors import HsaStudyError
-from ..records import Event, Tick
 from .common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
-
-PAUSE_MESSAGES = {
-    "device_lost": "device lost: trial paused, force zero, UAV holding position",
-    "device_regained": "device regained: trial resumed",
-}
-
-
-class _PauseNotices:
-    """A sink that tells the operator when the live loop pauses and resumes."""
-
-    def tick(self, tick: Tick, extra: dict | None = None) -> None:
-        pass
-
-    def event(self, event: Event) -> None:
-        if event.kind in PAUSE_MESSAGES:
-            err.print(f"[yellow]{PAUSE_MESSAGES[event.kind]}[/]")
 
 
 def run(
@@ -46,14 +28,30 @@ def run(
     seed: Annotated[int, typer.Option(min=0, help="Study seed of synthetic participants.")] = 1,
     device: Annotated[str, typer.Option(help="Live device bridge.")] = "udp://127.0.0.1:9870",
     allow_remote: Annotated[
-        bool, typer.Option(help="Allow listening on a non-loopback address.")
+        bool,
+        typer.Option(help="Allow a non-loopback address for --device or --foxglove."),
     ] = False,
+    realtime: Annotated[
+        bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
+    ] = False,
+    foxglove: Annotated[
+        str | None,
+        typer.Option(
+            metavar="[HOST:]PORT",
+            help="Serve the trial live to Foxglove (WebSocket; loopback unless --allow-remote).",
+        ),
+    ] = None,
     protocol: ProtocolOpt = None,
     root: RootOpt = None,
     study_dir: StudyOpt = None,
 ):
-    """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP."""
+    """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP.
+
+    While it runs, a status console shows the trial (on a terminal a panel, otherwise one line
+    per event); --foxglove serves it live to Foxglove with the log's topics.
+    """
     from .. import runner, study
+    from ..inputs import Paced
     from ..mcaplog import read_trial
 
     ctx = context(study_dir, protocol, root)
@@ -77,6 +75,25 @@ def run(
             live.restart()
             return live
 
+    if realtime and live is None:
+        unpaced = make
+
+        def make(layout, row):
+            return Paced(unpaced(layout, row), p.control.dt_s)
+
+    stream = None
+    if foxglove is not None:
+        from ..livestream import LiveStream, parse_address
+
+        host, port = parse_address(foxglove, allow_remote)
+        stream = LiveStream(host, port)
+        err.print(
+            f"serving the trial to Foxglove at {stream.url} (open connection: Foxglove "
+            "WebSocket; layout: hsastudy/foxglove_layout.json)"
+        )
+        if not realtime and live is None:
+            err.print("[yellow]note:[/] without --realtime the trial flies faster than real time")
+
     for a in runner.scan_attempts(ws, participant):
         if a.status != COMPLETE:
             err.print(
@@ -92,25 +109,35 @@ def run(
             out.print(f"{participant}: every scheduled trial is complete")
             return
         todo = todo if run_all else todo[:1]
-    with Progress(console=err, transient=True, disable=len(todo) < 2) as bar:
-        task = bar.add_task(f"{participant}", total=len(todo))
+    from .console import OperatorConsole
+
+    n_trials = len(ws.read_schedule(participant)["trials"])
+    link = None if live is None else (lambda: live.stats.counters())
+    console = OperatorConsole(n_trials, p.trial.timeout_s, link)
+    observers = (console,) if stream is None else (console, stream)
+    try:
         for index in todo:
-            path = runner.run_trial(
-                p, ws, participant, index, make, again=again, observers=(_PauseNotices(),)
-            )
+            path = runner.run_trial(p, ws, participant, index, make, again=again,
+                                    observers=observers)  # fmt: skip
+            console.shown()
             if live is not None:
                 st = live.link_summary()
                 p99 = st["p99_tick_ms"]
                 out.print(
                     f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
                     f"({st['overrun_pct']:.3f} %), p99 tick "
-                    f"{'–' if p99 is None else f'{p99:.3f}'} ms, "
+                    f"{'–' if p99 is None else f'{p99:.3f}'} ms, {st['lost']} lost, "
                     f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
                     f" bad packets, {st['pauses']} pauses"
                 )
             log = read_trial(path, with_ticks=False)
             out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
-            bar.advance(task)
+    finally:
+        console.close()
+        if stream is not None:
+            stream.close()
+        if live is not None:
+            live.close()
 
 
 def status(

@@ -8,11 +8,12 @@ the optional ones their defaults. Implementations: `recorded` (CSV or a trial lo
 
 from __future__ import annotations
 
+import time
 from contextlib import AbstractContextManager, nullcontext
 
 from ..sim import InputSource
 
-__all__ = ["InputSource", "SourceBase"]
+__all__ = ["InputSource", "Paced", "SourceBase"]
 
 
 class SourceBase:
@@ -28,3 +29,41 @@ class SourceBase:
 
     def pacing(self) -> AbstractContextManager:
         return nullcontext()
+
+
+class Paced:
+    """A recorded or synthetic source flown at wall-clock pace (`run --realtime`: rehearsals,
+    demonstrations, a live Foxglove view): tick k is not run before k·dt_s after the first.
+    Everything else is the wrapped source's; its log says it was paced."""
+
+    def __init__(self, source: InputSource, dt_s: float):
+        self.source = source
+        self.kind = source.kind
+        self.dt_s = dt_s
+        self._t0: float | None = None
+        self._k = 0
+
+    def describe(self) -> dict:
+        return {**self.source.describe(), "paced": "wall clock"}
+
+    def next_sample(self, engine):
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = now
+        wait = self._t0 + self._k * self.dt_s - now
+        if wait > 0:
+            time.sleep(wait)
+        self._k += 1
+        return self.source.next_sample(engine)
+
+    def feel(self, force_n) -> None:
+        self.source.feel(force_n)
+
+    def tick_extra(self) -> dict | None:
+        return self.source.tick_extra()
+
+    def link_summary(self) -> dict | None:
+        return self.source.link_summary()
+
+    def pacing(self) -> AbstractContextManager:
+        return self.source.pacing()

@@ -53,11 +53,23 @@ class LinkStats:
     out_of_workspace: int = 0
     foreign: int = 0  # from another address, port or session than the link's bridge
     restarts: int = 0  # the bridge started again (after the link was lost) and took it back
+    lost: int = 0  # samples never received (gaps in the link's sequence numbers)
     ticks: int = 0
     overruns: int = 0
     pauses: int = 0
     tick_ms: list = field(default_factory=list)
     rtt_ms: list = field(default_factory=list)
+
+    def rejected(self) -> int:
+        """Datagrams received and dropped."""
+        return (
+            self.malformed + self.wrong_version + self.out_of_order + self.out_of_workspace
+            + self.foreign
+        )  # fmt: skip
+
+    def counters(self) -> tuple[int, int, int, int]:
+        """(accepted, rejected, lost, overruns) so far: cheap, for a status display."""
+        return self.accepted, self.rejected(), self.lost, self.overruns
 
     def summary(self) -> dict:
         """JSON-able counts and percentiles (null where nothing was measured)."""
@@ -70,6 +82,7 @@ class LinkStats:
             "out_of_workspace": self.out_of_workspace,
             "foreign": self.foreign,
             "restarts": self.restarts,
+            "lost": self.lost,
             "ticks": self.ticks,
             "overruns": self.overruns,
             "overrun_pct": 100.0 * self.overruns / max(1, self.ticks),
@@ -159,6 +172,8 @@ class LiveInput(SourceBase):
             if not self._from_the_link(addr, session, seq, now):
                 continue
             self.stats.accepted += 1
+            if self.last is not None and seq > self.last.seq + 1:
+                self.stats.lost += seq - self.last.seq - 1
             self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), now)
             got.append(self.last)
 

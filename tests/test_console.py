@@ -1,0 +1,131 @@
+"""The operator's status console: the board holds what the log holds, the plain lines say what
+happened, and a terminal shows the trial while it flies."""
+
+import dataclasses
+import os
+import pty
+import re
+import select
+import subprocess
+import sys
+import time
+
+from hsastudy import sim
+from hsastudy.cli.console import plain_lines
+from hsastudy.layout import generate_layout
+from hsastudy.status import Snapshot, StatusBoard, StatusSink, TrialInfo
+from hsastudy.study import synthetic_source
+
+from .test_livestream import short_trial_study
+
+INFO = TrialInfo("S03", 5, 16, 2, "HSA", 1, 4, 300.0, "live")
+
+
+def snap(**kw) -> Snapshot:
+    base = dict(trial=1, t_s=0.0, inspected=0, contacts=0, wall_contacts=0, paused=False,
+                pauses=0, ended=False, outcome="", wall_s=0.0, sample_age_s=0.001, accepted=0,
+                rejected=0, lost=0, link_wall_s=0.0, overruns=0, ticks=0, shown=0,
+                closing=False)  # fmt: skip
+    return Snapshot(**{**base, **kw})
+
+
+def test_plain_lines_say_each_event_once_with_participant_trial_and_clock():
+    first = plain_lines(INFO, None, snap(t_s=0.5))
+    assert first == [
+        "S03 trial 5/16 [   0.5 s] started: block 2, HSA, attempt 1, live input, targets 0/4"
+    ]
+    a = snap(t_s=0.5)
+    b = snap(t_s=12.0, inspected=2, contacts=1, paused=True, pauses=1)
+    lines = plain_lines(INFO, a, b)
+    assert lines == [
+        "S03 trial 5/16 [  12.0 s] target inspected: targets 2/4",
+        "S03 trial 5/16 [  12.0 s] trunk contact: 1 so far",
+        "S03 trial 5/16 [  12.0 s] device lost: trial paused, force zero, UAV holding position",
+    ]
+    assert plain_lines(INFO, b, b) == []  # nothing new, nothing said
+    c = snap(t_s=30.0, inspected=4, contacts=1, ended=True, outcome="success", pauses=1)
+    assert plain_lines(INFO, b, c) == [
+        "S03 trial 5/16 [  30.0 s] target inspected: targets 4/4",
+        "S03 trial 5/16 [  30.0 s] ended: success, targets 4/4, 1 trunk contacts",
+    ]
+
+
+def test_the_board_ends_a_trial_holding_what_its_events_say(protocol):
+    """Fly a synthetic trial with the status sink beside a recorder: the board's counts are the
+    events' counts and its clock the last tick's."""
+    layout = generate_layout(11, protocol)
+    row = {"index": 1, "layout_seed": 11, "condition": "NA"}
+    source = synthetic_source(protocol, "S02", 3)(layout, row)
+    engine = sim.make_engine(protocol, layout, protocol.condition("NA"))
+
+    class Recorder:
+        def __init__(self):
+            self.events, self.last = [], None
+
+        def tick(self, tick, extra=None):
+            self.last = tick
+
+        def event(self, event):
+            self.events.append(event)
+
+    board, rec = StatusBoard(), Recorder()
+    try:
+        gen = board.begin_trial()
+        outcome = sim.fly(engine, source, (StatusSink(board), rec))
+        s = board.read()
+    finally:
+        board.close()
+    kinds = [e.kind for e in rec.events]
+    assert s.trial == gen == 1 and s.ended and s.outcome == outcome
+    assert s.t_s == rec.last.t_s and s.inspected == len(rec.last.inspected)
+    assert s.contacts == kinds.count("contact_begin")
+    assert s.wall_contacts == kinds.count("wall_contact_begin")
+    assert s.ticks == engine.tick_index
+
+
+def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(
+    tmp_path, monkeypatch
+):
+    """`hsastudy run --realtime` on a pseudo-terminal: the panel (participant, clock, targets)
+    is on the screen well before the trial ends, and the result line comes after it."""
+    short_trial_study(tmp_path, monkeypatch, timeout_s=4.0)
+    main, child = pty.openpty()
+    t0 = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hsastudy", "run", "S01", "--realtime"],
+        stdin=child,
+        stdout=child,
+        stderr=child,
+        env={**os.environ, "COLUMNS": "120", "TERM": "xterm"},
+    )
+    os.close(child)
+    seen, first_panel = b"", None
+    while True:
+        ready, _, _ = select.select([main], [], [], 30)
+        if not ready:
+            break
+        try:
+            chunk = os.read(main, 65536)
+        except OSError:  # the other side closed
+            break
+        if not chunk:
+            break
+        seen += chunk
+        if first_panel is None and b"participant" in seen and b"targets" in seen:
+            first_panel = time.monotonic() - t0
+    proc.wait(timeout=30)
+    os.close(main)
+    ended = time.monotonic() - t0
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", seen.decode(errors="replace"))  # no colours
+    assert proc.returncode == 0, text
+    assert first_panel is not None, text
+    assert "S01" in text and "clock" in text and "/4" in text
+    assert "of 300" not in text and "s of 4 s" in text  # the clock against this protocol's limit
+    assert ended - first_panel > 1.5  # shown while the 4 s trial flew, not after it
+    assert text.index("participant") < text.index("S01 trial 1:")  # result after the panel
+
+
+def test_snapshot_fields_are_the_boards_slots():
+    from hsastudy.status import SLOTS
+
+    assert [f.name for f in dataclasses.fields(Snapshot)] == list(SLOTS)

@@ -1,0 +1,101 @@
+"""The live Foxglove stream: an independent client (TypeScript @foxglove/ws-protocol) is served
+the log's topics and the log's very tick messages; loopback only unless allowed."""
+
+import json
+import subprocess
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from hsastudy.errors import HsaStudyError
+from hsastudy.livestream import LiveStream, parse_address
+from hsastudy.mcaplog import TOPICS
+
+from .conftest import PROTOCOL_PATH, node_interop, run_cli
+
+
+def short_trial_study(tmp_path, monkeypatch, timeout_s: float = 3.0):
+    """A study folder whose trials end after timeout_s (so a wall-clock trial is short), with
+    two synthetic participants scheduled; the working directory inside it."""
+    text = PROTOCOL_PATH.read_text()
+    assert "timeout_s = 300.0" in text
+    proto = tmp_path / "short.toml"
+    proto.write_text(text.replace("timeout_s = 300.0", f"timeout_s = {timeout_s}"))
+    assert run_cli("init", tmp_path / "s", "--protocol", proto).exit_code == 0
+    monkeypatch.chdir(tmp_path / "s")
+    assert run_cli("schedule", "--participants", "2", "--prefix", "S").exit_code == 0
+    return tmp_path / "s"
+
+
+def free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(tmp_path, monkeypatch):
+    interop = node_interop()
+    study = short_trial_study(tmp_path, monkeypatch)
+    port = free_tcp_port()
+    client = subprocess.Popen(
+        ["node", "foxglove_client.cjs", f"ws://127.0.0.1:{port}", "60"],
+        cwd=interop,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(0.3)  # the client retries until the server is up: it sees the trial from its start
+    res = run_cli("run", "S01", "--realtime", "--foxglove", f"127.0.0.1:{port}")
+    out, errs = client.communicate(timeout=60)
+    assert res.exit_code == 0, res.stderr
+    assert client.returncode == 0, errs
+    got = json.loads(out)
+    assert got["subprotocol"] == "foxglove.sdk.v1"
+    channels = {c["topic"]: c for c in got["channels"]}
+    assert set(channels) == set(TOPICS)  # /hsa/tick and /scene among them
+    for topic, schema in TOPICS.items():
+        assert channels[topic]["schemaName"] == schema
+        assert (channels[topic]["encoding"], channels[topic]["schemaEncoding"]) == (
+            "json",
+            "jsonschema",
+        )
+    assert got["counts"]["/scene"] >= 1
+    [path] = (study / "participants" / "S01" / "trials").glob("*.mcap")
+    logged = {}
+    with open(path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/hsa/tick"]):
+            logged[msg.log_time] = msg.data.decode()
+    live = {int(row["log_time"]): row["raw"] for row in got["ticks"]}
+    assert len(logged) >= 250  # 3 s at 100 Hz, or a crash before
+    assert len(live) >= 0.95 * len(logged)  # started before the trial: all of it, bar a start
+    assert set(live) <= set(logged)
+    assert all(live[t] == logged[t] for t in live)  # the same bytes: every field equal
+    kinds = [json.loads(e["raw"])["kind"] for e in got["events"]]
+    assert kinds[-1] == "trial_end"
+
+
+def test_the_server_listens_on_loopback_unless_another_address_is_allowed(tmp_path, monkeypatch):
+    assert parse_address("8765") == ("127.0.0.1", 8765)
+    assert parse_address("localhost:0") == ("127.0.0.1", 0)
+    with pytest.raises(HsaStudyError, match="not a loopback address") as exc:
+        parse_address("0.0.0.0:8765")
+    assert exc.value.remedy == "allow_remote"
+    assert parse_address("0.0.0.0:8765", allow_remote=True) == ("0.0.0.0", 8765)
+    for bad in ("", "port", "127.0.0.1:70000", "127.0.0.1:-1"):
+        with pytest.raises(HsaStudyError, match="expected \\[HOST:\\]PORT"):
+            parse_address(bad)
+    short_trial_study(tmp_path, monkeypatch)
+    res = run_cli("run", "S01", "--foxglove", "0.0.0.0:8765")
+    assert res.exit_code == 2 and "--allow-remote" in res.stderr
+    assert not list((tmp_path / "s" / "participants" / "S01").glob("trials/*.mcap"))
+    with LiveStream("127.0.0.1", 0) as stream:  # any free port, on loopback
+        assert stream.host == "127.0.0.1" and stream.port > 0
+
+
+def test_a_port_in_use_is_a_clear_error():
+    with LiveStream("127.0.0.1", 0) as first:
+        with pytest.raises(HsaStudyError, match="cannot serve Foxglove on 127.0.0.1"):
+            LiveStream("127.0.0.1", first.port)

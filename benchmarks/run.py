@@ -449,8 +449,11 @@ def bench_live(
     try:
         if console:
             from hsastudy.cli.console import OperatorConsole
+            from hsastudy.status import TrialBoard
 
-            watchers.append(OperatorConsole(1, seconds, src.stats.counters, True, devnull=True))
+            board = TrialBoard(src.stats_counters)
+            board.readers.append(OperatorConsole(board.board, 1, seconds, True, devnull=True))
+            watchers.append(board)
         if foxglove:
             from hsastudy.livestream import LiveStream
 

@@ -145,6 +145,24 @@ class Pilot:
 
 
 @dataclass(frozen=True)
+class View:
+    """The participant's view (hsastudy's; the paper states none of it): the UAV's forward
+    camera, a pinhole at camera_height_m looking along the yaw with a horizontal field of view
+    fov_deg, drawn at width_px x height_px; the downward inspection camera as an inset of
+    inset_width_px x inset_height_px (top right) with field of view inset_fov_deg across its
+    width; frames per second fps."""
+
+    fov_deg: float
+    camera_height_m: float
+    width_px: int
+    height_px: int
+    inset_width_px: int
+    inset_height_px: int
+    inset_fov_deg: float
+    fps: float
+
+
+@dataclass(frozen=True)
 class Protocol:
     protocol: Meta
     arena: Arena
@@ -160,6 +178,7 @@ class Protocol:
     conditions: tuple[Condition, ...]
     layout: Layout
     pilot: Pilot
+    view: View
 
     # ---- derived quantities (not in the file) -------------------------------------------
     @property
@@ -240,7 +259,17 @@ LATER_KEYS: dict[tuple[str, str], tuple[typing.Any, str]] = {
     ("stylus", "workspace_m"): (0.2, "0.2"),
     # The paper's u_ref = (x2d − x2)/Δt: a file written before the key flies tau = its dt_s.
     ("control", "velocity_tau_s"): (lambda control: control.get("dt_s"), "0.2"),
+    # The participant's view (a whole section; a file without it has these).
+    ("view", "fov_deg"): (90.0, "0.3"),
+    ("view", "camera_height_m"): (1.0, "0.3"),
+    ("view", "width_px"): (1280, "0.3"),
+    ("view", "height_px"): (720, "0.3"),
+    ("view", "inset_width_px"): (320, "0.3"),
+    ("view", "inset_height_px"): (240, "0.3"),
+    ("view", "inset_fov_deg"): (90.0, "0.3"),
+    ("view", "fps"): (60.0, "0.3"),
 }
+LATER_SECTIONS = ("view",)  # sections a file may omit (every key has its later default)
 
 
 def later_default(section: str, key: str, table: dict):
@@ -293,10 +322,10 @@ def from_dict(data: dict, source: str = "<protocol>") -> Protocol:
         if name not in hints:
             issues.append(f"unknown section [{name}] (expected one of {', '.join(hints)})")
     for name in hints:
-        if name not in data:
+        if name not in data and name not in LATER_SECTIONS:
             issues.append(f"missing section [{name}]")
             continue
-        table = data[name]
+        table = data.get(name, {})
         if not isinstance(table, dict):
             issues.append(f"[{name}] must be a table, got {table!r}")
             continue

@@ -67,6 +67,11 @@ def max_trees_that_fit(p: Protocol) -> int:
     return int(2 * w * h / (math.sqrt(3) * s * s))
 
 
+TREE_HEIGHT_M = (
+    3.0  # the trunks' height in the view and the log's scene (ours; the paper's are tall)
+)
+
+
 def validate(p: Protocol) -> list[str]:
     """Every rule a usable protocol must satisfy; one message per broken rule (key, value, rule)."""
     issues: list[str] = []
@@ -94,6 +99,8 @@ def validate(p: Protocol) -> list[str]:
         ("live.abort_after_s", p.live.abort_after_s),
         ("stylus.workspace_m", p.stylus.workspace_m),
         ("control.velocity_tau_s", p.control.velocity_tau_s),
+        ("view.camera_height_m", p.view.camera_height_m),
+        ("view.fps", p.view.fps),
     ]
     for key, value in positive:
         need(value > 0, key, value, "must be > 0")
@@ -119,6 +126,19 @@ def validate(p: Protocol) -> list[str]:
         p.layout.reachability_cell_m,
         f"must be >= {MIN_CELL_M:g} m",
     )
+    v = p.view
+    for key in ("fov_deg", "inset_fov_deg"):
+        need(10 <= getattr(v, key) <= 170, f"view.{key}", getattr(v, key),
+             "must be in [10, 170] degrees (a pinhole camera)")  # fmt: skip
+    for key, low, high in (("width_px", 160, 7680), ("height_px", 120, 4320)):
+        need(low <= getattr(v, key) <= high, f"view.{key}", getattr(v, key),
+             f"must be in [{low}, {high}] pixels")  # fmt: skip
+    need(16 <= v.inset_width_px <= v.width_px // 2, "view.inset_width_px", v.inset_width_px,
+         f"must be in [16, view.width_px / 2 = {v.width_px // 2}]")  # fmt: skip
+    need(16 <= v.inset_height_px <= v.height_px // 2, "view.inset_height_px", v.inset_height_px,
+         f"must be in [16, view.height_px / 2 = {v.height_px // 2}]")  # fmt: skip
+    need(v.camera_height_m < TREE_HEIGHT_M, "view.camera_height_m", v.camera_height_m,
+         f"must be < the trees' height, {TREE_HEIGHT_M:g} m (it flies among them)")  # fmt: skip
     for name in ("speed_mps", "lookahead_m", "reaction_s", "noise_m", "margin_m"):
         mean, sd = getattr(p.pilot, name)
         need(mean > 0 and sd >= 0, f"pilot.{name}", [mean, sd], "needs a mean > 0 and an sd >= 0")

@@ -11,6 +11,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
+KEY_INSPECT = 8  # with INSPECT: the inspection came from the keyboard (the view's space bar)
+
+
+def inspect_event_data(target: int, buttons: int) -> dict:
+    """The data of an `inspect` event: the target, and "source": "keyboard" when the key
+    pressed it (no source: the stylus button)."""
+    if buttons & KEY_INSPECT:
+        return {"target": target, "source": "keyboard"}
+    return {"target": target}
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +74,7 @@ class Tick:
     stylus_m: tuple[float, float, float] = _f(
         "float", 3, "stylus position (m), device frame: x right, y up, z to the user"
     )
-    buttons: int = _f("int", 1, "button bits: 1 yaw ccw, 2 yaw cw, 4 inspect")
+    buttons: int = _f("int", 1, "button bits: 1 yaw ccw, 2 yaw cw, 4 inspect (8: by keyboard)")
     x2d_mps: tuple[float, float] = _f("float", 2, "desired velocity from the stylus (m/s)")
     pos_m: tuple[float, float] = _f("float", 2, "UAV position x1 after the tick (m)")
     vel_mps: tuple[float, float] = _f("float", 2, "UAV velocity x2 after the tick (m/s)")

@@ -14,7 +14,7 @@ import numpy as np
 from .cbf import INFEASIBLE, Barriers, make_filter
 from .layout import Layout
 from .protocol import Condition, Protocol
-from .records import INSPECT, YAW_CCW, YAW_CW, Event, Sample, Tick
+from .records import INSPECT, YAW_CCW, YAW_CW, Event, Sample, Tick, inspect_event_data
 from .sim import (
     ABORTED,
     CONTACT_TOL_M,
@@ -154,7 +154,7 @@ class ReferenceEngine:
             events.append(Event(t, "wall_contact_end"))
         self.in_contact, self.at_wall = contact, wall
         if self.started and sample.buttons & INSPECT:
-            self._inspect(t, events)
+            self._inspect(t, events, sample.buttons)
         if crash_speed is not None and self.started:
             events.append(Event(t, "crash", {"normal_speed_mps": crash_speed}))
             self.outcome = CRASH
@@ -276,7 +276,7 @@ class ReferenceEngine:
         crash = worst if worst > self.p.trial.crash_speed_mps else None
         return contact, wall, crash
 
-    def _inspect(self, t: float, events: list[Event]) -> None:
+    def _inspect(self, t: float, events: list[Event], buttons: int) -> None:
         targets = self.layout.targets
         if not len(targets):
             return
@@ -284,7 +284,7 @@ class ReferenceEngine:
         for k in np.flatnonzero(d <= self.p.targets.inspect_radius_m):
             if int(k) not in self.inspected:
                 self.inspected.append(int(k))
-                events.append(Event(t, "inspect", {"target": int(k)}))
+                events.append(Event(t, "inspect", inspect_event_data(int(k), buttons)))
 
     def kernel_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The state as the compiled pilot reads it: (`kernel` engine state, inspected order)."""

@@ -25,7 +25,7 @@ from . import kernel
 from .cbf import INFEASIBLE, SOLVED, Barriers
 from .layout import Layout
 from .protocol import Condition, Protocol
-from .records import INSPECT, YAW_CCW, YAW_CW, Event, Pause, Sample, Tick
+from .records import INSPECT, YAW_CCW, YAW_CW, Event, Pause, Sample, Tick, inspect_event_data
 
 __all__ = [
     "ABORTED",
@@ -238,7 +238,9 @@ class Engine:
             events.append(Event(t, "wall_contact_end"))
         if inspected_now >= 0:
             self._inspected = (*self._inspected, int(inspected_now))
-            events.append(Event(t, "inspect", {"target": int(inspected_now)}))
+            events.append(
+                Event(t, "inspect", inspect_event_data(int(inspected_now), sample.buttons))
+            )
         if crash >= 0:
             events.append(Event(t, "crash", {"normal_speed_mps": crash}))
         outcome = OUTCOMES[int(outcome_code)]

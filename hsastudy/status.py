@@ -36,8 +36,14 @@ SLOTS = (
     "link_wall_s",  # live: the wall clock when the link counters were copied (s)
     "overruns",  # live: ticks over their period
     "ticks",  # ticks run
+    "x_m",  # the UAV's pose after the newest tick (world frame)
+    "y_m",
+    "yaw_rad",
+    "inspected_mask",  # bit k: target k inspected
     "shown",  # written by the console: the last generation it has finished showing
-    "closing",  # 1: the run is over, the console ends
+    "closing",  # 1: the run is over, the console and the view end
+    "key_presses",  # written by the participant's view: space-bar presses so far
+    "key_down",  # written by the view: 1 while the space bar is held
 )
 _AT = {name: i for i, name in enumerate(SLOTS)}
 _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
@@ -53,6 +59,7 @@ _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
         "outcome",
     )
 )
+_X, _Y, _YAW, _MASK = (_AT[n] for n in ("x_m", "y_m", "yaw_rad", "inspected_mask"))
 _WALL_S, _AGE, _ACCEPTED, _REJECTED, _LOST, _LINK_WALL_S, _OVERRUNS, _TICKS = (
     _AT[n]
     for n in ("wall_s", "sample_age_s", "accepted", "rejected", "lost", "link_wall_s",
@@ -113,8 +120,19 @@ class Snapshot:
     link_wall_s: float
     overruns: int
     ticks: int
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    inspected_mask: int
     shown: int
     closing: bool
+    key_presses: int
+    key_down: bool
+
+    @property
+    def inspected_targets(self) -> list[int]:
+        """The indices of the targets inspected."""
+        return [k for k in range(53) if self.inspected_mask >> k & 1]
 
 
 class StatusBoard:
@@ -144,6 +162,7 @@ class StatusBoard:
         return self.values[_AT[slot]]
 
     def read(self) -> Snapshot:
+        """Every slot as of now (see the module's docstring)."""
         v = self.values.tolist()
         g = dict(zip(SLOTS, v, strict=True))
         return Snapshot(
@@ -164,15 +183,21 @@ class StatusBoard:
             link_wall_s=g["link_wall_s"],
             overruns=int(g["overruns"]),
             ticks=int(g["ticks"]),
+            x_m=g["x_m"],
+            y_m=g["y_m"],
+            yaw_rad=g["yaw_rad"],
+            inspected_mask=int(g["inspected_mask"]),
             shown=int(g["shown"]),
             closing=bool(g["closing"]),
+            key_presses=int(g["key_presses"]),
+            key_down=bool(g["key_down"]),
         )
 
     def begin_trial(self) -> int:
         """Zero the trial's slots and start the next generation; returns it."""
         v = self.values
         for slot in SLOTS:
-            if slot not in ("trial", "shown", "closing"):
+            if slot not in ("trial", "shown", "closing", "key_presses", "key_down"):
                 v[_AT[slot]] = 0.0
         v[_AT["sample_age_s"]] = math.nan
         v[_AT["trial"]] += 1
@@ -200,11 +225,17 @@ class StatusSink:
         self.values = board.values
         self.link = link
         self._n = 0
+        self._inspected = 0
 
     def tick(self, tick: Tick, extra: dict | None = None) -> None:
         v = self.values
         v[_T] = tick.t_s
-        v[_INSPECTED] = len(tick.inspected)
+        v[_X], v[_Y] = tick.pos_m
+        v[_YAW] = tick.yaw_rad
+        if len(tick.inspected) != self._inspected:
+            self._inspected = len(tick.inspected)
+            v[_INSPECTED] = self._inspected
+            v[_MASK] = sum(1 << k for k in tick.inspected)
         self._n += 1
         v[_TICKS] = self._n
         if extra is not None:
@@ -238,3 +269,33 @@ class StatusSink:
             v[_PAUSED] = 0.0
             v[_OUTCOME] = OUTCOMES.index(event.data.get("outcome", "aborted"))
             v[_ENDED] = 1.0
+
+
+class TrialBoard:
+    """The board of one run, as a `runner.TrialObserver`: each trial starts a generation,
+    announced to the board's readers (the console, the participant's view: each has
+    `announce(generation, record)` and `close()`), and the trial's sink writes it.
+    Use as a context manager: it closes its readers, then the board."""
+
+    def __init__(self, link: LinkCounters | None = None):
+        self.board = StatusBoard()
+        self.link = link
+        self.readers: list = []
+
+    def begin(self, record: dict, dt_s: float, start_ns: int) -> StatusSink:
+        gen = self.board.begin_trial()
+        for reader in self.readers:
+            reader.announce(gen, record)
+        return StatusSink(self.board, self.link)
+
+    def close(self) -> None:
+        self.board.set("closing", 1.0)
+        for reader in self.readers:
+            reader.close()
+        self.board.close()
+
+    def __enter__(self) -> TrialBoard:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -24,8 +24,9 @@ INFO = TrialInfo("S03", 5, 16, 2, "HSA", 1, 4, 300.0, "live")
 def snap(**kw) -> Snapshot:
     base = dict(trial=1, t_s=0.0, inspected=0, contacts=0, wall_contacts=0, paused=False,
                 pauses=0, ended=False, outcome="", wall_s=0.0, sample_age_s=0.001, accepted=0,
-                rejected=0, lost=0, link_wall_s=0.0, overruns=0, ticks=0, shown=0,
-                closing=False)  # fmt: skip
+                rejected=0, lost=0, link_wall_s=0.0, overruns=0, ticks=0, x_m=1.0, y_m=2.0,
+                yaw_rad=0.0, inspected_mask=0, shown=0, closing=False, key_presses=0,
+                key_down=False)  # fmt: skip
     return Snapshot(**{**base, **kw})
 
 
@@ -81,6 +82,8 @@ def test_the_board_ends_a_trial_holding_what_its_events_say(protocol):
     assert s.contacts == kinds.count("contact_begin")
     assert s.wall_contacts == kinds.count("wall_contact_begin")
     assert s.ticks == engine.tick_index
+    assert (s.x_m, s.y_m, s.yaw_rad) == (*rec.last.pos_m, rec.last.yaw_rad)
+    assert s.inspected_targets == sorted(rec.last.inspected)
 
 
 def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(

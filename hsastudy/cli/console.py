@@ -25,7 +25,7 @@ from rich.live import Live
 from rich.panel import Panel
 from rich.table import Table
 
-from ..status import Snapshot, StatusBoard, StatusSink, TrialInfo
+from ..status import Snapshot, StatusBoard, TrialInfo
 
 REFRESH_HZ = 4.0
 RATE_WINDOW_S = 1.0  # the link's sample rate: samples accepted over at least this long
@@ -157,31 +157,30 @@ def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool) -> No
 
 
 class OperatorConsole:
-    """The console of one `run` (a `runner.TrialObserver`). Use as a context manager.
+    """The console of one `run`, a reader of its `status.TrialBoard` (which closes it).
 
     on_terminal: draw the panel (default: whether stdout is a terminal); devnull: draw it into
-    nothing (benchmarks). link: the live source's counters (`LinkStats.counters`), or None.
+    nothing (benchmarks).
     """
 
     def __init__(
         self,
+        board: StatusBoard,
         n_trials: int,
         timeout_s: float,
-        link=None,
         on_terminal: bool | None = None,
         devnull: bool = False,
     ):
+        self.board = board
         self.n_trials = n_trials
         self.timeout_s = timeout_s
-        self.link = link
         self.on_terminal = sys.stdout.isatty() if on_terminal is None else on_terminal
-        self.board = StatusBoard()
         if self.on_terminal:
             ctx = multiprocessing.get_context("spawn")
             self.infos = ctx.Queue()
             self._worker = ctx.Process(
                 target=_watch_process,
-                args=(self.board.name, self.infos, os.getpid(), devnull),
+                args=(board.name, self.infos, os.getpid(), devnull),
                 daemon=True,
             )
         else:
@@ -189,14 +188,12 @@ class OperatorConsole:
 
             self.infos = queue.Queue()
             self._worker = threading.Thread(
-                target=watch, args=(self.board, self.infos, False, out), daemon=True
+                target=watch, args=(board, self.infos, False, out), daemon=True
             )
         self._worker.start()
 
-    def begin(self, record: dict, dt_s: float, start_ns: int) -> StatusSink:
-        gen = self.board.begin_trial()
-        self.infos.put((gen, TrialInfo.from_record(record, self.n_trials, self.timeout_s)))
-        return StatusSink(self.board, self.link)
+    def announce(self, generation: int, record: dict) -> None:
+        self.infos.put((generation, TrialInfo.from_record(record, self.n_trials, self.timeout_s)))
 
     def shown(self, timeout_s: float = 1.0) -> None:
         """Wait (at most timeout_s) until the console has shown the end of the last trial, so
@@ -207,17 +204,10 @@ class OperatorConsole:
             time.sleep(0.01)
 
     def close(self) -> None:
-        self.board.set("closing", 1.0)
+        """(The board says closing first: `TrialBoard.close`.)"""
         self._worker.join(timeout=3.0)
         if isinstance(self._worker, multiprocessing.process.BaseProcess):
             if self._worker.is_alive():
                 self._worker.terminate()
                 self._worker.join(timeout=1.0)
             self.infos.close()
-        self.board.close()
-
-    def __enter__(self) -> OperatorConsole:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -109,12 +109,14 @@ def run(
             out.print(f"{participant}: every scheduled trial is complete")
             return
         todo = todo if run_all else todo[:1]
+    from ..status import TrialBoard
     from .console import OperatorConsole
 
     n_trials = len(ws.read_schedule(participant)["trials"])
-    link = None if live is None else (lambda: live.stats.counters())
-    console = OperatorConsole(n_trials, p.trial.timeout_s, link)
-    observers = (console,) if stream is None else (console, stream)
+    board = TrialBoard(None if live is None else live.stats_counters)
+    console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
+    board.readers.append(console)
+    observers = (board,) if stream is None else (board, stream)
     try:
         for index in todo:
             path = runner.run_trial(p, ws, participant, index, make, again=again,
@@ -133,7 +135,7 @@ def run(
             log = read_trial(path, with_ticks=False)
             out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
     finally:
-        console.close()
+        board.close()
         if stream is not None:
             stream.close()
         if live is not None:

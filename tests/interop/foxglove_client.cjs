@@ -5,7 +5,7 @@
 //
 // Connects with the subprotocol foxglove.sdk.v1 (retrying until the server is up), subscribes
 // to every channel advertised, and stops at the first /hsa/event trial_end or after SECONDS.
-// Prints one JSON object: the channels advertised, the number of messages per topic and (unless
+// Prints (also when stopped with SIGTERM) one JSON object: the channels advertised, the number of messages per topic and (unless
 // --count) every /hsa/tick and /hsa/event message as received (its JSON text), with its log
 // time (ns, as a string).
 "use strict";
@@ -70,6 +70,7 @@ function connect(deadline) {
   });
 }
 
+process.on("SIGTERM", () => finish(result.subprotocol === null ? 2 : 0));
 const deadline = Date.now() + seconds * 1000;
 setTimeout(() => finish(result.subprotocol === null ? 2 : 0), seconds * 1000);
 connect(deadline);

@@ -249,6 +249,10 @@ class LiveInput(SourceBase):
     def link_summary(self) -> dict:
         return self.stats.summary()
 
+    def stats_counters(self) -> tuple[int, int, int, int]:
+        """The current trial's `LinkStats.counters()` (its stats are replaced at each restart)."""
+        return self.stats.counters()
+
     def pacing(self):
         return realtime()
 

@@ -44,6 +44,7 @@ SLOTS = (
     "closing",  # 1: the run is over, the console and the view end
     "key_presses",  # written by the participant's view: space-bar presses so far
     "key_down",  # written by the view: 1 while the space bar is held
+    "view_fps",  # written by the view: frames per second since its first frame
 )
 _AT = {name: i for i, name in enumerate(SLOTS)}
 _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
@@ -128,6 +129,7 @@ class Snapshot:
     closing: bool
     key_presses: int
     key_down: bool
+    view_fps: float
 
     @property
     def inspected_targets(self) -> list[int]:
@@ -191,13 +193,14 @@ class StatusBoard:
             closing=bool(g["closing"]),
             key_presses=int(g["key_presses"]),
             key_down=bool(g["key_down"]),
+            view_fps=g["view_fps"],
         )
 
     def begin_trial(self) -> int:
         """Zero the trial's slots and start the next generation; returns it."""
         v = self.values
         for slot in SLOTS:
-            if slot not in ("trial", "shown", "closing", "key_presses", "key_down"):
+            if slot not in ("trial", "shown", "closing", "key_presses", "key_down", "view_fps"):
                 v[_AT[slot]] = 0.0
         v[_AT["sample_age_s"]] = math.nan
         v[_AT["trial"]] += 1
@@ -284,6 +287,10 @@ class TrialBoard:
 
     def begin(self, record: dict, dt_s: float, start_ns: int) -> StatusSink:
         gen = self.board.begin_trial()
+        x, y, yaw = record["layout"]["start"]  # where the UAV waits for the first tick
+        self.board.set("x_m", x)
+        self.board.set("y_m", y)
+        self.board.set("yaw_rad", yaw)
         for reader in self.readers:
             reader.announce(gen, record)
         return StatusSink(self.board, self.link)

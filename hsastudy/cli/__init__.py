@@ -27,6 +27,7 @@ from . import (
     study,
     surveys,
     trials,
+    view,
 )
 from .common import err, error_message, out
 
@@ -107,6 +108,7 @@ app.command()(analysis.analyze)
 app.command("stats")(analysis.stats_command)
 app.add_typer(figures.app, name="figures")
 app.add_typer(device.app, name="device")
+app.add_typer(view.app, name="view")
 app.command()(demo.demo)
 app.command()(simulation.power)
 app.command()(simulation.sweep)

@@ -41,6 +41,9 @@ def run(
             help="Serve the trial live to Foxglove (WebSocket; loopback unless --allow-remote).",
         ),
     ] = None,
+    view: Annotated[
+        bool, typer.Option(help="Open the participant's view (a window; space bar inspects).")
+    ] = False,
     protocol: ProtocolOpt = None,
     root: RootOpt = None,
     study_dir: StudyOpt = None,
@@ -117,6 +120,20 @@ def run(
     console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
     board.readers.append(console)
     observers = (board,) if stream is None else (board, stream)
+    window = None
+    if view:
+        from ..camera import Camera
+        from ..inputs import KeyboardInspect
+        from .window import ParticipantView
+
+        window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
+        board.readers.append(window)
+        if live is not None:  # the space bar inspects, as in the paper
+            with_keys = make
+
+            def make(layout, row):
+                return KeyboardInspect(with_keys(layout, row), window.keys)
+
     try:
         for index in todo:
             path = runner.run_trial(p, ws, participant, index, make, again=again,
@@ -134,6 +151,8 @@ def run(
                 )
             log = read_trial(path, with_ticks=False)
             out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
+            if window is not None:
+                out.print(f"participant view: {window.frames_per_second():.0f} frames/s")
     finally:
         board.close()
         if stream is not None:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import time
 from contextlib import AbstractContextManager, nullcontext
 
+from ..records import INSPECT, KEY_INSPECT, Sample
 from ..sim import InputSource
 
-__all__ = ["InputSource", "Paced", "SourceBase"]
+__all__ = ["InputSource", "KeyboardInspect", "Paced", "SourceBase", "Wrapped"]
 
 
 class SourceBase:
@@ -31,14 +32,39 @@ class SourceBase:
         return nullcontext()
 
 
-class Paced:
-    """A recorded or synthetic source flown at wall-clock pace (`run --realtime`: rehearsals,
-    demonstrations, a live Foxglove view): tick k is not run before k·dt_s after the first.
-    Everything else is the wrapped source's; its log says it was paced."""
+class Wrapped:
+    """A source around another: every member is the wrapped source's unless overridden."""
 
-    def __init__(self, source: InputSource, dt_s: float):
+    def __init__(self, source: InputSource):
         self.source = source
         self.kind = source.kind
+
+    def describe(self) -> dict:
+        return self.source.describe()
+
+    def next_sample(self, engine):
+        return self.source.next_sample(engine)
+
+    def feel(self, force_n) -> None:
+        self.source.feel(force_n)
+
+    def tick_extra(self) -> dict | None:
+        return self.source.tick_extra()
+
+    def link_summary(self) -> dict | None:
+        return self.source.link_summary()
+
+    def pacing(self) -> AbstractContextManager:
+        return self.source.pacing()
+
+
+class Paced(Wrapped):
+    """A recorded or synthetic source flown at wall-clock pace (`run --realtime`: rehearsals,
+    demonstrations, a live Foxglove view): tick k is not run before k·dt_s after the first.
+    Its log says it was paced."""
+
+    def __init__(self, source: InputSource, dt_s: float):
+        super().__init__(source)
         self.dt_s = dt_s
         self._t0: float | None = None
         self._k = 0
@@ -56,14 +82,27 @@ class Paced:
         self._k += 1
         return self.source.next_sample(engine)
 
-    def feel(self, force_n) -> None:
-        self.source.feel(force_n)
 
-    def tick_extra(self) -> dict | None:
-        return self.source.tick_extra()
+class KeyboardInspect(Wrapped):
+    """A live source whose inspect button is also the participant's space bar (the paper's
+    key): while the key is held, or once for a press shorter than a tick, the sample carries
+    the inspect bit and `records.KEY_INSPECT`, so the tick logs it as the stylus button would
+    and the inspect event says it came from the keyboard.
 
-    def link_summary(self) -> dict | None:
-        return self.source.link_summary()
+    keys: () -> (presses so far, held now), read once a tick (the view's `status` slots).
+    """
 
-    def pacing(self) -> AbstractContextManager:
-        return self.source.pacing()
+    def __init__(self, source: InputSource, keys):
+        super().__init__(source)
+        self.keys = keys
+        self._seen = keys()[0]
+
+    def next_sample(self, engine):
+        sample = self.source.next_sample(engine)
+        presses, held = self.keys()
+        if presses != self._seen or held:
+            self._seen = presses
+            if isinstance(sample, Sample):
+                sample = Sample(sample.x_m, sample.y_m, sample.z_m,
+                                sample.buttons | INSPECT | KEY_INSPECT)  # fmt: skip
+        return sample

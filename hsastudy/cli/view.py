@@ -1,0 +1,149 @@
+"""`hsastudy view FILE.mcap` (playback in a window) and `hsastudy view snapshot` (a picture)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import click
+import typer
+from rich.markup import escape
+from typer.core import TyperGroup
+
+from ..errors import HsaStudyError
+from .common import ProtocolOpt, StudyOpt, context, out
+
+
+class _PlayByDefault(TyperGroup):
+    """`view FILE.mcap` means `view play FILE.mcap`: a name that is not a subcommand plays."""
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["play", *args]
+        return super().resolve_command(ctx, args)
+
+
+app = typer.Typer(
+    cls=_PlayByDefault,
+    help="The participant's view: play a trial log back, or take a picture of one moment.",
+    no_args_is_help=True,
+)
+
+
+def _size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (160 <= w <= 7680 and 120 <= h <= 4320):
+        raise typer.BadParameter(f"{text!r}: 160x120 to 7680x4320 pixels")
+    return w, h
+
+
+def _floats(text: str, n: int | None, what: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise typer.BadParameter(f"{what} {text!r}: expected numbers separated by commas") from None
+    if n is not None and len(values) != n:
+        raise typer.BadParameter(f"{what} {text!r}: expected {n} numbers")
+    return values
+
+
+@app.command("play")
+def play(
+    file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")],
+    size: Annotated[str | None, typer.Option(help="Window size WIDTHxHEIGHT.")] = None,
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """Play a logged trial in the participant's view (space pause, ←/→ seek 5 s, ↑/↓ speed,
+    Home restart, Esc quit)."""
+    from ..camera import Camera
+    from ..mcaplog import read_trial
+    from ..protocol import from_dict
+    from .window import play_log
+
+    log = read_trial(file)
+    p = from_dict(log.trial["protocol"]) if "protocol" in log.trial else None
+    p = p or context(study, protocol).protocol
+    frames = play_log(log, Camera.from_protocol(p, _size(size)), p.view.fps)
+    out.print(f"{escape(str(file))}: {frames} frames shown")
+
+
+@app.command("snapshot")
+def snapshot(
+    file: Annotated[Path | None, typer.Argument(help="A trial log (.mcap), with --at.")] = None,
+    at: Annotated[float | None, typer.Option(help="Trial time (s) of the log's frame.")] = None,
+    layout: Annotated[
+        Path | None, typer.Option(help="A layout (JSON, as `layout show --json` writes).")
+    ] = None,
+    pose: Annotated[str | None, typer.Option(help="X,Y,YAW_RAD (m, m, rad) with --layout.")] = None,
+    inspected: Annotated[str | None, typer.Option(help="Inspected targets: I,J,...")] = None,
+    size: Annotated[
+        str | None, typer.Option(help="WIDTHxHEIGHT (default: the protocol's).")
+    ] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="The picture (.png).")] = Path(
+        "view.png"
+    ),
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """One frame of the participant's view, offscreen (no display needed), inset included."""
+    from ..camera import Camera, render
+    from ..layout import Layout
+
+    if output.suffix.lower() != ".png":
+        raise typer.BadParameter(f"{output}: the picture is a .png")
+    if (file is None) == (layout is None):
+        raise typer.BadParameter("give a trial log (FILE.mcap --at T) or --layout and --pose")
+    if file is not None:
+        lay, xyyaw, seen, p = _log_frame(file, at, inspected)
+    else:
+        assert layout is not None
+        if pose is None:
+            raise typer.BadParameter("--layout needs --pose X,Y,YAW_RAD")
+        try:
+            lay = Layout.from_dict(json.loads(layout.read_text()))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise HsaStudyError(f"{layout}: not a layout ({exc})") from None
+        xyyaw = _floats(pose, 3, "--pose")
+        seen = [int(v) for v in _floats(inspected, None, "--inspected")] if inspected else []
+        p = context(study, protocol).protocol
+    if any(not 0 <= k < len(lay.targets) for k in seen):
+        raise typer.BadParameter(f"--inspected: the layout has targets 0..{len(lay.targets) - 1}")
+    img = render(Camera.from_protocol(p, _size(size)), lay, *xyyaw, seen)
+    import matplotlib.image
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    matplotlib.image.imsave(output, img)
+    out.print(f"wrote {escape(str(output))} ({img.shape[1]}x{img.shape[0]})")
+
+
+def _log_frame(file: Path, at: float | None, inspected: str | None):
+    """(layout, pose, inspected, protocol) of a log at trial time `at`."""
+    import numpy as np
+
+    from ..layout import Layout
+    from ..mcaplog import read_trial
+    from ..protocol import from_dict
+
+    if at is None:
+        raise typer.BadParameter("a trial log needs --at T_S (trial time, s)")
+    if inspected is not None:
+        raise typer.BadParameter("--inspected is for --layout; a log knows its inspections")
+    log = read_trial(file)
+    t = np.asarray(log.ticks["t_s"], float)
+    if not len(t):
+        raise HsaStudyError(f"{file}: no ticks: nothing to show")
+    if not t[0] <= at <= t[-1]:
+        raise typer.BadParameter(f"--at {at:g}: the trial runs from {t[0]:g} to {t[-1]:g} s")
+    k = int(np.searchsorted(t, at))
+    pos = np.asarray(log.ticks["pos_m"], float).reshape(-1, 2)[k]
+    yaw = float(np.asarray(log.ticks["yaw_rad"], float)[k])
+    seen = [e["target"] for e in log.events if e["kind"] == "inspect" and e["t_s"] <= at]
+    return (Layout.from_dict(log.trial["layout"]), (pos[0], pos[1], yaw), seen,
+            from_dict(log.trial["protocol"]))  # fmt: skip

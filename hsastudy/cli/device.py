@@ -1,7 +1,8 @@
-"""`hsastudy device fake|check`: a stand-in device, and checks of a device bridge."""
+"""`hsastudy device fake|touch|check`: a stand-in device, the Touch, and checks of a bridge."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -36,6 +37,44 @@ def device_fake(
     out.print(
         f"fake device: sent {counts['samples_sent']} samples, received "
         f"{counts['forces_received']} forces"
+    )
+
+
+@app.command("touch")
+def device_touch(
+    port: Annotated[
+        int, typer.Option(min=1, max=65535, help="hsastudy's port (its --device udp://...).")
+    ] = 9870,
+    host: Annotated[str, typer.Option(help="hsastudy's address.")] = "127.0.0.1",
+    rate: Annotated[
+        float, typer.Option(min=50.0, max=2000.0, help="Samples sent per second.")
+    ] = 1000.0,
+    silence_ms: Annotated[
+        float, typer.Option(min=1.0, max=1000.0, help="Host silence (ms) that zeroes the force.")
+    ] = 100.0,
+    origin_mm: Annotated[
+        str, typer.Option(help="The stylus point that is the device frame's zero, X,Y,Z (mm).")
+    ] = "0,0,0",
+    duration: Annotated[
+        float | None, typer.Option(min=0.0, help="Stop after this many seconds.")
+    ] = None,
+):
+    """Drive a 3D Systems Touch (OpenHaptics) as hsastudy's device: stylus and buttons out,
+    forces in, clamped to the device's limit, zero when hsastudy goes silent."""
+    from ..inputs.live.touch import load_hd, run_touch_bridge
+
+    try:
+        origin = tuple(float(v) / 1000.0 for v in origin_mm.split(","))
+    except ValueError:
+        origin = ()
+    if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+        raise typer.BadParameter(f"--origin-mm {origin_mm!r}: expected X,Y,Z in millimetres")
+    load_hd()  # no OpenHaptics: one line saying what to install, before anything else
+    out.print(f"Touch bridge -> udp://{host}:{port} at {rate:g} Hz (Ctrl-C ends it)")
+    r = run_touch_bridge(host, port, rate, silence_ms / 1000.0, origin, duration)
+    out.print(
+        f"Touch bridge: sent {r['samples_sent']} samples, received {r['forces_received']} "
+        f"forces, {r['servo_ticks']} servo ticks, force limit {r['force_limit_n']:g} N"
     )
 
 

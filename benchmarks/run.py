@@ -5,8 +5,9 @@
 Uses hsastudy's public API only (it is not part of the package). Rows: the safety filter's back
 ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
 logged 120 s trial, the whole synthetic study, analyze cold/cached, the live loop at 1 kHz
-against the fake device (alone, and with the status console and a Foxglove client), and layout
-generation. Non-finite values are written as null.
+against the fake device (alone, and with the status console, a Foxglove client, the
+participant's view), the view's frame rate, and layout generation. Non-finite values are
+written as null.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ TARGETS = {
     "layouts_192_s": ("<=", 5.0),
     "live_1khz_overrun_pct": ("<", 0.1),
     "live_1khz_p99_ms": ("<=", 0.5),
+    "view_fps_1280x720": (">=", 60.0),
 }
 
 
@@ -422,11 +424,13 @@ def bench_live(
     seconds: float = 30.0,
     console: bool = False,
     foxglove: bool = False,
+    view: bool = False,
 ) -> dict:
     """Overruns and tick latency of the live loop at rate_hz against the fake device (in its own
     process), with another process keeping the second core busy; console: with the operator's
     status panel drawn (into /dev/null) by its process; foxglove: serving the trial to a
-    connected Foxglove client (the TypeScript one, subscribed to every topic)."""
+    connected Foxglove client (the TypeScript one, subscribed to every topic); view: with the
+    participant's window open (its process, SDL's offscreen driver unless a display is set)."""
     import multiprocessing
 
     from hsastudy.inputs.live import LiveInput
@@ -445,15 +449,24 @@ def bench_live(
     engine = sim.Engine(timed, layout, p.condition("HSA"), dt_s=1.0 / rate_hz)
     record = {"participant": "P00", "trial": 1, "block": 1, "condition": "HSA", "attempt": 1,
               "layout": layout.to_dict(), "input": src.describe()}  # fmt: skip
-    watchers, client, received = [], None, None
+    watchers, client, received, window = [], None, None, None
     try:
-        if console:
-            from hsastudy.cli.console import OperatorConsole
+        if console or view:
             from hsastudy.status import TrialBoard
 
             board = TrialBoard(src.stats_counters)
-            board.readers.append(OperatorConsole(board.board, 1, seconds, True, devnull=True))
             watchers.append(board)
+        if console:
+            from hsastudy.cli.console import OperatorConsole
+
+            board.readers.append(OperatorConsole(board.board, 1, seconds, True, devnull=True))
+        if view:
+            from hsastudy.camera import Camera
+            from hsastudy.cli.window import ParticipantView
+
+            window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
+            board.readers.append(window)
+            time.sleep(3.0)  # its window open and its kernels loaded before the trial
         if foxglove:
             from hsastudy.livestream import LiveStream
 
@@ -476,6 +489,7 @@ def bench_live(
         sinks = [w.begin(record, engine.dt, start_ns) for w in watchers]
         with src.pacing():
             sim.fly(engine, src, sinks)
+        view_fps = window.frames_per_second() if window is not None else None
     finally:
         for proc in (fake, busy):
             if proc.pid is not None:
@@ -491,16 +505,19 @@ def bench_live(
            "console": console, "foxglove": foxglove, **src.stats.summary()}  # fmt: skip
     if received is not None:
         out["foxglove_ticks_received"] = received.get("/hsa/tick", 0)
+    if view:
+        out["view_fps"] = view_fps
     return out
 
 
 LIVE_SETUPS = {"neither": {}, "console": {"console": True}, "foxglove": {"foxglove": True},
-               "both": {"console": True, "foxglove": True}}  # fmt: skip
+               "both": {"console": True, "foxglove": True}, "view": {"view": True}}  # fmt: skip
 
 
 def bench_live_operator(p: Protocol, seconds: float, rounds: int) -> dict:
-    """The live 1 kHz loop without and with the operator's side, interleaved (neither, console,
-    Foxglove, both; `rounds` times) so a noisy machine weighs on all alike: medians per setup."""
+    """The live 1 kHz loop without and with the operator's side and the participant's view,
+    interleaved (neither, console, Foxglove, both, view; `rounds` times) so a noisy machine
+    weighs on all alike: medians per setup."""
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_SETUPS}
     for _ in range(rounds):
         for name, kw in LIVE_SETUPS.items():
@@ -516,10 +533,48 @@ def bench_live_operator(p: Protocol, seconds: float, rounds: int) -> dict:
             "overrun_pct_runs": [r["overrun_pct"] for r in rs],
             "p99_tick_ms_runs": [r["p99_tick_ms"] for r in rs],
         }
-        if "foxglove_ticks_received" in rs[0]:
-            out[name]["foxglove_ticks_received"] = [r["foxglove_ticks_received"] for r in rs]
+        for key in ("foxglove_ticks_received", "view_fps"):
+            if key in rs[0]:
+                out[name][key] = [r[key] for r in rs]
     out["seconds"], out["rounds"] = seconds, rounds
     return out
+
+
+def bench_view(p: Protocol, frames: int = 200) -> dict:
+    """Frames per second of the participant's view at the protocol's size (1280 x 720):
+    the picture alone (camera.render), and the whole window frame (render, blit, flip) on
+    SDL's offscreen driver, along a flight through a layout."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    from hsastudy.camera import Camera, render
+    from hsastudy.camera import warm_up as warm_camera
+    from hsastudy.cli.window import Window
+
+    camera = Camera.from_protocol(p)
+    layout = generate_layout(3, p)
+    x0, y0, _ = layout.start
+    poses = [(x0 + 0.02 * k, y0 + 0.5 * math.sin(0.05 * k), 0.01 * k) for k in range(frames)]
+    warm_camera()
+    buf = np.empty((camera.width_px, camera.height_px, 3), np.uint8)
+    times = []
+    for pose in poses:
+        t0 = time.perf_counter()
+        render(camera, layout, *pose, (), out=buf)
+        times.append(time.perf_counter() - t0)
+    window = Window(camera)
+    frame_times = []
+    try:
+        for pose in poses:
+            t0 = time.perf_counter()
+            window.draw(layout, pose, (), corner="targets 0/4")
+            frame_times.append(time.perf_counter() - t0)
+    finally:
+        window.close()
+    render_ms = statistics.median(times) * 1e3
+    frame_ms = statistics.median(frame_times) * 1e3
+    return {"size": [camera.width_px, camera.height_px], "frames": frames,
+            "render_median_ms": render_ms, "render_fps": 1e3 / render_ms,
+            "window_frame_median_ms": frame_ms, "window_fps": 1e3 / frame_ms,
+            "driver": os.environ["SDL_VIDEODRIVER"]}  # fmt: skip
 
 
 def versions() -> dict:
@@ -550,6 +605,8 @@ def run(quick: bool = False) -> dict:
     results["power"] = bench_power(p, 3 if quick else 10)
     results.update(bench_study_and_analyze(p, 1))
     results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
+    results["view"] = bench_view(p, 50 if quick else 300)
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # (the live view's window, offscreen)
     results["live_operator"] = bench_live_operator(p, 5.0 if quick else 20.0, 1 if quick else 2)
     f = results["filter_dt_0.01"]
     headline = {
@@ -566,6 +623,7 @@ def run(quick: bool = False) -> dict:
         "analyze_cached_s": results["analyze_cached_s"],
         "layouts_192_s": results["layouts_192_s"],
     }
+    headline["view_fps_1280x720"] = results["view"]["window_fps"]
     live = results["live_1khz"]
     if "overrun_pct" in live:
         headline["live_1khz_overrun_pct"] = live["overrun_pct"]
@@ -645,6 +703,12 @@ def main(argv=None) -> int:
         f"4 sizes x 100 studies ≈ {pw['scaled_4x100_min']:.1f} min"
     )
     con.print(f"live 1 kHz: {results['live_1khz']}")
+    v = results["view"]
+    con.print(
+        f"participant view {v['size'][0]}x{v['size'][1]}: picture {v['render_median_ms']:.1f} ms "
+        f"({v['render_fps']:.0f} fps), window frame {v['window_frame_median_ms']:.1f} ms "
+        f"({v['window_fps']:.0f} fps, SDL {v['driver']})"
+    )
     t = Table("live 1 kHz with", "overruns % (median)", "p99 tick ms (median)", "runs",
               title="the operator's side (interleaved)")  # fmt: skip
     for name in LIVE_SETUPS:

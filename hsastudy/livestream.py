@@ -11,6 +11,7 @@ Loopback only, unless the caller allows another address.
 
 from __future__ import annotations
 
+import bisect
 import ipaddress
 import socket
 
@@ -93,6 +94,10 @@ class LiveStream:
         encoder.header()
         return _StreamSink(self, encoder)
 
+    def put(self, topic: str, ns: int, data: bytes) -> None:
+        """One message (topic, log time in ns, the log's JSON bytes) to every subscriber."""
+        self._put(topic, ns, data)
+
     def _put(self, topic: str, ns: int, data: bytes) -> None:
         channel = self._channels[topic]
         if channel.has_sinks():
@@ -108,6 +113,34 @@ class LiveStream:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class LogReplay:
+    """A logged trial served through a LiveStream as a playback clock moves (`view FILE.mcap
+    --foxglove`): each message of the log (`mcaplog.raw_messages`, the very bytes) once, when
+    the clock passes its log time; a seek backwards starts the session again (clients reset)
+    and sends the log from its start up to the new time."""
+
+    def __init__(self, stream: LiveStream, messages: list[tuple[str, int, bytes]]):
+        self.stream = stream
+        self.messages = sorted(messages, key=lambda m: m[1])
+        self.times = [m[1] for m in self.messages]
+        self.latched = [m for m in self.messages if m[0] in LATCHED]
+        self.sent = 0
+
+    def advance(self, log_ns: int) -> None:
+        """Send what the log holds up to log time log_ns (ns)."""
+        k = bisect.bisect_right(self.times, log_ns)
+        if k < self.sent:
+            self.stream.server.clear_session()
+            self.sent = 0
+        if self.stream._resend:
+            self.stream._resend = False
+            for topic, ns, data in self.latched:
+                self.stream.put(topic, ns, data)
+        for topic, ns, data in self.messages[self.sent : k]:
+            self.stream.put(topic, ns, data)
+        self.sent = max(self.sent, k)
 
 
 class _Latch(ServerListener):

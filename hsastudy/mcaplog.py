@@ -29,7 +29,7 @@ from .records import TICK_EXTRAS, TICK_FIELDS, Event, Tick
 from .topics import HSA_SCHEMAS, TOPICS, TopicEncoder, encode_tick, topic_schemas
 
 __all__ = ["HSA_SCHEMAS", "TICK_ARRAYS", "TOPICS", "TrialLog", "TrialLogWriter", "encode_tick"]
-__all__ += ["read_trial"]
+__all__ += ["raw_messages", "read_trial"]
 
 PROFILE = "hsastudy"
 FLUSH_INTERVAL_S = 0.5
@@ -171,6 +171,14 @@ def _messages(stream: IO[bytes]):
     except Exception as exc:  # noqa: BLE001  (damaged bytes raise many kinds: zstd, magic, ...)
         return False, f"damaged data after the last good record ({type(exc).__name__})", True
     return complete, None if complete else "no footer", False
+
+
+def raw_messages(path: str | Path) -> list[tuple[str, int, bytes]]:
+    """Every message of a log as written: (topic, log time in ns, JSON bytes), in file order
+    (as far as the file is readable; `read_trial` says whether it is whole)."""
+    read_trial(path, with_ticks=False)  # the same checks and errors as reading it
+    with open(path, "rb") as f:
+        return [(topic, m.log_time, m.data) for topic, m in _messages(f)]
 
 
 def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:

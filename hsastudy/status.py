@@ -1,10 +1,12 @@
-"""A running trial's status, for the operator's console: a snapshot in shared memory.
+"""A running trial's status, for the operator's console and the participant's view: a snapshot
+in shared memory.
 
 The trial loop writes a handful of numbers into a shared array as it goes (`StatusSink`, a
 `sim.TickSink`: a few stores per tick, no allocation, no system call, never a wait); a console
-in another thread or process reads them whenever it likes (`StatusBoard.read`) and never touches
-the loop. What changes once per trial (who, which trial, the condition) travels separately,
-before the trial starts (`TrialInfo`). A reader sees each number as of some tick: the snapshot
+or a view in another thread or process reads them whenever it likes (`StatusBoard.read`) and
+never touches the loop (the view writes back only its own slots: the space bar, its frame
+rate). What changes once per trial (who, which trial, the condition) travels separately, before
+the trial starts (`TrialInfo`). A reader sees each number as of some tick: the snapshot
 is for a display, not a record (the log is the record).
 """
 
@@ -39,7 +41,7 @@ SLOTS = (
     "x_m",  # the UAV's pose after the newest tick (world frame)
     "y_m",
     "yaw_rad",
-    "inspected_mask",  # bit k: target k inspected
+    "inspected_mask",  # bit k: target k inspected (targets.count is at most 20)
     "shown",  # written by the console: the last generation it has finished showing
     "closing",  # 1: the run is over, the console and the view end
     "key_presses",  # written by the participant's view: space-bar presses so far
@@ -277,8 +279,8 @@ class StatusSink:
 class TrialBoard:
     """The board of one run, as a `runner.TrialObserver`: each trial starts a generation,
     announced to the board's readers (the console, the participant's view: each has
-    `announce(generation, record)` and `close()`), and the trial's sink writes it.
-    Use as a context manager: it closes its readers, then the board."""
+    `announce(generation, record)` and `close()`), and the trial's sink writes it. `close()`
+    closes its readers, then the board."""
 
     def __init__(self, link: LinkCounters | None = None):
         self.board = StatusBoard()
@@ -300,9 +302,3 @@ class TrialBoard:
         for reader in self.readers:
             reader.close()
         self.board.close()
-
-    def __enter__(self) -> TrialBoard:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

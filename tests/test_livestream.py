@@ -99,3 +99,35 @@ def test_a_port_in_use_is_a_clear_error():
     with LiveStream("127.0.0.1", 0) as first:
         with pytest.raises(HsaStudyError, match="cannot serve Foxglove on 127.0.0.1"):
             LiveStream("127.0.0.1", first.port)
+
+
+def test_a_logged_trial_played_back_to_a_client_is_the_log(tmp_path, monkeypatch):
+    """`view FILE.mcap --foxglove`: the playback clock sends each of the log's messages once,
+    the very bytes, in log-time order."""
+    from hsastudy.livestream import LogReplay
+    from hsastudy.mcaplog import raw_messages
+
+    interop = node_interop()
+    study = short_trial_study(tmp_path, monkeypatch)
+    assert run_cli("run", "S01").exit_code == 0
+    [path] = (study / "participants" / "S01" / "trials").glob("*.mcap")
+    messages = raw_messages(path)
+    ticks = [(ns, data.decode()) for topic, ns, data in messages if topic == "/hsa/tick"]
+    with LiveStream("127.0.0.1", 0) as stream:
+        client = subprocess.Popen(
+            ["node", "foxglove_client.cjs", stream.url, "60"],
+            cwd=interop, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 30
+        while not stream.has_subscribers("/hsa/tick") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        replay = LogReplay(stream, messages)
+        for ns, _ in ticks[::10]:  # a playback clock, frame by frame
+            replay.advance(ns)
+            time.sleep(0.001)
+        replay.advance(ticks[-1][0] + 10**9)  # to the end: trial_end ends the client
+        out, errs = client.communicate(timeout=60)
+    assert client.returncode == 0, errs
+    got = json.loads(out)
+    assert [(int(r["log_time"]), r["raw"]) for r in got["ticks"]] == ticks
+    assert got["counts"]["/scene"] >= 1 and got["counts"]["/hsa/trial"] >= 1

@@ -168,6 +168,12 @@ def test_playback_of_a_log_draws_frames_until_quit(tmp_path, monkeypatch):
     res = run_cli("view", log_path, "--size", "320x180")
     assert res.exit_code == 0, res.stderr
     assert re.search(r": 10 frames shown", res.stdout)
+    calls["n"] = 0
+    res = run_cli("view", log_path, "--size", "320x180", "--foxglove", "127.0.0.1:0")
+    assert res.exit_code == 0, res.stderr
+    assert "serving the playback to Foxglove at ws://127.0.0.1:" in res.stdout
+    res = run_cli("view", log_path, "--foxglove", "0.0.0.0:8765")
+    assert res.exit_code == 2 and "--allow-remote" in res.stderr
 
 
 def test_a_live_trial_with_the_view_open_completes_and_holds_its_rate(tmp_path, monkeypatch):

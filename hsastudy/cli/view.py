@@ -57,20 +57,38 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
 def play(
     file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")],
     size: Annotated[str | None, typer.Option(help="Window size WIDTHxHEIGHT.")] = None,
+    foxglove: Annotated[
+        str | None,
+        typer.Option(metavar="[HOST:]PORT", help="Serve the playback to Foxglove as well."),
+    ] = None,
+    allow_remote: Annotated[
+        bool, typer.Option(help="Allow a non-loopback address for --foxglove.")
+    ] = False,
     protocol: ProtocolOpt = None,
     study: StudyOpt = None,
 ):
     """Play a logged trial in the participant's view (space pause, ←/→ seek 5 s, ↑/↓ speed,
-    Home restart, Esc quit)."""
+    Home restart, Esc quit); --foxglove serves the log's messages as they are played."""
     from ..camera import Camera
-    from ..mcaplog import read_trial
+    from ..mcaplog import raw_messages, read_trial
     from ..protocol import from_dict
     from .window import play_log
 
     log = read_trial(file)
     p = from_dict(log.trial["protocol"]) if "protocol" in log.trial else None
     p = p or context(study, protocol).protocol
-    frames = play_log(log, Camera.from_protocol(p, _size(size)), p.view.fps)
+    camera = Camera.from_protocol(p, _size(size))
+    if foxglove is None:
+        frames = play_log(log, camera, p.view.fps)
+    else:
+        from ..livestream import LiveStream, LogReplay, parse_address
+
+        messages = raw_messages(file)
+        tick_ns = [ns for topic, ns, _ in messages if topic == "/hsa/tick"]
+        with LiveStream(*parse_address(foxglove, allow_remote)) as stream:
+            out.print(f"serving the playback to Foxglove at {stream.url}")
+            replay = LogReplay(stream, messages)
+            frames = play_log(log, camera, p.view.fps, lambda k: replay.advance(tick_ns[k]))
     out.print(f"{escape(str(file))}: {frames} frames shown")
 
 

@@ -170,9 +170,10 @@ class ParticipantView:
         self.layouts.close()
 
 
-def play_log(log, camera: Camera, fps: float) -> int:
+def play_log(log, camera: Camera, fps: float, on_frame=None) -> int:
     """Play a trial log (`mcaplog.TrialLog`) back in a window until Esc, q or the window is
-    closed; returns the frames drawn."""
+    closed; returns the frames drawn. on_frame(k): called with the tick index shown, each frame
+    (a live stream of the playback)."""
     import pygame
 
     layout = Layout.from_dict(log.trial["layout"])
@@ -198,6 +199,8 @@ def play_log(log, camera: Camera, fps: float) -> int:
                 t = min(float(t_s[-1]), t + (now - last) * speed)
             last = now
             k = min(len(t_s) - 1, int(np.searchsorted(t_s, t)))
+            if on_frame is not None:
+                on_frame(k)
             seen = [target for when, target in inspections if when <= t]
             state = "" if playing else ", paused"
             window.draw(layout, (pos[k, 0], pos[k, 1], yaw[k]), seen,

@@ -60,12 +60,27 @@ def run(
     ctx = context(study_dir, protocol, root)
     p, ws = ctx.protocol, ctx.ws
     ws.read_schedule(participant)  # an id without a schedule is refused before anything else
+    if input_kind is InputKind.recorded and recording is None:
+        raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
+    for a in runner.scan_attempts(ws, participant):
+        if a.status != COMPLETE:
+            err.print(
+                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
+                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
+                "the trial runs again as a new attempt"
+            )
+    if trial is not None:
+        todo = [trial]
+    else:
+        todo = runner.pending_trials(ws, participant)
+        if not todo:
+            out.print(f"{participant}: every scheduled trial is complete")
+            return
+        todo = todo if run_all else todo[:1]
     live = None
     if input_kind is InputKind.synthetic:
         make = study.synthetic_source(p, participant, seed)
     elif input_kind is InputKind.recorded:
-        if recording is None:
-            raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
         make = study.recorded_source(p, recording)
     else:
         from ..inputs.live import LiveInput
@@ -84,81 +99,72 @@ def run(
         def make(layout, row):
             return Paced(unpaced(layout, row), p.control.dt_s)
 
-    stream = None
-    if foxglove is not None:
-        from ..livestream import LiveStream, parse_address
-
-        host, port = parse_address(foxglove, allow_remote)
-        stream = LiveStream(host, port)
-        err.print(
-            f"serving the trial to Foxglove at {stream.url} (open connection: Foxglove "
-            "WebSocket; layout: hsastudy/foxglove_layout.json)"
-        )
-        if not realtime and live is None:
-            err.print("[yellow]note:[/] without --realtime the trial flies faster than real time")
-
-    for a in runner.scan_attempts(ws, participant):
-        if a.status != COMPLETE:
-            err.print(
-                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
-                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
-                "the trial runs again as a new attempt"
-            )
-    if trial is not None:
-        todo = [trial]
-    else:
-        todo = runner.pending_trials(ws, participant)
-        if not todo:
-            out.print(f"{participant}: every scheduled trial is complete")
-            return
-        todo = todo if run_all else todo[:1]
     from ..status import TrialBoard
     from .console import OperatorConsole
 
-    n_trials = len(ws.read_schedule(participant)["trials"])
-    board = TrialBoard(None if live is None else live.stats_counters)
-    console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
-    board.readers.append(console)
-    observers = (board,) if stream is None else (board, stream)
-    window = None
-    if view:
-        from ..camera import Camera
-        from ..inputs import KeyboardInspect
-        from .window import ParticipantView
-
-        window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
-        board.readers.append(window)
-        if live is not None:  # the space bar inspects, as in the paper
-            with_keys = make
-
-            def make(layout, row):
-                return KeyboardInspect(with_keys(layout, row), window.keys)
-
+    stream, board, window = None, None, None
     try:
+        if foxglove is not None:
+            stream = _foxglove_stream(foxglove, allow_remote, paced=realtime or live is not None)
+        board = TrialBoard(None if live is None else live.stats_counters)
+        n_trials = len(ws.read_schedule(participant)["trials"])
+        console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
+        board.readers.append(console)
+        if view:
+            from ..camera import Camera
+            from ..inputs import KeyboardInspect
+            from .window import ParticipantView
+
+            window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
+            board.readers.append(window)
+            if live is not None:  # the space bar inspects, as in the paper
+                with_keys = make
+
+                def make(layout, row):
+                    return KeyboardInspect(with_keys(layout, row), window.keys)
+
+        observers = (board,) if stream is None else (board, stream)
         for index in todo:
             path = runner.run_trial(p, ws, participant, index, make, again=again,
                                     observers=observers)  # fmt: skip
             console.shown()
             if live is not None:
-                st = live.link_summary()
-                p99 = st["p99_tick_ms"]
-                out.print(
-                    f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
-                    f"({st['overrun_pct']:.3f} %), p99 tick "
-                    f"{'–' if p99 is None else f'{p99:.3f}'} ms, {st['lost']} lost, "
-                    f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
-                    f" bad packets, {st['pauses']} pauses"
-                )
+                _print_link(live.link_summary())
             log = read_trial(path, with_ticks=False)
             out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
             if window is not None:
                 out.print(f"participant view: {window.frames_per_second():.0f} frames/s")
     finally:
-        board.close()
+        if board is not None:
+            board.close()
         if stream is not None:
             stream.close()
         if live is not None:
             live.close()
+
+
+def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
+    from ..livestream import LiveStream, parse_address
+
+    stream = LiveStream(*parse_address(address, allow_remote))
+    err.print(
+        f"serving the trial to Foxglove at {stream.url} (open connection: Foxglove "
+        "WebSocket; layout: hsastudy/foxglove_layout.json)"
+    )
+    if not paced:
+        err.print("[yellow]note:[/] without --realtime the trial flies faster than real time")
+    return stream
+
+
+def _print_link(st: dict) -> None:
+    p99 = st["p99_tick_ms"]
+    out.print(
+        f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
+        f"({st['overrun_pct']:.3f} %), p99 tick "
+        f"{'–' if p99 is None else f'{p99:.3f}'} ms, {st['lost']} lost, "
+        f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
+        f" bad packets, {st['pauses']} pauses"
+    )
 
 
 def status(

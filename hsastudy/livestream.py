@@ -12,13 +12,12 @@ Loopback only, unless the caller allows another address.
 from __future__ import annotations
 
 import bisect
-import ipaddress
-import socket
 
 import foxglove
 from foxglove.websocket import ServerListener
 
 from .errors import HsaStudyError
+from .netaddr import listen_ip
 from .records import Event, Tick
 from .topics import TopicEncoder, topic_schemas
 
@@ -40,17 +39,7 @@ def parse_address(address: str, allow_remote: bool = False) -> tuple[str, int]:
             f"--foxglove {address!r}: expected [HOST:]PORT with a port 0-65535, e.g. 8765 or "
             "127.0.0.1:8765"
         )
-    try:
-        ip = ipaddress.ip_address(socket.gethostbyname(host))
-    except (OSError, ValueError):
-        raise HsaStudyError(f"--foxglove {address!r}: cannot resolve {host!r}") from None
-    if not ip.is_loopback and not allow_remote:
-        raise HsaStudyError(
-            f"--foxglove {address!r}: {ip} is not a loopback address; serving the trial on "
-            "another interface must be allowed explicitly",
-            remedy="allow_remote",
-        )
-    return str(ip), port
+    return listen_ip(host, f"--foxglove {address!r}", "serving the trial", allow_remote), port
 
 
 class LiveStream:

@@ -18,12 +18,11 @@ if it shows that it started again: a new session number, or a sequence that star
 
 from __future__ import annotations
 
-import ipaddress
-import socket
 import struct
 from urllib.parse import urlparse
 
 from ...errors import HsaStudyError
+from ...netaddr import listen_ip
 
 SAMPLE = struct.Struct("<4sHHII4dI")
 FORCE = struct.Struct("<4sHHI3d")
@@ -43,17 +42,7 @@ def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
             f"device address {url!r}: expected udp://HOST:PORT with a port 1-65535, "
             "e.g. udp://127.0.0.1:9870"
         )
-    try:
-        ip = ipaddress.ip_address(socket.gethostbyname(u.hostname))
-    except (OSError, ValueError):
-        raise HsaStudyError(f"device address {url!r}: cannot resolve {u.hostname!r}") from None
-    if not ip.is_loopback and not allow_remote:
-        raise HsaStudyError(
-            f"device address {url!r}: {ip} is not a loopback address; listening on another "
-            "interface must be allowed explicitly",
-            remedy="allow_remote",
-        )
-    return str(ip), port
+    return listen_ip(u.hostname, f"device address {url!r}", "listening", allow_remote), port
 
 
 def pack_sample(

@@ -81,7 +81,8 @@ def render(
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """The participant's picture at pose (x, y, yaw) (world frame; m, rad): the forward camera
-    with the inspection inset at its top right. inspected: indices of the targets inspected.
+    with the inspection inset in its top right corner (rows 0..inset_height_px, the last
+    inset_width_px columns). inspected: indices of the targets inspected.
     Returns (height_px, width_px, 3) uint8 RGB: a view of a column-major (width, height, 3)
     buffer (`out` if given: what pygame's surfarray blits directly)."""
     h, w = camera.height_px, camera.width_px
@@ -95,9 +96,7 @@ def render(
     _forward(img, x_m, y_m, yaw_rad, camera.focal_px, camera.camera_height_m, trees,
              layout.tree_radius_m, targets, done, camera.target_radius_m, aw, ah)  # fmt: skip
     iw, ih = camera.inset_width_px, camera.inset_height_px
-    margin = max(4, w // 80)
-    x0 = w - iw - margin
-    _inset(img, margin, x0, ih, iw, x_m, y_m, yaw_rad, camera.camera_height_m,
+    _inset(img, 0, w - iw, ih, iw, x_m, y_m, yaw_rad, camera.camera_height_m,
            math.radians(camera.inset_fov_deg), trees, layout.tree_radius_m, targets, done,
            camera.target_radius_m, aw, ah)  # fmt: skip
     return img.transpose(1, 0, 2)

@@ -75,9 +75,7 @@ def test_a_tree_is_not_in_the_forward_view_once_the_uav_turns_away(cam):
 
 
 def inset(cam, img):
-    margin = max(4, cam.width_px // 80)
-    x0 = cam.width_px - cam.inset_width_px - margin
-    return img[margin : margin + cam.inset_height_px, x0 : x0 + cam.inset_width_px]
+    return img[: cam.inset_height_px, cam.width_px - cam.inset_width_px :]  # the top right corner
 
 
 def count(img, colour):

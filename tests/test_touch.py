@@ -21,15 +21,19 @@ from .conftest import ROOT, run_cli
 STUB = ROOT / "tests" / "touch_stub" / "hd_stub.c"
 
 
-@pytest.fixture(scope="module")
-def libhd(tmp_path_factory) -> Path:
+def build_stub(folder: Path, *flags: str) -> Path:
     if shutil.which("gcc") is None:
         pytest.skip("gcc is not installed: the stand-in libHD cannot be built")
-    out = tmp_path_factory.mktemp("hd") / "libHD.so"
-    res = subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-o", str(out), str(STUB),
+    out = folder / "libHD.so"
+    res = subprocess.run(["gcc", "-shared", "-fPIC", "-O2", *flags, "-o", str(out), str(STUB),
                           "-lpthread", "-lm"], capture_output=True, text=True)  # fmt: skip
     assert res.returncode == 0, res.stderr
     return out
+
+
+@pytest.fixture(scope="module")
+def libhd(tmp_path_factory) -> Path:
+    return build_stub(tmp_path_factory.mktemp("hd"))
 
 
 def test_clamp_keeps_the_direction_and_never_exceeds_the_limit():
@@ -119,6 +123,36 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
         bridge.join(timeout=5)
         host.close()
     assert result["force_limit_n"] == 0.88 and result["servo_ticks"] > 100
+
+
+def test_a_reduced_library_without_a_force_limit_gets_the_touchs(tmp_path, monkeypatch):
+    """No hdGetError/hdUnschedule/hdDisableDevice, no HD_NOMINAL_MAX_CONTINUOUS_FORCE: the
+    bridge still runs, at the Touch's 0.88 N."""
+    lib = build_stub(tmp_path, "-DREDUCED")
+    monkeypatch.setenv(LIBRARY_ENV, str(lib))
+    stub = ctypes.CDLL(str(lib))
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind(("127.0.0.1", 0))
+    host.settimeout(2.0)
+    done = threading.Event()
+    result = {}
+    bridge = threading.Thread(target=lambda: result.update(run_touch_bridge(
+        "127.0.0.1", host.getsockname()[1], 500.0, stop=done.is_set)))  # fmt: skip
+    bridge.start()
+    try:
+        data, peer = host.recvfrom(512)
+        seq = SAMPLE.unpack(data)[3]
+        for k in range(20):
+            host.sendto(pack_force(seq + k, (0.0, 5.0, 0.0)), peer)
+            time.sleep(0.01)
+        f = (ctypes.c_double * 3)()
+        stub.stub_applied_force(f)
+        assert tuple(f) == pytest.approx((0.0, 0.88, 0.0))
+    finally:
+        done.set()
+        bridge.join(timeout=5)
+        host.close()
+    assert result["force_limit_n"] == 0.88
 
 
 def test_without_openhaptics_device_touch_says_what_to_install(tmp_path, monkeypatch):

@@ -1,7 +1,7 @@
 /* A stand-in for OpenHaptics' libHD (the handful of hd* calls hsastudy's Touch bridge uses),
  * so the bridge's own code runs in CI without a device. Built by tests/test_touch.py:
  *
- *     gcc -shared -fPIC -O2 -o libHD.so hd_stub.c -lpthread
+ *     gcc -shared -fPIC -O2 -o libHD.so hd_stub.c -lpthread -lm    (-DREDUCED: see below)
  *
  * The "device" is a stylus at a position the test sets (stub_set_state, millimetres and
  * button bits, as HD reports them) and a motor that applies, at each hdEndFrame, the force
@@ -38,10 +38,11 @@ static void *user_data[MAX_CALLBACKS];
 static pthread_t scheduler;
 
 HHD hdInitDevice(const char *name) { (void)name; return 1; }
-void hdDisableDevice(HHD h) { (void)h; }
 void hdEnable(HDenum cap) { if (cap == HD_FORCE_OUTPUT) force_enabled = 1; }
+#ifndef REDUCED /* -DREDUCED: a stand-in without the optional calls, not reporting its limit */
+void hdDisableDevice(HHD h) { (void)h; }
 HDErrorInfo hdGetError(void) { HDErrorInfo e = {0, 0, 0}; return e; }
-const char *hdGetErrorString(unsigned int code) { (void)code; return "stub error"; }
+#endif
 
 void hdBeginFrame(HHD h) { (void)h; }
 void hdEndFrame(HHD h) {
@@ -57,8 +58,10 @@ void hdEndFrame(HHD h) {
 void hdGetDoublev(HDenum what, double *v) {
     pthread_mutex_lock(&lock);
     if (what == HD_CURRENT_POSITION) memcpy(v, position_mm, sizeof position_mm);
+#ifndef REDUCED
     if (what == HD_NOMINAL_MAX_CONTINUOUS_FORCE) v[0] = 0.88; /* the Touch's, N */
     if (what == HD_NOMINAL_MAX_FORCE) v[0] = 3.3;
+#endif
     pthread_mutex_unlock(&lock);
 }
 void hdGetIntegerv(HDenum what, int *v) { if (what == HD_CURRENT_BUTTONS) *v = buttons; }
@@ -97,9 +100,11 @@ HDSchedulerHandle hdScheduleAsynchronous(HDSchedulerCallback cb, void *data, HDu
         if (!callbacks[i]) { user_data[i] = data; callbacks[i] = cb; return (HDSchedulerHandle)i + 1; }
     return 0;
 }
+#ifndef REDUCED
 void hdUnschedule(HDSchedulerHandle handle) {
     if (handle >= 1 && handle <= MAX_CALLBACKS) callbacks[handle - 1] = 0;
 }
+#endif
 
 /* test hooks */
 void stub_set_state(double x_mm, double y_mm, double z_mm, int bits) {

@@ -5,8 +5,9 @@ stylus (HD_CURRENT_POSITION, mm -> m, minus an origin; HD's frame is the protoco
 x right, y up, z toward the user) and its two buttons (button 1 -> bit 1, yaw left; button 2 ->
 bit 2, yaw right; inspection is the participant's space bar) at `rate_hz`, and applies the
 forces hsastudy sends in the device's servo loop (hdScheduleAsynchronous, about 1 kHz):
-clamped to the device's nominal continuous force (HD_NOMINAL_MAX_CONTINUOUS_FORCE; the norm is
-scaled, the direction kept, and never exceeded), and zero the moment the host has been silent
+clamped to the device's nominal continuous force (HD_NOMINAL_MAX_CONTINUOUS_FORCE, or the
+Touch's 0.88 N if the library does not report it; the norm is scaled, the direction kept, and
+never exceeded), and zero the moment the host has been silent
 for `silence_s`. On the way out the force is set to zero before the scheduler stops.
 
 Which library: HSASTUDY_LIBHD (a path), else "libHD.so" as the dynamic loader finds it (the
@@ -51,6 +52,10 @@ class HDErrorInfo(ctypes.Structure):
 
 
 CALLBACK = ctypes.CFUNCTYPE(ctypes.c_uint, ctypes.c_void_p)
+# Calls the bridge makes when the library has them (a reduced stand-in may not): errors are then
+# not read, and the device not released at the end.
+OPTIONAL = ("hdGetError", "hdUnschedule", "hdDisableDevice")
+TOUCH_CONTINUOUS_FORCE_N = 0.88  # the Touch's nominal continuous force (3D Systems' specification)
 
 
 def load_hd():
@@ -80,9 +85,17 @@ def load_hd():
         try:
             f = getattr(hd, fn)
         except AttributeError:
+            if fn in OPTIONAL:
+                continue
             raise HsaStudyError(f"{name} has no {fn}: not OpenHaptics' libHD. {INSTALL}") from None
         f.argtypes, f.restype = args, res
     return hd
+
+
+def _call(hd, fn: str, *args):
+    """An optional HD call (OPTIONAL), if the library has it."""
+    f = getattr(hd, fn, None)
+    return None if f is None else f(*args)
 
 
 def clamp(force, limit: float) -> tuple[float, float, float]:
@@ -135,8 +148,8 @@ class _Servo:
         b = self._btn.value
         self.buttons = (1 if b & HD_DEVICE_BUTTON_1 else 0) | (2 if b & HD_DEVICE_BUTTON_2 else 0)
         self.ticks += 1
-        err = hd.hdGetError()
-        if err.errorCode != 0:
+        err = _call(hd, "hdGetError")
+        if err is not None and err.errorCode != 0:
             self.error = err.errorCode
             return HD_CALLBACK_DONE
         return HD_CALLBACK_CONTINUE
@@ -156,11 +169,15 @@ def run_touch_bridge(
     servo ticks, the device's force limit)."""
     hd = load_hd()
     handle = hd.hdInitDevice(None)  # HD_DEFAULT_DEVICE
-    if handle == HD_INVALID_HANDLE or hd.hdGetError().errorCode != 0:
+    err = _call(hd, "hdGetError")
+    if handle == HD_INVALID_HANDLE or (err is not None and err.errorCode != 0):
         raise HsaStudyError("the Touch did not initialise: is it connected and calibrated?")
-    limit = (ctypes.c_double * 1)()
-    hd.hdGetDoublev(HD_NOMINAL_MAX_CONTINUOUS_FORCE, limit)
-    servo = _Servo(hd, handle, float(limit[0]), silence_s, tuple(origin_m))
+    reported = (ctypes.c_double * 1)(math.nan)
+    hd.hdGetDoublev(HD_NOMINAL_MAX_CONTINUOUS_FORCE, reported)
+    limit = float(reported[0])
+    if not (math.isfinite(limit) and limit > 0):  # the library did not say: the Touch's own
+        limit = TOUCH_CONTINUOUS_FORCE_N
+    servo = _Servo(hd, handle, limit, silence_s, tuple(origin_m))
     hd.hdEnable(HD_FORCE_OUTPUT)
     hd.hdStartScheduler()
     job = hd.hdScheduleAsynchronous(servo.callback, None, HD_MAX_SCHEDULER_PRIORITY)
@@ -168,9 +185,9 @@ def run_touch_bridge(
     while servo.ticks == 0 and time.monotonic() < deadline:  # no sample before the device is read
         time.sleep(0.001)
     if servo.ticks == 0:
-        hd.hdUnschedule(job)
+        _call(hd, "hdUnschedule", job)
         hd.hdStopScheduler()
-        hd.hdDisableDevice(handle)
+        _call(hd, "hdDisableDevice", handle)
         raise HsaStudyError("the Touch's servo loop did not start (is another program using it?)")
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setblocking(False)
@@ -199,9 +216,9 @@ def run_touch_bridge(
     finally:
         servo.stopping = True  # zero force from the next servo tick on
         time.sleep(0.005)
-        hd.hdUnschedule(job)
+        _call(hd, "hdUnschedule", job)
         hd.hdStopScheduler()
-        hd.hdDisableDevice(handle)
+        _call(hd, "hdDisableDevice", handle)
         sock.close()
     if servo.error:
         raise HsaStudyError(f"the Touch reported HD error 0x{servo.error:04x}; bridge stopped")

@@ -47,6 +47,7 @@ SLOTS = (
     "key_presses",  # written by the participant's view: space-bar presses so far
     "key_down",  # written by the view: 1 while the space bar is held
     "view_fps",  # written by the view: frames per second since its first frame
+    "view_state",  # written by the view: 0 starting, 1 open, -1 could not open
 )
 _AT = {name: i for i, name in enumerate(SLOTS)}
 _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
@@ -132,6 +133,7 @@ class Snapshot:
     key_presses: int
     key_down: bool
     view_fps: float
+    view_state: int
 
     @property
     def inspected_targets(self) -> list[int]:
@@ -196,13 +198,15 @@ class StatusBoard:
             key_presses=int(g["key_presses"]),
             key_down=bool(g["key_down"]),
             view_fps=g["view_fps"],
+            view_state=int(g["view_state"]),
         )
 
     def begin_trial(self) -> int:
         """Zero the trial's slots and start the next generation; returns it."""
         v = self.values
         for slot in SLOTS:
-            if slot not in ("trial", "shown", "closing", "key_presses", "key_down", "view_fps"):
+            if slot not in ("trial", "shown", "closing", "key_presses", "key_down", "view_fps",
+                            "view_state"):  # fmt: skip
                 v[_AT[slot]] = 0.0
         v[_AT["sample_age_s"]] = math.nan
         v[_AT["trial"]] += 1

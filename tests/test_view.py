@@ -204,3 +204,15 @@ def test_a_live_trial_with_the_view_open_completes_and_holds_its_rate(tmp_path, 
     assert ticks == log.n_ticks and overruns <= 0.02 * ticks  # the 100 Hz loop held its rate
     fps = float(re.search(r"participant view: (\d+) frames/s", run.stdout)[1])
     assert fps >= 20  # the window drew while the trial flew
+
+
+def test_without_a_display_the_view_says_so_and_nothing_runs(tmp_path, monkeypatch):
+    study = short_trial_study(tmp_path, monkeypatch)
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}  # fmt: skip
+    run = subprocess.run([sys.executable, "-m", "hsastudy", "run", "S01", "--view"],
+                         capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
+    assert run.returncode == 2
+    assert "no display to open the view's window on" in run.stderr
+    assert "the participant's view did not open" in run.stderr
+    assert not list((study / "participants" / "S01").glob("trials/*.mcap"))

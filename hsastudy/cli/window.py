@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import time
 
 import numpy as np
@@ -24,6 +25,12 @@ from ..errors import HsaStudyError  # noqa: E402
 from ..layout import Layout  # noqa: E402
 from ..status import StatusBoard  # noqa: E402
 
+NO_DISPLAY = (
+    "it needs a display (DISPLAY or WAYLAND_DISPLAY; a virtual one: xvfb-run, or "
+    "SDL_VIDEODRIVER=dummy to draw into nothing); pictures without one: hsastudy view snapshot"
+)
+HEADLESS = ("offscreen", "dummy")  # SDL's video drivers that show nothing
+OPEN_TIMEOUT_S = 30.0  # the view's process: started, its kernels loaded, its window open
 PAUSED_TEXT = "paused - device lost"
 BETWEEN_TEXT = "please wait"
 SEEK_S = 5.0
@@ -42,11 +49,11 @@ class Window:
             pygame.font.init()
             self.screen = pygame.display.set_mode((camera.width_px, camera.height_px))
         except pygame.error as exc:
-            raise HsaStudyError(
-                f"cannot open the view's window ({exc}): it needs a display (DISPLAY or "
-                "WAYLAND_DISPLAY; a virtual one: xvfb-run); pictures without one: "
-                "hsastudy view snapshot"
-            ) from None
+            raise HsaStudyError(f"cannot open the view's window ({exc}): {NO_DISPLAY}") from None
+        driver = pygame.display.get_driver()
+        if driver in HEADLESS and os.environ.get("SDL_VIDEODRIVER") != driver:
+            pygame.display.quit()  # SDL fell back to drawing into memory: nobody would see it
+            raise HsaStudyError(f"no display to open the view's window on: {NO_DISPLAY}")
         pygame.display.set_caption(title)
         self.camera = camera
         self.buffer = np.zeros((camera.width_px, camera.height_px, 3), np.uint8)
@@ -99,7 +106,14 @@ def _participant_window(board_name: str, layouts, parent_pid: int, camera: Camer
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent_pid)
     board = StatusBoard(board_name)
-    window = Window(camera, "hsastudy - participant view")
+    try:
+        window = Window(camera, "hsastudy - participant view")
+    except HsaStudyError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        board.set("view_state", -1.0)
+        board.close()
+        return
+    board.set("view_state", 1.0)
     known: dict[int, Layout] = {}
     period = 1.0 / fps
     first = None
@@ -149,6 +163,14 @@ class ParticipantView:
             daemon=True,
         )
         self._process.start()
+        deadline = time.monotonic() + OPEN_TIMEOUT_S
+        while board.get("view_state") == 0 and self._process.is_alive():
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
+        if board.get("view_state") != 1:
+            self.close()
+            raise HsaStudyError("the participant's view did not open (see above); nothing was run")
 
     def announce(self, generation: int, record: dict) -> None:
         self.layouts.put((generation, record["layout"]))

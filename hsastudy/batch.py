@@ -12,13 +12,16 @@ the keys already kept.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 from .errors import HsaStudyError
+from .workspace import json_text
 
 RETRIES = 2  # a task that raises is tried this many times more before the run fails
 
@@ -86,3 +89,51 @@ def run_tasks(
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def load_kept(path: Path, valid: Callable[[dict], bool] = lambda record: True) -> dict[str, dict]:
+    """The records a previous run kept in a JSON-lines file, by their "key"; a torn last line
+    (from a kill) and the records `valid` refuses are skipped (they run again)."""
+    kept = {}
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            try:
+                record = json.loads(line)
+                if valid(record):
+                    kept[record["key"]] = record
+            except (ValueError, KeyError, TypeError):
+                continue
+    return kept
+
+
+def run_kept(
+    tasks: list[Task],
+    cache: Path,
+    record: Callable[[str, object], dict],
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    valid: Callable[[dict], bool] = lambda record: True,
+) -> dict[str, dict]:
+    """Run the tasks the cache (`load_kept`) does not hold yet, appending {"key": key,
+    **record(key, result)} to it as each finishes (flushed: a kill loses only what was
+    running); returns every kept record by key, old and new. progress(done, total) counts the
+    kept ones as done."""
+    kept = load_kept(cache, valid)
+    todo = [t for t in tasks if t.key not in kept]
+    before = len(tasks) - len(todo)
+    if progress:
+        progress(before, len(tasks))
+    with open(cache, "a", encoding="utf-8") as f:
+
+        def keep(key: str, result) -> None:
+            kept[key] = {"key": key, **record(key, result)}
+            f.write(json_text(kept[key], indent=None) + "\n")
+            f.flush()
+
+        def tell(done: int, total: int) -> None:
+            if progress:
+                progress(before + done, len(tasks))
+
+        run_tasks(todo, keep, scheduler, workers, tell)
+    return kept

@@ -16,7 +16,6 @@ by `hsastudy demo --participants N --seed SEED` with the seed on its line.
 from __future__ import annotations
 
 import itertools
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -24,10 +23,10 @@ from pathlib import Path
 import pandas as pd
 
 from .analysis import TASK_MEASURES, participant_means, task_statistics
-from .batch import Task, run_tasks
+from .batch import Task, run_kept
 from .protocol import Protocol
 from .simulate import fly_study, study_seeds
-from .workspace import atomic_write_text, json_text
+from .workspace import atomic_write_text
 
 Z95 = 1.959963984540054  # the 97.5 % point of the standard normal
 CACHE = "power_studies.jsonl"
@@ -98,19 +97,6 @@ def _key(n: int, k: int, seed: int, alpha: float, protocol: Protocol) -> str:
     return f"n{n}-k{k}-s{seed}-a{alpha:g}-{protocol.hash[:12]}-{protocol.pilot_hash[:12]}"
 
 
-def _kept(path: Path) -> dict[str, dict]:
-    """The studies a previous run kept (a torn last line, from a kill, is skipped)."""
-    kept = {}
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                record = json.loads(line)
-                kept[record["key"]] = record
-            except (ValueError, KeyError, TypeError):
-                continue
-    return kept
-
-
 def run_power(
     protocol: Protocol,
     sizes: list[int],
@@ -125,39 +111,20 @@ def run_power(
     """Simulate, keep and tabulate; writes power.csv, power.md and the power-curve figure."""
     out.mkdir(parents=True, exist_ok=True)
     cache = out / CACHE
-    kept = _kept(cache)
     wanted = []
     for n in sizes:
         for k, s in enumerate(study_seeds(seed, n, studies)):
             wanted.append((_key(n, k, s, alpha, protocol), n, k, s))
-    tasks = [
-        Task(key, study_findings, (protocol, n, s, alpha))
-        for key, n, k, s in wanted
-        if key not in kept
-    ]
     meta = {key: (n, k, s) for key, n, k, s in wanted}
 
-    with open(cache, "a", encoding="utf-8") as f:
+    def record(key: str, findings) -> dict:
+        n, k, s = meta[key]
+        row = {"n_participants": n, "study": k, "seed": s, "alpha": alpha}
+        return row | {"protocol_hash": protocol.hash, "pilot_hash": protocol.pilot_hash,
+                      "findings": findings}  # fmt: skip
 
-        def keep(key: str, findings) -> None:
-            n, k, s = meta[key]
-            record = {"key": key, "n_participants": n, "study": k, "seed": s, "alpha": alpha}
-            record |= {"protocol_hash": protocol.hash, "pilot_hash": protocol.pilot_hash}
-            record["findings"] = findings
-            kept[key] = record
-            f.write(json_text(record, indent=None) + "\n")
-            f.flush()
-
-        done_before = len(wanted) - len(tasks)
-        if progress:
-            progress(done_before, len(wanted))
-        run_tasks(
-            tasks,
-            keep,
-            scheduler,
-            workers,
-            (lambda i, n: progress(done_before + i, len(wanted))) if progress else None,
-        )
+    tasks = [Task(key, study_findings, (protocol, n, s, alpha)) for key, n, k, s in wanted]
+    kept = run_kept(tasks, cache, record, scheduler, workers, progress)
     records = [kept[key] for key, *_ in wanted]
     table = power_table(records, list(protocol.condition_names))
     atomic_write_text(out / "power.csv", table.to_csv(index=False))

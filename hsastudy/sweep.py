@@ -28,12 +28,12 @@ import pandas as pd
 
 from . import protocol as protocol_mod
 from .analysis import TASK_MEASURES, participant_means, task_statistics
-from .batch import Task, run_tasks
+from .batch import Task, run_kept
 from .errors import HsaStudyError, ProtocolError
 from .protocol import Protocol
 from .replication import task_verdicts
 from .simulate import fly_study, study_seeds
-from .workspace import atomic_write_text, json_text
+from .workspace import atomic_write_text
 
 CACHE = "sweep_cells.jsonl"
 MEASURES = (*TASK_MEASURES, "t_wall_contact_s")
@@ -132,19 +132,6 @@ def cell_summary(protocol: Protocol, participants: int, seed: int, alpha: float)
     return out
 
 
-def _kept(path: Path) -> dict[str, dict]:
-    kept = {}
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                record = json.loads(line)
-                if "reproduced" in record["summary"]:  # (a record of an older sweep: fly again)
-                    kept[record["key"]] = record
-            except (ValueError, KeyError, TypeError):
-                continue
-    return kept
-
-
 def run_sweep(
     base: Protocol,
     settings: list[tuple[str, list]],
@@ -175,32 +162,22 @@ def run_sweep(
     study = study_seeds(seed, participants, seeds)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / CACHE
-    kept = _kept(cache)
     wanted = []
     for i, (cell, p) in enumerate(zip(cells, protocols, strict=True)):
         for k, s in enumerate(study):
             key = f"{p.hash[:16]}-{p.pilot_hash[:12]}-n{participants}-s{s}-a{alpha:g}"
             wanted.append((key, i, k, s, cell, p))
-    tasks = [Task(key, cell_summary, (p, participants, s, alpha))
-             for key, i, k, s, cell, p in wanted if key not in kept]  # fmt: skip
     meta = {w[0]: w for w in wanted}
-    with open(cache, "a", encoding="utf-8") as f:
 
-        def keep(key: str, summary) -> None:
-            _, i, k, s, cell, _ = meta[key]
-            record = {"key": key, "cell": i, "setting": cell, "seed_index": k, "seed": s,
-                      "summary": summary}  # fmt: skip
-            kept[key] = record
-            f.write(json_text(record, indent=None) + "\n")
-            f.flush()
+    def record(key: str, summary) -> dict:
+        _, i, k, s, cell, _ = meta[key]
+        return {"cell": i, "setting": cell, "seed_index": k, "seed": s, "summary": summary}
 
-        before = len(wanted) - len(tasks)
-
-        def tell(i: int, n: int) -> None:
-            if progress:
-                progress(before + i, len(wanted))
-
-        run_tasks(tasks, keep, scheduler, workers, tell)
+    tasks = [Task(key, cell_summary, (p, participants, s, alpha))
+             for key, i, k, s, cell, p in wanted]  # fmt: skip
+    # (a record of an older sweep, without the replication verdicts: flown again)
+    kept = run_kept(tasks, cache, record, scheduler, workers, progress,
+                    valid=lambda r: "reproduced" in r["summary"])  # fmt: skip
     records = [kept[w[0]] for w in wanted]
     keys = [k for k, _ in settings]
     table = sweep_table(records, keys)

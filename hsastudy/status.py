@@ -14,41 +14,57 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from multiprocessing import shared_memory
+from typing import Any
 
 from .records import Event, Tick
 
-# The slots of the shared array (float64 each).
-SLOTS = (
-    "trial",  # generation: 1 + the number of trials begun in this run (0: none yet)
-    "t_s",  # trial clock (s)
-    "inspected",  # targets inspected so far
-    "contacts",  # trunk contacts begun so far
-    "wall_contacts",  # arena-wall contacts begun so far
-    "paused",  # 1 while the device is lost (the trial waits)
-    "pauses",  # pauses so far
-    "ended",  # 1 once the trial_end event has passed; outcome below
-    "outcome",  # index into OUTCOMES
-    "wall_s",  # live: the loop's wall clock (s since the first tick)
-    "sample_age_s",  # live: age of the newest sample (s; NaN: none)
-    "accepted",  # live: samples accepted
-    "rejected",  # live: datagrams dropped (malformed, wrong version, out of order, ...)
-    "lost",  # live: samples never received (gaps in the sequence)
-    "link_wall_s",  # live: the wall clock when the link counters were copied (s)
-    "overruns",  # live: ticks over their period
-    "ticks",  # ticks run
-    "x_m",  # the UAV's pose after the newest tick (world frame)
-    "y_m",
-    "yaw_rad",
-    "inspected_mask",  # bit k: target k inspected (targets.count is at most 20)
-    "shown",  # written by the console: the last generation it has finished showing
-    "closing",  # 1: the run is over, the console and the view end
-    "key_presses",  # written by the participant's view: space-bar presses so far
-    "key_down",  # written by the view: 1 while the space bar is held
-    "view_fps",  # written by the view: frames per second since its first frame
-    "view_state",  # written by the view: 0 starting, 1 open, -1 could not open
-)
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The board as read at one moment. Its fields are the slots of the shared array, in order
+    (float64 each; `outcome` is stored as an index into OUTCOMES)."""
+
+    trial: int  # generation: 1 + the number of trials begun in this run (0: none yet)
+    t_s: float  # trial clock (s)
+    inspected: int  # targets inspected so far
+    contacts: int  # trunk contacts begun so far
+    wall_contacts: int  # arena-wall contacts begun so far
+    paused: bool  # while the device is lost (the trial waits)
+    pauses: int  # pauses so far
+    ended: bool  # once the trial_end event has passed; outcome below
+    outcome: str  # "" until the trial ends, then one of OUTCOMES
+    wall_s: float  # live: the loop's wall clock (s since the first tick)
+    sample_age_s: float  # live: age of the newest sample (s; NaN: none)
+    accepted: int  # live: samples accepted
+    rejected: int  # live: datagrams dropped (malformed, wrong version, out of order, ...)
+    lost: int  # live: samples never received (gaps in the sequence)
+    link_wall_s: float  # live: the wall clock when the link counters were copied (s)
+    overruns: int  # live: ticks over their period
+    ticks: int  # ticks run
+    x_m: float  # the UAV's pose after the newest tick (world frame)
+    y_m: float
+    yaw_rad: float
+    inspected_mask: int  # bit k: target k inspected (targets.count is at most 20)
+    shown: int  # written by the console: the last generation it has finished showing
+    closing: bool  # the run is over, the console and the view end
+    key_presses: int  # written by the participant's view: space-bar presses so far
+    key_down: bool  # written by the view: while the space bar is held
+    view_fps: float  # written by the view: frames per second since its first frame
+    view_state: int  # written by the view: 0 starting, 1 open, -1 could not open
+
+    @property
+    def inspected_targets(self) -> list[int]:
+        """The indices of the targets inspected."""
+        return [k for k in range(self.inspected_mask.bit_length()) if self.inspected_mask >> k & 1]
+
+
+SLOTS = tuple(f.name for f in fields(Snapshot))  # the shared array's slots, in order
+# how each slot's float becomes its field (None: as it is; `outcome` is mapped by `read`)
+_CAST: dict[str, Callable | None] = {
+    f.name: {"int": int, "float": float, "bool": bool}.get(str(f.type)) for f in fields(Snapshot)
+}
 _AT = {name: i for i, name in enumerate(SLOTS)}
 _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
     _AT[n]
@@ -103,44 +119,6 @@ class TrialInfo:
         )
 
 
-@dataclass(frozen=True)
-class Snapshot:
-    """The board as read at one moment (see SLOTS for units)."""
-
-    trial: int
-    t_s: float
-    inspected: int
-    contacts: int
-    wall_contacts: int
-    paused: bool
-    pauses: int
-    ended: bool
-    outcome: str
-    wall_s: float
-    sample_age_s: float
-    accepted: int
-    rejected: int
-    lost: int
-    link_wall_s: float
-    overruns: int
-    ticks: int
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    inspected_mask: int
-    shown: int
-    closing: bool
-    key_presses: int
-    key_down: bool
-    view_fps: float
-    view_state: int
-
-    @property
-    def inspected_targets(self) -> list[int]:
-        """The indices of the targets inspected."""
-        return [k for k in range(53) if self.inspected_mask >> k & 1]
-
-
 class StatusBoard:
     """The shared array. `StatusBoard()` creates it (the run's process); `StatusBoard(name)`
     attaches to it (a console in another process). Close it where it was opened; the creator
@@ -169,37 +147,9 @@ class StatusBoard:
 
     def read(self) -> Snapshot:
         """Every slot as of now (see the module's docstring)."""
-        v = self.values.tolist()
-        g = dict(zip(SLOTS, v, strict=True))
-        return Snapshot(
-            trial=int(g["trial"]),
-            t_s=g["t_s"],
-            inspected=int(g["inspected"]),
-            contacts=int(g["contacts"]),
-            wall_contacts=int(g["wall_contacts"]),
-            paused=bool(g["paused"]),
-            pauses=int(g["pauses"]),
-            ended=bool(g["ended"]),
-            outcome=OUTCOMES[int(g["outcome"])],
-            wall_s=g["wall_s"],
-            sample_age_s=g["sample_age_s"],
-            accepted=int(g["accepted"]),
-            rejected=int(g["rejected"]),
-            lost=int(g["lost"]),
-            link_wall_s=g["link_wall_s"],
-            overruns=int(g["overruns"]),
-            ticks=int(g["ticks"]),
-            x_m=g["x_m"],
-            y_m=g["y_m"],
-            yaw_rad=g["yaw_rad"],
-            inspected_mask=int(g["inspected_mask"]),
-            shown=int(g["shown"]),
-            closing=bool(g["closing"]),
-            key_presses=int(g["key_presses"]),
-            key_down=bool(g["key_down"]),
-            view_fps=g["view_fps"],
-            view_state=int(g["view_state"]),
-        )
+        g: dict[str, Any] = dict(zip(SLOTS, self.values.tolist(), strict=True))
+        g["outcome"] = OUTCOMES[int(g["outcome"])]
+        return Snapshot(**{k: cast(g[k]) if cast else g[k] for k, cast in _CAST.items()})
 
     def begin_trial(self) -> int:
         """Zero the trial's slots and start the next generation; returns it."""

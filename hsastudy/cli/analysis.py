@@ -139,17 +139,11 @@ def stats_command(
         from .. import lmm
 
         result = {"model": "lmm", **lmm.fit(data, dv, within, subject)}
-        if fmt is TableFormat.json:
-            print(json_text(result))
-        elif fmt is TableFormat.md:
-            print(stats.lmm_markdown({dv: result}), end="")
-        else:
-            print(stats.lmm_latex({dv: result}), end="")
-        return
-    result = {"model": "ranova", **stats.analyse_measure(data, dv, within, subject)}
+        md, tex = stats.lmm_markdown, stats.lmm_latex
+    else:
+        result = {"model": "ranova", **stats.analyse_measure(data, dv, within, subject)}
+        md, tex = stats.markdown, stats.latex
     if fmt is TableFormat.json:
         print(json_text(result))
-    elif fmt is TableFormat.md:
-        print(stats.markdown({dv: result}), end="")
     else:
-        print(stats.latex({dv: result}), end="")
+        print((md if fmt is TableFormat.md else tex)({dv: result}), end="")

@@ -129,7 +129,8 @@ class StatusBoard:
         size = 8 * len(SLOTS)
         self._shm = shared_memory.SharedMemory(name=name, create=self._owner, size=size)
         buf = self._shm.buf
-        assert buf is not None  # (None only once closed)
+        if buf is None:  # (only once closed)
+            raise RuntimeError("the status board's shared memory is closed")
         self.values = buf.cast("d")  # memoryview of len(SLOTS) float64
         if self._owner:
             for i in range(len(SLOTS)):

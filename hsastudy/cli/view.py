@@ -116,12 +116,9 @@ def snapshot(
 
     if output.suffix.lower() != ".png":
         raise typer.BadParameter(f"{output}: the picture is a .png")
-    if (file is None) == (layout is None):
-        raise typer.BadParameter("give a trial log (FILE.mcap --at T) or --layout and --pose")
-    if file is not None:
+    if file is not None and layout is None:
         lay, xyyaw, seen, p = _log_frame(file, at, inspected)
-    else:
-        assert layout is not None
+    elif layout is not None and file is None:
         if pose is None:
             raise typer.BadParameter("--layout needs --pose X,Y,YAW_RAD")
         try:
@@ -131,6 +128,8 @@ def snapshot(
         xyyaw = _floats(pose, 3, "--pose")
         seen = [int(v) for v in _floats(inspected, None, "--inspected")] if inspected else []
         p = context(study, protocol).protocol
+    else:
+        raise typer.BadParameter("give a trial log (FILE.mcap --at T) or --layout and --pose")
     if any(not 0 <= k < len(lay.targets) for k in seen):
         raise typer.BadParameter(f"--inspected: the layout has targets 0..{len(lay.targets) - 1}")
     img = render(Camera.from_protocol(p, _size(size)), lay, *xyyaw, seen)

@@ -12,7 +12,7 @@ import random
 import socket
 import time
 
-from .wire import FORCE, FORCE_MAGIC, pack_sample
+from .wire import pack_sample, receive_forces
 
 
 def scripted_motion(t: float) -> tuple[float, float, float, int]:
@@ -70,17 +70,9 @@ def run_fake_device(
                 )
             except OSError:
                 pass
-            while True:
-                try:
-                    data = sock.recv(512)
-                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                    break
-                except OSError:
-                    break
-                if len(data) == FORCE.size and data[:4] == FORCE_MAGIC:
-                    _, _, _, fseq, fx, fy, fz = FORCE.unpack(data)
-                    ack = max(ack, fseq)
-                    forces.append((time.perf_counter() - t0, fseq, fx, fy, fz))
+            for fseq, fx, fy, fz in receive_forces(sock):
+                ack = max(ack, fseq)
+                forces.append((time.perf_counter() - t0, fseq, fx, fy, fz))
             k += 1
             wait = t0 + k * dt - time.perf_counter()
             if wait > 0:

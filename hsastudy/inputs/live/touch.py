@@ -26,7 +26,7 @@ import socket
 import time
 
 from ...errors import HsaStudyError
-from .wire import FORCE, FORCE_MAGIC, pack_sample
+from .wire import pack_sample, receive_forces
 
 LIBRARY_ENV = "HSASTUDY_LIBHD"
 # OpenHaptics hdDefines.h
@@ -230,17 +230,9 @@ def _take_forces(sock: socket.socket, servo: _Servo) -> int:
     """Read every force datagram waiting; each one no older (by seq) than the servo's force
     replaces it (a host faster than the bridge answers one sample more than once)."""
     n = 0
-    while True:
-        try:
-            data = sock.recv(512)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-            return n
-        except OSError:
-            return n
-        if len(data) != FORCE.size or data[:4] != FORCE_MAGIC:
-            continue
-        _, _, _, fseq, fx, fy, fz = FORCE.unpack(data)
+    for fseq, fx, fy, fz in receive_forces(sock):
         if not all(math.isfinite(v) for v in (fx, fy, fz)) or fseq < servo.force_seq:
             continue
         servo.force, servo.force_seq, servo.force_rx = (fx, fy, fz), fseq, time.monotonic()
         n += 1
+    return n

@@ -18,6 +18,7 @@ if it shows that it started again: a new session number, or a sequence that star
 
 from __future__ import annotations
 
+import socket
 import struct
 from urllib.parse import urlparse
 
@@ -53,3 +54,17 @@ def pack_sample(
 
 def pack_force(seq: int, f) -> bytes:
     return FORCE.pack(FORCE_MAGIC, VERSION, 0, seq, *f)
+
+
+def receive_forces(sock: socket.socket) -> list[tuple[int, float, float, float]]:
+    """Every force datagram waiting on a non-blocking socket, as (seq, fx, fy, fz) in arrival
+    order (a device bridge's side); datagrams of another size or magic are dropped."""
+    got = []
+    while True:
+        try:
+            data = sock.recv(512)
+        except OSError:  # nothing more waiting (BlockingIOError), or no host (refused)
+            return got
+        if len(data) == FORCE.size and data[:4] == FORCE_MAGIC:
+            _, _, _, seq, fx, fy, fz = FORCE.unpack(data)
+            got.append((seq, fx, fy, fz))

@@ -169,6 +169,13 @@ def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
 NOISE_BLOCK = 4096  # motor-noise draws are taken from the generator this many ticks at a time
 
 
+def pilot_description(seed: int, skill: Skill) -> dict:
+    """What a synthetic trial's log records about its pilot (the compiled and the reference one
+    alike: one model)."""
+    return {"kind": "synthetic", "model": "hsastudy.inputs.pilot", "seed": seed,
+            "skill": asdict(skill)}  # fmt: skip
+
+
 class SyntheticPilot(SourceBase):
     """An input source that flies the trial like a person would (see module docstring); its
     per-tick work compiled (`kernel_pilot.pilot_step`; `pilot_reference.ReferencePilot` is the same
@@ -204,12 +211,7 @@ class SyntheticPilot(SourceBase):
         self.seed = seed
 
     def describe(self) -> dict:
-        return {
-            "kind": "synthetic",
-            "model": "hsastudy.inputs.pilot",
-            "seed": self.seed,
-            "skill": asdict(self.skill),
-        }
+        return pilot_description(self.seed, self.skill)
 
     def feel(self, force_n) -> None:
         self.state[kernel_pilot.PS_FORCE] = force_n[0]

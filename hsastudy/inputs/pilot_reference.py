@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from .pilot import (
     HOVER_RADIUS_M,
     YAW_DEADBAND_RAD,
     Skill,
+    pilot_description,
     plan_route,
 )
 
@@ -50,12 +50,7 @@ class ReferencePilot(SourceBase):
         self.seed = seed
 
     def describe(self) -> dict:
-        return {
-            "kind": "synthetic",
-            "model": "hsastudy.inputs.pilot",
-            "seed": self.seed,
-            "skill": asdict(self.skill),
-        }
+        return pilot_description(self.seed, self.skill)
 
     def feel(self, force_n) -> None:
         self._force = force_n

@@ -102,6 +102,25 @@ def render(
     return img.transpose(1, 0, 2)
 
 
+class LoggedFlight:
+    """A trial log as pictures: its layout, and at trial time t (s) the tick shown (the first
+    at or after t, the last after the end), the pose and the targets inspected by then.
+    trial, ticks, events: a `mcaplog.TrialLog`'s (ticks: arrays, at least one tick)."""
+
+    def __init__(self, trial: dict, ticks: dict, events: list[dict]):
+        self.layout = Layout.from_dict(trial["layout"])
+        self.t_s = np.asarray(ticks["t_s"], float)
+        self.pos = np.asarray(ticks["pos_m"], float).reshape(-1, 2)
+        self.yaw = np.asarray(ticks["yaw_rad"], float)
+        self.inspections = [(e["t_s"], e["target"]) for e in events if e["kind"] == "inspect"]
+
+    def frame(self, t: float) -> tuple[int, tuple[float, float, float], list[int]]:
+        """(tick index, (x m, y m, yaw rad), inspected targets) at trial time t."""
+        k = min(len(self.t_s) - 1, int(np.searchsorted(self.t_s, t)))
+        pose = (float(self.pos[k, 0]), float(self.pos[k, 1]), float(self.yaw[k]))
+        return k, pose, [target for when, target in self.inspections if when <= t]
+
+
 @njit(cache=True, fastmath=True)
 def _fog(c, dist):
     """A colour (r, g, b floats) faded toward the horizon's with distance (m)."""

@@ -142,9 +142,7 @@ def snapshot(
 
 def _log_frame(file: Path, at: float | None, inspected: str | None):
     """(layout, pose, inspected, protocol) of a log at trial time `at`."""
-    import numpy as np
-
-    from ..layout import Layout
+    from ..camera import LoggedFlight
     from ..mcaplog import read_trial
     from ..protocol import from_dict
 
@@ -153,14 +151,11 @@ def _log_frame(file: Path, at: float | None, inspected: str | None):
     if inspected is not None:
         raise typer.BadParameter("--inspected is for --layout; a log knows its inspections")
     log = read_trial(file)
-    t = np.asarray(log.ticks["t_s"], float)
-    if not len(t):
+    if not log.n_ticks:
         raise HsaStudyError(f"{file}: no ticks: nothing to show")
+    flight = LoggedFlight(log.trial, log.ticks, log.events)
+    t = flight.t_s
     if not t[0] <= at <= t[-1]:
         raise typer.BadParameter(f"--at {at:g}: the trial runs from {t[0]:g} to {t[-1]:g} s")
-    k = int(np.searchsorted(t, at))
-    pos = np.asarray(log.ticks["pos_m"], float).reshape(-1, 2)[k]
-    yaw = float(np.asarray(log.ticks["yaw_rad"], float)[k])
-    seen = [e["target"] for e in log.events if e["kind"] == "inspect" and e["t_s"] <= at]
-    return (Layout.from_dict(log.trial["layout"]), (pos[0], pos[1], yaw), seen,
-            from_dict(log.trial["protocol"]))  # fmt: skip
+    _, pose, seen = flight.frame(at)
+    return flight.layout, pose, seen, from_dict(log.trial["protocol"])

@@ -20,7 +20,7 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from ..camera import Camera, render  # noqa: E402
+from ..camera import Camera, LoggedFlight, render  # noqa: E402
 from ..errors import HsaStudyError  # noqa: E402
 from ..layout import Layout  # noqa: E402
 from ..status import StatusBoard  # noqa: E402
@@ -198,13 +198,10 @@ def play_log(log, camera: Camera, fps: float, on_frame=None) -> int:
     (a live stream of the playback)."""
     import pygame
 
-    layout = Layout.from_dict(log.trial["layout"])
-    t_s = np.asarray(log.ticks["t_s"], float)
-    pos = np.asarray(log.ticks["pos_m"], float).reshape(-1, 2)
-    yaw = np.asarray(log.ticks["yaw_rad"], float)
-    inspections = [(e["t_s"], e["target"]) for e in log.events if e["kind"] == "inspect"]
-    if not len(t_s):
+    if not log.n_ticks:
         raise HsaStudyError("the log holds no ticks: nothing to play")
+    flight = LoggedFlight(log.trial, log.ticks, log.events)
+    t_s = flight.t_s
     window = Window(camera, "hsastudy - playback")
     t, speed, playing = float(t_s[0]), 1.0, True
     last = time.perf_counter()
@@ -220,12 +217,11 @@ def play_log(log, camera: Camera, fps: float, on_frame=None) -> int:
             if playing:
                 t = min(float(t_s[-1]), t + (now - last) * speed)
             last = now
-            k = min(len(t_s) - 1, int(np.searchsorted(t_s, t)))
+            k, pose, seen = flight.frame(t)
             if on_frame is not None:
                 on_frame(k)
-            seen = [target for when, target in inspections if when <= t]
             state = "" if playing else ", paused"
-            window.draw(layout, (pos[k, 0], pos[k, 1], yaw[k]), seen,
+            window.draw(flight.layout, pose, seen,
                         corner=f"{t:6.1f} s of {t_s[-1]:.1f} s, x{speed:g}{state}")  # fmt: skip
             time.sleep(max(0.0, 1.0 / fps - (time.perf_counter() - now)))
     finally:

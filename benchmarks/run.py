@@ -30,12 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hsastudy import cbf, sim
+from hsastudy.engine import cbf, sim
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.inputs.recorded import RecordedInput
-from hsastudy.layout import generate_layout
-from hsastudy.mcaplog import TrialLogWriter
-from hsastudy.protocol import Protocol, default_protocol_path, load
+from hsastudy.logs.mcaplog import TrialLogWriter
+from hsastudy.study.layout import generate_layout
+from hsastudy.study.protocol import Protocol, default_protocol_path, load
 
 TARGETS = {
     "filter_exact_median_us": ("<=", 50.0),
@@ -133,7 +133,7 @@ def _bench_compiled(problems, ref, dt: float) -> dict:
     """kernel.exact_filter per tick as the compiled engine calls it, timed one call at a time
     from Python (its median includes numba's dispatch, ~1 µs); also the mean inside one
     compiled loop over the same ticks (what fly_synthetic pays)."""
-    from hsastudy import kernel
+    from hsastudy.engine import kernel
 
     prepared = {}
     times, err, unsolved = [], 0.0, 0
@@ -175,7 +175,7 @@ def _loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
 def _compiled_loop():
     from numba import njit
 
-    from hsastudy import kernel
+    from hsastudy.engine import kernel
 
     @njit
     def loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
@@ -288,7 +288,7 @@ def bench_engine(p: Protocol, repeats: int, log: bool) -> dict:
 def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
     """The compiled engine without a log: synthetic trials flown in one compiled loop
     (`simulate.fly_trial`), timed over the flight alone (its layout and route come first)."""
-    from hsastudy import kernel_pilot
+    from hsastudy.engine import kernel_pilot
 
     ticks, walls = 0, []
     layouts = [generate_layout(s, p) for s in range(4)]
@@ -319,7 +319,7 @@ def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
 
 def bench_metrics_only_study(p: Protocol, repeats: int) -> dict:
     """A whole synthetic study (12 x 16 trials) without logs, on one core."""
-    from hsastudy.simulate import fly_study
+    from hsastudy.batch.simulate import fly_study
 
     fly_study(p, 1, 1)  # (the kernels loaded)
     wall = _median_time(lambda: fly_study(p, 12, 2021), repeats)
@@ -329,7 +329,7 @@ def bench_metrics_only_study(p: Protocol, repeats: int) -> dict:
 def bench_power(p: Protocol, studies: int = 4, sizes=(8, 12)) -> dict:
     """`hsastudy power` on a local cluster of 2 workers; the 4 sizes x 100 studies of the goal
     (8, 12, 16, 24 participants) are scaled from it by participant-studies flown."""
-    from hsastudy.power import run_power
+    from hsastudy.batch.power import run_power
 
     tmp = Path(tempfile.mkdtemp())
     t0 = time.perf_counter()
@@ -349,15 +349,15 @@ def bench_power(p: Protocol, studies: int = 4, sizes=(8, 12)) -> dict:
 
 
 def bench_layouts(p: Protocol, repeats: int) -> float:
-    from hsastudy.schedule import layout_seed, participant_ids
+    from hsastudy.study.schedule import layout_seed, participant_ids
 
     seeds = [layout_seed(7, pid, t) for pid in participant_ids(12) for t in range(1, 17)]
     return _median_time(lambda: [generate_layout(s, p) for s in seeds], repeats)
 
 
 def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
-    from hsastudy.analysis import analyse
-    from hsastudy.study import run_synthetic_study
+    from hsastudy.analysis.analyze import analyse
+    from hsastudy.demo import run_synthetic_study
 
     walls, colds, cached = [], [], []
     for _ in range(repeats):
@@ -452,7 +452,7 @@ def bench_live(
     watchers, client, received, window = [], None, None, None
     try:
         if console or view:
-            from hsastudy.status import TrialBoard
+            from hsastudy.board import TrialBoard
 
             board = TrialBoard(src.stats_counters)
             watchers.append(board)
@@ -461,14 +461,14 @@ def bench_live(
 
             board.readers.append(OperatorConsole(board.board, 1, seconds, True, devnull=True))
         if view:
-            from hsastudy.camera import Camera
-            from hsastudy.cli.window import ParticipantView
+            from hsastudy.view.camera import Camera
+            from hsastudy.view.window import ParticipantView
 
             window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
             board.readers.append(window)
             time.sleep(3.0)  # its window open and its kernels loaded before the trial
         if foxglove:
-            from hsastudy.livestream import LiveStream
+            from hsastudy.logs.livestream import LiveStream
 
             stream = LiveStream("127.0.0.1", 0)
             watchers.append(stream)
@@ -545,9 +545,9 @@ def bench_view(p: Protocol, frames: int = 200) -> dict:
     the picture alone (camera.render), and the whole window frame (render, blit, flip) on
     SDL's offscreen driver, along a flight through a layout."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    from hsastudy.camera import Camera, render
-    from hsastudy.camera import warm_up as warm_camera
-    from hsastudy.cli.window import Window
+    from hsastudy.view.camera import Camera, render
+    from hsastudy.view.camera import warm_up as warm_camera
+    from hsastudy.view.window import Window
 
     camera = Camera.from_protocol(p)
     layout = generate_layout(3, p)

@@ -1,3 +1,3 @@
-from .cli import main
+from hsastudy.cli import main
 
 main()

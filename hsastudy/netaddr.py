@@ -5,7 +5,7 @@ from __future__ import annotations
 import ipaddress
 import socket
 
-from .errors import HsaStudyError
+from hsastudy.errors import HsaStudyError
 
 
 def listen_ip(host: str, label: str, purpose: str, allow_remote: bool) -> str:

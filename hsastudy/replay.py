@@ -6,14 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import protocol as protocol_mod
-from .errors import HsaStudyError
-from .inputs.recorded import RecordedInput
-from .layout import Layout
-from .mcaplog import TrialLogWriter, read_trial
-from .records import Event, Tick
-from .sim import fly, make_engine
-from .workspace import file_sha256
+from hsastudy.engine.sim import fly, make_engine
+from hsastudy.errors import HsaStudyError
+from hsastudy.inputs.recorded import RecordedInput
+from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.records import Event, Tick
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.layout import Layout
+from hsastudy.study.workspace import file_sha256
 
 
 class _Positions:

@@ -20,8 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol as _Protocol
 
-from . import __version__, kernel
-from .attempts import (
+from hsastudy import __version__
+from hsastudy.engine import kernel
+from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
+from hsastudy.errors import HsaStudyError
+from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.study.attempts import (
     COMPLETE,
     INCOMPLETE,
     UNREADABLE,
@@ -30,12 +34,9 @@ from .attempts import (
     parse_trial_file_name,
     trial_file_name,
 )
-from .errors import HsaStudyError
-from .layout import Layout, generate_layout
-from .mcaplog import TrialLogWriter, read_trial
-from .protocol import Protocol
-from .sim import InputSource, TickSink, fly, make_engine
-from .workspace import Workspace, file_sha256
+from hsastudy.study.layout import Layout, generate_layout
+from hsastudy.study.protocol import Protocol
+from hsastudy.study.workspace import Workspace, file_sha256
 
 
 class TrialObserver(_Protocol):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hsastudy import protocol as protocol_mod
+from hsastudy.study import protocol as protocol_mod
 
 ROOT = Path(__file__).resolve().parent.parent
 PROTOCOL_PATH = ROOT / "protocols" / "hsa2021.toml"

@@ -6,11 +6,11 @@ import shutil
 import pandas as pd
 import pytest
 
-from hsastudy.analysis import analyse
+from hsastudy.analysis.analyze import analyse
+from hsastudy.demo import synthetic_source
 from hsastudy.runner import run_trial
-from hsastudy.schedule import participant_ids, participant_schedule
-from hsastudy.study import synthetic_source
-from hsastudy.workspace import Workspace
+from hsastudy.study.schedule import participant_ids, participant_schedule
+from hsastudy.study.workspace import Workspace
 
 
 @pytest.fixture(scope="module")

@@ -4,14 +4,14 @@ import struct
 
 import numpy as np
 
-from hsastudy.analysis import collect_trials
-from hsastudy.attempts import attempt_status, parse_trial_file_name, trial_file_name
+from hsastudy.analysis.analyze import collect_trials
 from hsastudy.inputs.recorded import RecordedInput
-from hsastudy.mcaplog import TrialLogWriter, read_trial
+from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
 from hsastudy.records import Sample
 from hsastudy.runner import run_trial, scan_attempts
-from hsastudy.schedule import participant_schedule
-from hsastudy.workspace import Workspace
+from hsastudy.study.attempts import attempt_status, parse_trial_file_name, trial_file_name
+from hsastudy.study.schedule import participant_schedule
+from hsastudy.study.workspace import Workspace
 
 
 def test_names_round_trip():

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from hsastudy.camera import INSPECTED, TARGET, Camera, render
-from hsastudy.layout import Layout
+from hsastudy.study.layout import Layout
+from hsastudy.view.camera import INSPECTED, TARGET, Camera, render
 
 
 def one_tree(x, y, r, targets=()):

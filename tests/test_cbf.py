@@ -7,8 +7,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from hsastudy import cbf
-from hsastudy.layout import generate_layout
+from hsastudy.engine import cbf
+from hsastudy.study.layout import generate_layout
 
 
 def brute_force_qp(A: np.ndarray, b: np.ndarray, u_ref: np.ndarray, tol=1e-9):

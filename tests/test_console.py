@@ -10,13 +10,12 @@ import subprocess
 import sys
 import time
 
-from hsastudy import sim
+from hsastudy.board import Snapshot, StatusBoard, StatusSink, TrialInfo
 from hsastudy.cli.console import plain_lines
-from hsastudy.layout import generate_layout
-from hsastudy.status import Snapshot, StatusBoard, StatusSink, TrialInfo
-from hsastudy.study import synthetic_source
-
-from .test_livestream import short_trial_study
+from hsastudy.demo import synthetic_source
+from hsastudy.engine import sim
+from hsastudy.study.layout import generate_layout
+from tests.test_livestream import short_trial_study
 
 INFO = TrialInfo("S03", 5, 16, 2, "HSA", 1, 4, 300.0, "live")
 
@@ -129,6 +128,6 @@ def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(
 
 
 def test_snapshot_fields_are_the_boards_slots():
-    from hsastudy.status import SLOTS
+    from hsastudy.board import SLOTS
 
     assert [f.name for f in dataclasses.fields(Snapshot)] == list(SLOTS)

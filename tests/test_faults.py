@@ -12,15 +12,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy import stats
+from hsastudy.analysis import stats
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.recorded import write_csv
-from hsastudy.mcaplog import read_trial
+from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import Sample
-from hsastudy.schedule import check_participant_id, participant_schedule
-from hsastudy.workspace import Workspace
-
-from .conftest import PROTOCOL_PATH, run_cli
+from hsastudy.study.schedule import check_participant_id, participant_schedule
+from hsastudy.study.workspace import Workspace
+from tests.conftest import PROTOCOL_PATH, run_cli
 
 
 def _one_line(res, needle: str):
@@ -114,8 +113,8 @@ def test_ids_are_checked_in_full_in_ascii_and_in_one_width(protocol, tmp_path):
 
 
 def test_a_damaged_analysis_cache_is_rebuilt(protocol, scheduled, tmp_path):
+    from hsastudy.demo import synthetic_source
     from hsastudy.runner import run_trial
-    from hsastudy.study import synthetic_source
 
     ws = Workspace(scheduled)
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], False)
@@ -180,9 +179,9 @@ def test_a_read_only_study_folder_gives_one_line(tmp_path):
 
 
 def test_a_full_disk_keeps_earlier_trials_and_adds_no_empty_attempts(protocol, tmp_path):
+    from hsastudy.demo import synthetic_source
     from hsastudy.records import Event, Tick
     from hsastudy.runner import run_trial, scan_attempts
-    from hsastudy.study import synthetic_source
 
     with _tmpfs(tmp_path / "small", "24m") as disk:
         ws = Workspace(disk / "participants")
@@ -278,7 +277,7 @@ def test_a_demo_folder_resumes_only_the_study_it_started(protocol, tmp_path):
     would analyse old logs as new ones: refused, naming what changed."""
     import dataclasses
 
-    from hsastudy.study import _claim_demo_folder
+    from hsastudy.demo import _claim_demo_folder
 
     out = tmp_path / "demo"
     _claim_demo_folder(out, protocol, 12, 2021)

@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy import stats
-from hsastudy.analysis import survey_statistics
-from hsastudy.paper import draw_paper_figures
-from hsastudy.surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, TLX_TEXT
+from hsastudy.analysis import stats
+from hsastudy.analysis.analyze import survey_statistics
+from hsastudy.analysis.paper import draw_paper_figures
+from hsastudy.study.surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, TLX_TEXT
 
 CONDS = ["NA", "HSC", "SA", "HSA"]
 
@@ -143,11 +143,11 @@ def test_all_groups_written_with_brackets_exactly_where_significant(tables, tmp_
 
 
 def test_importing_figures_changes_no_global_state():
-    """Importing hsastudy.figures (in a fresh interpreter) leaves rcParams and the backend."""
+    """Importing analysis.figures (in a fresh interpreter) leaves rcParams and the backend."""
     code = (
         "import matplotlib; before = dict(matplotlib.rcParams); "
         "backend = matplotlib.rcParams._get_backend_or_none(); "
-        "import hsastudy.figures; "
+        "import hsastudy.analysis.figures; "
         "after = dict(matplotlib.rcParams); "
         "assert before == after, {k for k in before if before[k] != after[k]}; "
         "assert matplotlib.rcParams._get_backend_or_none() == backend"

@@ -5,14 +5,13 @@ import shutil
 import pandas as pd
 import pytest
 
-from hsastudy.analysis import analyse, collect_trials
-from hsastudy.mcaplog import read_trial
+from hsastudy.analysis.analyze import analyse, collect_trials
+from hsastudy.demo import synthetic_source
+from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import pending_trials, run_trial, scan_attempts
-from hsastudy.schedule import participant_ids, participant_schedule
-from hsastudy.study import synthetic_source
-from hsastudy.workspace import Workspace, file_sha256
-
-from .conftest import run_cli
+from hsastudy.study.schedule import participant_ids, participant_schedule
+from hsastudy.study.workspace import Workspace, file_sha256
+from tests.conftest import run_cli
 
 
 @pytest.fixture

@@ -3,15 +3,14 @@
 import numpy as np
 import pytest
 
-from hsastudy import cbf, kernel, sim
-from hsastudy.analysis import log_metrics
+from hsastudy.analysis.analyze import log_metrics
+from hsastudy.batch.simulate import fly_trial
+from hsastudy.engine import cbf, kernel, sim
+from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
-from hsastudy.layout import generate_layout
-from hsastudy.mcaplog import TrialLogWriter, read_trial
-from hsastudy.reference import ReferenceEngine
-from hsastudy.simulate import fly_trial
-
-from .test_cbf import _random_states
+from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.study.layout import generate_layout
+from tests.test_cbf import _random_states
 
 
 def _compiled_filter(B, pos, vel, u_ref, dt=0.01):

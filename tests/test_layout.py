@@ -5,10 +5,10 @@ import time
 import numpy as np
 import pytest
 
-from hsastudy import protocol as protocol_mod
 from hsastudy.errors import HsaStudyError
-from hsastudy.layout import Layout, all_reachable, check_layout, generate_layout
-from hsastudy.schedule import layout_seed
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.layout import Layout, all_reachable, check_layout, generate_layout
+from hsastudy.study.schedule import layout_seed
 
 
 def _check_rules_independently(layout: Layout, p) -> None:

@@ -13,17 +13,16 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hsastudy import protocol as protocol_mod
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.live import LiveInput
 from hsastudy.inputs.live.wire import FORCE, pack_sample
-from hsastudy.mcaplog import read_trial
+from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import Pause
 from hsastudy.runner import run_trial
-from hsastudy.schedule import participant_schedule
-from hsastudy.workspace import Workspace
-
-from .conftest import PROTOCOL_PATH, free_port
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.schedule import participant_schedule
+from hsastudy.study.workspace import Workspace
+from tests.conftest import PROTOCOL_PATH, free_port
 
 
 def _protocol(tmp_path, dt, timeout_s):

@@ -9,10 +9,9 @@ import pytest
 from mcap.reader import make_reader
 
 from hsastudy.errors import HsaStudyError
-from hsastudy.livestream import LiveStream, parse_address
-from hsastudy.mcaplog import TOPICS
-
-from .conftest import PROTOCOL_PATH, node_interop, run_cli
+from hsastudy.logs.livestream import LiveStream, parse_address
+from hsastudy.logs.mcaplog import TOPICS
+from tests.conftest import PROTOCOL_PATH, node_interop, run_cli
 
 
 def short_trial_study(tmp_path, monkeypatch, timeout_s: float = 3.0):
@@ -104,8 +103,8 @@ def test_a_port_in_use_is_a_clear_error():
 def test_a_logged_trial_played_back_to_a_client_is_the_log(tmp_path, monkeypatch):
     """`view FILE.mcap --foxglove`: the playback clock sends each of the log's messages once,
     the very bytes, in log-time order."""
-    from hsastudy.livestream import LogReplay
-    from hsastudy.mcaplog import raw_messages
+    from hsastudy.logs.livestream import LogReplay
+    from hsastudy.logs.mcaplog import raw_messages
 
     interop = node_interop()
     study = short_trial_study(tmp_path, monkeypatch)

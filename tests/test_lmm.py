@@ -12,9 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy import lmm, stats
-
-from .conftest import ROOT, run_cli
+from hsastudy.analysis import lmm, stats
+from tests.conftest import ROOT, run_cli
 
 DATA = ROOT / "tests" / "data" / "lmm"
 REFERENCE = json.loads((DATA / "reference.json").read_text())
@@ -67,7 +66,7 @@ def test_with_one_value_per_cell_the_mixed_model_is_the_rm_anova():
 def test_the_mixed_model_uses_every_participant_with_a_successful_trial(protocol, tmp_path):
     """analyze: the rANOVA drops a participant who lacks a condition; the mixed model keeps
     every successful trial of everyone."""
-    from hsastudy.analysis import participant_means, task_mixed_models, task_statistics
+    from hsastudy.analysis.analyze import participant_means, task_mixed_models, task_statistics
 
     table = pd.read_csv(DATA / "unbalanced_four.csv", keep_default_na=False, na_values=[""])
     trials = table.assign(used=True, outcome="success", v_avg_mps=table["y"],

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from hsastudy import sim
+from hsastudy.engine import sim
 from hsastudy.inputs import SourceBase
-from hsastudy.layout import Layout
 from hsastudy.records import Pause, Sample
+from hsastudy.study.layout import Layout
 
 
 class Script(SourceBase):

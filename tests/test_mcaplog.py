@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hsastudy.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
+from hsastudy.logs.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Tick
 
 
@@ -100,7 +100,7 @@ def test_a_log_without_the_fields_added_later_still_reads(tmp_path):
     """A tick of hsastudy 0.1 has no wall_contact: it reads as False."""
     old = json.loads(encode_tick(_tick()))
     del old["wall_contact"]
-    from hsastudy.mcaplog import _tick_arrays
+    from hsastudy.logs.mcaplog import _tick_arrays
 
     arrays, status = _tick_arrays([json.dumps(old).encode()])
     assert arrays["wall_contact"].tolist() == [False] and status == ["solved"]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hsastudy.metrics import trial_metrics
+from hsastudy.analysis.metrics import trial_metrics
 
 
 def _ticks(n, dt, vel, contact=None, u_ref=None, u_cbf=None, pre=0):

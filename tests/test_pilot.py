@@ -6,14 +6,13 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from hsastudy import kernel_pilot, sim
-from hsastudy import protocol as protocol_mod
+from hsastudy.engine import kernel_pilot, sim
+from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
 from hsastudy.inputs.pilot_reference import ReferencePilot
-from hsastudy.layout import generate_layout
-from hsastudy.reference import ReferenceEngine
-
-from .conftest import PROTOCOL_PATH
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.layout import generate_layout
+from tests.conftest import PROTOCOL_PATH
 
 
 def test_route_keeps_the_planned_clearance(protocol):

@@ -13,12 +13,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy.analysis import collect_trials
-from hsastudy.power import run_power, study_findings, wilson
-from hsastudy.simulate import fly_study
-from hsastudy.study import run_synthetic_study
-
-from .conftest import free_port
+from hsastudy.analysis.analyze import collect_trials
+from hsastudy.batch.power import run_power, study_findings, wilson
+from hsastudy.batch.simulate import fly_study
+from hsastudy.demo import run_synthetic_study
+from tests.conftest import free_port
 
 
 @pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (8, 10), (20, 20), (61, 100)])
@@ -51,8 +50,8 @@ def _power(protocol, out, **kw):
 @pytest.fixture(scope="module")
 def reference_table(protocol, tmp_path_factory):
     """The numbers, computed one study at a time in this process (no Dask)."""
-    from hsastudy.power import _key, power_table
-    from hsastudy.simulate import study_seeds
+    from hsastudy.batch.power import _key, power_table
+    from hsastudy.batch.simulate import study_seeds
 
     records = []
     for n in SIZES:

@@ -9,10 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hsastudy import protocol as protocol_mod
 from hsastudy.errors import ProtocolError
-
-from .conftest import PROTOCOL_PATH, run_cli
+from hsastudy.study import protocol as protocol_mod
+from tests.conftest import PROTOCOL_PATH, run_cli
 
 
 def test_values_equal_the_paper(protocol):
@@ -142,11 +141,11 @@ def test_cli_help_lists_commands():
 
 def test_pilot_parameters_do_not_change_the_hash_that_guards_participants(protocol, tmp_path):
     """Tuning the synthetic pilot leaves real participants' schedules runnable."""
-    from hsastudy.mcaplog import read_trial
+    from hsastudy.demo import synthetic_source
+    from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import run_trial
-    from hsastudy.schedule import participant_schedule
-    from hsastudy.study import synthetic_source
-    from hsastudy.workspace import Workspace
+    from hsastudy.study.schedule import participant_schedule
+    from hsastudy.study.workspace import Workspace
 
     text = PROTOCOL_PATH.read_text()
     tuned = protocol_mod.loads(text.replace("speed_mps = [2.2, 0.3]", "speed_mps = [1.5, 0.2]"))

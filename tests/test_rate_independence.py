@@ -12,10 +12,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hsastudy import sim
+from hsastudy.engine import sim
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.inputs.recorded import RecordedInput
-from hsastudy.layout import generate_layout
+from hsastudy.study.layout import generate_layout
 
 RECORD_DT_S = 0.001
 

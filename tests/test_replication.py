@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from scipy import stats as sps
 
-from hsastudy.replication import failure_pattern_holds, paper_findings, replication_table
+from hsastudy.analysis.replication import failure_pattern_holds, paper_findings, replication_table
 
 CONDITIONS = ["NA", "HSC", "SA", "HSA"]
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_ecc10d2b73fa9809.txt"

@@ -12,17 +12,16 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from hsastudy.demo import synthetic_source
+from hsastudy.engine.sim import Sample
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.recorded import RecordedInput, read_csv, write_csv
-from hsastudy.mcaplog import TOPICS, read_trial
+from hsastudy.logs.mcaplog import TOPICS, read_trial
 from hsastudy.replay import replay_log
 from hsastudy.runner import participant_lock, run_trial, scan_attempts
-from hsastudy.schedule import participant_schedule
-from hsastudy.sim import Sample
-from hsastudy.study import synthetic_source
-from hsastudy.workspace import Workspace
-
-from .conftest import INTEROP, PROTOCOL_PATH, node_interop, run_cli
+from hsastudy.study.schedule import participant_schedule
+from hsastudy.study.workspace import Workspace
+from tests.conftest import INTEROP, PROTOCOL_PATH, node_interop, run_cli
 
 
 def _cli(*args, cwd=None, **kw):
@@ -135,9 +134,8 @@ def test_seeded_synthetic_trials_are_identical(protocol, tmp_path):
 
 def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
     """A live trial (paced by the wall clock, so it lasts) killed outright mid-trial."""
-    from hsastudy import protocol as protocol_mod
-
-    from .conftest import free_port
+    from hsastudy.study import protocol as protocol_mod
+    from tests.conftest import free_port
 
     root = tmp_path / "participants"
     live = tmp_path / "live.toml"
@@ -237,7 +235,7 @@ def test_csv_bad_rows_name_the_line(tmp_path):
 
 def test_every_trial_replays_the_whole_recording(protocol, tmp_path):
     """`run --all --recording`: one factory serves many trials, each from the recording's start."""
-    from hsastudy.study import recorded_source
+    from hsastudy.demo import recorded_source
 
     ws = _schedule(protocol, tmp_path / "participants")
     times = np.arange(200) * 0.01

@@ -14,11 +14,10 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from hsastudy import protocol as protocol_mod
-from hsastudy import sim
-from hsastudy.layout import generate_layout
-
-from .conftest import PROTOCOL_PATH
+from hsastudy.engine import sim
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.layout import generate_layout
+from tests.conftest import PROTOCOL_PATH
 
 TOL_M = sim.CONTACT_TOL_M
 FULL = 0.05  # stylus deflection, m: far past the 3 m/s cap

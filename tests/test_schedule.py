@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hsastudy.errors import HsaStudyError
-from hsastudy.schedule import (
+from hsastudy.study.schedule import (
     check_participant_id,
     cyclic_square,
     layout_seed,
@@ -19,7 +19,7 @@ from hsastudy.schedule import (
     randomize_square,
     williams_square,
 )
-from hsastudy.workspace import Workspace
+from hsastudy.study.workspace import Workspace
 
 
 def _is_latin(rows, n):

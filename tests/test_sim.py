@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from hsastudy import sim
-from hsastudy.layout import Layout, empty_layout
+from hsastudy.engine import sim
+from hsastudy.study.layout import Layout, empty_layout
 
 KIND = "compiled"
 

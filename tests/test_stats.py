@@ -9,9 +9,8 @@ import pingouin as pg
 import pytest
 from scipy import stats as sps
 
-from hsastudy import stats
-
-from .conftest import run_cli
+from hsastudy.analysis import stats
+from tests.conftest import run_cli
 
 
 def _rm_anova_wide_long():

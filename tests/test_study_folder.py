@@ -10,9 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from hsastudy.studyfolder import StudyFolder, init_study, packaged_protocol_text
-
-from .conftest import PROTOCOL_PATH, ROOT, run_cli
+from hsastudy.study.folder import StudyFolder, init_study, packaged_protocol_text
+from tests.conftest import PROTOCOL_PATH, ROOT, run_cli
 
 
 def test_the_packaged_protocol_is_the_file_in_protocols():

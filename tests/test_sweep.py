@@ -8,8 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hsastudy.errors import HsaStudyError
-from hsastudy.sweep import (
+from hsastudy.batch.sweep import (
     ALL_TASK_FINDINGS,
     cell_protocol,
     cell_summary,
@@ -18,8 +17,8 @@ from hsastudy.sweep import (
     replication_shares,
     split_values,
 )
-
-from .conftest import run_cli
+from hsastudy.errors import HsaStudyError
+from tests.conftest import run_cli
 
 
 def test_settings_are_toml_values():

@@ -15,8 +15,7 @@ import pytest
 
 from hsastudy.inputs.live.touch import LIBRARY_ENV, clamp, run_touch_bridge
 from hsastudy.inputs.live.wire import SAMPLE, pack_force
-
-from .conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_cli
 
 STUB = ROOT / "tests" / "touch_stub" / "hd_stub.c"
 

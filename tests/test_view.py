@@ -9,15 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from hsastudy import sim
+from hsastudy.board import StatusBoard
+from hsastudy.engine import sim
 from hsastudy.inputs import KeyboardInspect, SourceBase
-from hsastudy.layout import Layout
-from hsastudy.mcaplog import read_trial
+from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
-from hsastudy.status import StatusBoard
-
-from .conftest import free_port, run_cli
-from .test_livestream import short_trial_study
+from hsastudy.study.layout import Layout
+from tests.conftest import free_port, run_cli
+from tests.test_livestream import short_trial_study
 
 
 class Forward(SourceBase):
@@ -77,7 +76,7 @@ def test_the_windows_space_bar_counts_presses_and_holds(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     import pygame
 
-    from hsastudy.cli.window import space_bar
+    from hsastudy.view.window import space_bar
 
     board = StatusBoard()
     try:
@@ -96,7 +95,7 @@ def test_playback_keys_pause_seek_and_change_speed(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     import pygame
 
-    from hsastudy.cli.window import _playback_key
+    from hsastudy.view.window import _playback_key
 
     t_s = np.arange(0, 20.0, 0.01)
     assert _playback_key(pygame.K_SPACE, 3.0, 1.0, True, t_s) == (3.0, 1.0, False)

@@ -14,9 +14,8 @@ import typer
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from .. import __version__
-from ..errors import HsaStudyError
-from . import (
+from hsastudy import __version__
+from hsastudy.cli import (
     analysis,
     demo,
     device,
@@ -29,7 +28,8 @@ from . import (
     trials,
     view,
 )
-from .common import err, error_message, out
+from hsastudy.cli.common import err, error_message, out
+from hsastudy.errors import HsaStudyError
 
 
 def _fail(message: str) -> None:

@@ -11,9 +11,18 @@ from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
-from ..errors import HsaStudyError
-from ..workspace import json_text
-from .common import OutDirOpt, ProtocolOpt, RootOpt, StudyOpt, TableFormat, context, err, out
+from hsastudy.cli.common import (
+    OutDirOpt,
+    ProtocolOpt,
+    RootOpt,
+    StudyOpt,
+    TableFormat,
+    context,
+    err,
+    out,
+)
+from hsastudy.errors import HsaStudyError
+from hsastudy.study.workspace import json_text
 
 
 def analyze(
@@ -26,7 +35,7 @@ def analyze(
     study: StudyOpt = None,
 ):
     """Metrics and statistics from every trial log: tables, rANOVA, Tukey."""
-    from ..analysis import analyse
+    from hsastudy.analysis.analyze import analyse
 
     ctx = context(study, protocol, root, out_dir)
     out_dir = ctx.results
@@ -49,8 +58,8 @@ def analyze(
 
 def print_summary(summary: dict) -> None:
     """Failures, the task measures' rANOVA and the questionnaires', as rich tables."""
-    from ..analysis import TASK_MEASURES
-    from ..stats import fmt_p
+    from hsastudy.analysis.analyze import TASK_MEASURES
+    from hsastudy.analysis.stats import fmt_p
 
     fails = Table("condition", "trials", "failures", title="failures (crashes)")
     for r in summary["failures"]:
@@ -127,7 +136,7 @@ def stats_command(
     long table."""
     import pandas as pd
 
-    from .. import stats
+    from hsastudy.analysis import stats
 
     try:  # "NA" is a condition name, not a missing value: only empty cells are missing
         data = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=str)
@@ -136,7 +145,7 @@ def stats_command(
     except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
         raise HsaStudyError(f"{file}: not a readable CSV ({type(exc).__name__})") from None
     if model is Model.lmm:
-        from .. import lmm
+        from hsastudy.analysis import lmm
 
         result = {"model": "lmm", **lmm.fit(data, dv, within, subject)}
         md, tex = stats.lmm_markdown, stats.lmm_latex

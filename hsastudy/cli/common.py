@@ -11,10 +11,10 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from .. import protocol as protocol_mod
-from ..errors import HsaStudyError
-from ..studyfolder import StudyFolder
-from ..workspace import Workspace, atomic_write_text
+from hsastudy.errors import HsaStudyError
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.folder import StudyFolder
+from hsastudy.study.workspace import Workspace, atomic_write_text
 
 out = Console()
 err = Console(stderr=True)

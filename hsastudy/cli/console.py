@@ -25,7 +25,7 @@ from rich.live import Live
 from rich.panel import Panel
 from rich.table import Table
 
-from ..status import Snapshot, StatusBoard, TrialInfo
+from hsastudy.board import Snapshot, StatusBoard, TrialInfo
 
 REFRESH_HZ = 4.0
 RATE_WINDOW_S = 1.0  # the link's sample rate: samples accepted over at least this long
@@ -144,7 +144,7 @@ def watch(board: StatusBoard, infos, on_terminal: bool, console: Console) -> Non
 
 def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool) -> None:
     """The terminal console's process: leaves Ctrl-C to the run, ends with it."""
-    from ..workers import end_with_parent
+    from hsastudy.workers import end_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent_pid)
@@ -184,7 +184,7 @@ class OperatorConsole:
                 daemon=True,
             )
         else:
-            from .common import out
+            from hsastudy.cli.common import out
 
             self.infos = queue.Queue()
             self._worker = threading.Thread(

@@ -10,8 +10,8 @@ import typer
 from rich.markup import escape
 from rich.progress import Progress
 
-from .analysis import print_summary
-from .common import ProtocolOpt, StudyOpt, context, err, out
+from hsastudy.cli.analysis import print_summary
+from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, err, out
 
 
 def demo(
@@ -28,7 +28,7 @@ def demo(
     study: StudyOpt = None,
 ):
     """The whole synthetic study: schedule, fly every trial in parallel, analyse, draw."""
-    from ..study import run_demo
+    from hsastudy.demo import run_demo
 
     ctx = context(study, protocol)
     p = ctx.protocol

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from .common import ProtocolOpt, StudyOpt, context, out
+from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, out
 
 app = typer.Typer(help="A stand-in device, and checks of a device bridge.", no_args_is_help=True)
 
@@ -26,8 +26,8 @@ def device_fake(
     forces_out: Annotated[Path | None, typer.Option(help="CSV of the forces received.")] = None,
 ):
     """Stream a recording (or a scripted motion) to hsastudy and record the forces it sends."""
-    from ..inputs.live.fake import run_fake_device
-    from ..inputs.recorded import read_csv
+    from hsastudy.inputs.live.fake import run_fake_device
+    from hsastudy.inputs.recorded import read_csv
 
     rec = read_csv(recording)[:2] if recording else None
     try:
@@ -61,7 +61,7 @@ def device_touch(
 ):
     """Drive a 3D Systems Touch (OpenHaptics) as hsastudy's device: stylus and buttons out,
     forces in, clamped to the device's limit, zero when hsastudy goes silent."""
-    from ..inputs.live.touch import load_hd, run_touch_bridge
+    from hsastudy.inputs.live.touch import load_hd, run_touch_bridge
 
     try:
         origin = tuple(float(v) / 1000.0 for v in origin_mm.split(","))
@@ -93,7 +93,7 @@ def device_check(
     study: StudyOpt = None,
 ):
     """A few seconds of round trips with a device bridge: rate, loss, latency, a verdict."""
-    from ..inputs.live.check import check_device
+    from hsastudy.inputs.live.check import check_device
 
     p = context(study, protocol).protocol
     r = check_device(url, seconds, p.control.dt_s, allow_remote)

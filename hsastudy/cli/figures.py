@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from ..errors import HsaStudyError
-from .common import OutDirOpt, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import OutDirOpt, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.errors import HsaStudyError
 
 app = typer.Typer(help="The paper's figures, and trajectory pictures.", invoke_without_command=True)
 
@@ -29,9 +29,9 @@ def figures_main(
     """
     if ctx.invoked_subcommand is not None:
         return
-    from ..analysis import analyse
-    from ..paper import draw_paper_figures, write_report
-    from ..study import run_demo
+    from hsastudy.analysis.analyze import analyse
+    from hsastudy.analysis.paper import draw_paper_figures, write_report
+    from hsastudy.demo import run_demo
 
     c = context(study, protocol, root, out_dir)
     p, ws, out_dir = c.protocol, c.ws, c.results
@@ -64,11 +64,11 @@ def figures_trials(
     study: StudyOpt = None,
 ):
     """Each of a participant's trials top-down: path coloured by speed, contacts, crash."""
-    from ..attempts import UNREADABLE
-    from ..figures import trajectory_figure
-    from ..layout import Layout
-    from ..mcaplog import read_trial
-    from ..runner import scan_attempts
+    from hsastudy.analysis.figures import trajectory_figure
+    from hsastudy.logs.mcaplog import read_trial
+    from hsastudy.runner import scan_attempts
+    from hsastudy.study.attempts import UNREADABLE
+    from hsastudy.study.layout import Layout
 
     c = context(study, None, root)
     ws = c.ws
@@ -104,10 +104,10 @@ def figures_overlay(
     study: StudyOpt = None,
 ):
     """All paths per condition, overlaid on the common start pose."""
-    from ..attempts import COMPLETE
-    from ..figures import overlay_figure
-    from ..mcaplog import read_trial
-    from ..runner import scan_attempts
+    from hsastudy.analysis.figures import overlay_figure
+    from hsastudy.logs.mcaplog import read_trial
+    from hsastudy.runner import scan_attempts
+    from hsastudy.study.attempts import COMPLETE
 
     c = context(study, protocol, root)
     p, ws = c.protocol, c.ws

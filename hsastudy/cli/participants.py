@@ -10,11 +10,20 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .. import schedule as schedule_mod
-from ..errors import HsaStudyError
-from ..layout import generate_layout
-from ..workspace import HANDEDNESS, SEXES
-from .common import IdPrefix, ProtocolOpt, RootOpt, SquareKind, StudyOpt, context, one_of, out
+from hsastudy.cli.common import (
+    IdPrefix,
+    ProtocolOpt,
+    RootOpt,
+    SquareKind,
+    StudyOpt,
+    context,
+    one_of,
+    out,
+)
+from hsastudy.errors import HsaStudyError
+from hsastudy.study import schedule as schedule_mod
+from hsastudy.study.layout import generate_layout
+from hsastudy.study.workspace import HANDEDNESS, SEXES
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -161,7 +170,7 @@ def layout_show(
     if as_json:
         out.print_json(json.dumps(layout.to_dict()))
     if output is not None or not as_json:
-        from ..figures import layout_figure
+        from hsastudy.analysis.figures import layout_figure
 
         output = output or Path(f"{participant}_trial{trial:02d}_layout.png")
         layout_figure(

@@ -9,8 +9,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .. import protocol as protocol_mod
-from .common import context, load_protocol, out
+from hsastudy.cli.common import context, load_protocol, out
+from hsastudy.study import protocol as protocol_mod
 
 app = typer.Typer(help="Show or check a study protocol file.", no_args_is_help=True)
 

@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 from rich.table import Table
 
-from .common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
 
 SchedulerOpt = Annotated[
     str | None,
@@ -58,7 +58,7 @@ def power(
     study: StudyOpt = None,
 ):
     """Power of every task-metric effect by sample size, from simulated studies (Dask)."""
-    from ..power import run_power
+    from hsastudy.batch.power import run_power
 
     sizes = sizes_option(participants)
     ctx = context(study, protocol, None, out_dir)
@@ -111,7 +111,7 @@ def sweep(
     study: StudyOpt = None,
 ):
     """The synthetic study over a grid of protocol values: every finding per cell (Dask)."""
-    from ..sweep import ALL_TASK_FINDINGS, parse_setting, run_sweep
+    from hsastudy.batch.sweep import ALL_TASK_FINDINGS, parse_setting, run_sweep
 
     parsed = [parse_setting(s) for s in settings]
     ctx = context(study, protocol, None)

@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import RootOpt, StudyOpt, context, out
+from hsastudy.cli.common import RootOpt, StudyOpt, context, out
 
 
 def init(
@@ -20,7 +20,7 @@ def init(
     ] = None,
 ):
     """Make a study folder: its own protocol, participants/, results/, templates, .gitignore."""
-    from ..studyfolder import init_study
+    from hsastudy.study.folder import init_study
 
     study = init_study(folder, protocol)
     p = study.protocol()
@@ -40,7 +40,7 @@ def verify(root: RootOpt = None, study: StudyOpt = None):
 
     Exits 1 when a problem is found (each is named), 0 when there is none.
     """
-    from ..integrity import verify_study
+    from hsastudy.study.integrity import verify_study
 
     ctx = context(study, None, root)
     findings = verify_study(ctx.ws, ctx.protocol)

@@ -9,8 +9,8 @@ from typing import Annotated
 
 import typer
 
-from ..errors import HsaStudyError
-from .common import ProtocolOpt, RootOpt, StudyOpt, context, out
+from hsastudy.cli.common import ProtocolOpt, RootOpt, StudyOpt, context, out
+from hsastudy.errors import HsaStudyError
 
 app = typer.Typer(
     help="Questionnaires: NASA-TLX, post-condition survey, rankings.", no_args_is_help=True
@@ -81,7 +81,7 @@ BlockOpt = Annotated[
 
 def _block(store, participant: str, condition: str | None, block: int | None, protocol):
     """(condition, block, number of blocks) from exactly one of --condition and --block."""
-    from ..surveys import block_of, condition_of_block
+    from hsastudy.study.surveys import block_of, condition_of_block
 
     if (condition is None) == (block is None):
         raise typer.BadParameter("give the block's --condition or its --block number, not both")
@@ -95,7 +95,7 @@ def _block(store, participant: str, condition: str | None, block: int | None, pr
 
 
 def _store(ctx):
-    from ..surveys import SurveyStore
+    from hsastudy.study.surveys import SurveyStore
 
     return SurveyStore(ctx.ws)
 
@@ -115,7 +115,7 @@ def survey_tlx(
     study: StudyOpt = None,
 ):
     """NASA-TLX for one block: six subscales 0-100 (raw TLX unless --weighted)."""
-    from ..surveys import TLX_SCALES, TLX_TEXT, parse_score
+    from hsastudy.study.surveys import TLX_SCALES, TLX_TEXT, parse_score
 
     ctx = context(study, protocol, root)
     store = _store(ctx)
@@ -169,7 +169,7 @@ def survey_post(
     study: StudyOpt = None,
 ):
     """Post-condition survey Q1-Q6 (0-100), after every block; Q6 empty if no feedback was felt."""
-    from ..surveys import POST_QUESTIONS, parse_score, validate_post
+    from hsastudy.study.surveys import POST_QUESTIONS, parse_score, validate_post
 
     ctx = context(study, protocol, root)
     store = _store(ctx)
@@ -219,7 +219,7 @@ def survey_rank(
     study: StudyOpt = None,
 ):
     """Final rankings: for each of five criteria, the blocks from best to worst."""
-    from ..surveys import RANK_CRITERIA, RANK_TEXT, validate_ranking
+    from hsastudy.study.surveys import RANK_CRITERIA, RANK_TEXT, validate_ranking
 
     ctx = context(study, protocol, root)
     store = _store(ctx)
@@ -277,7 +277,7 @@ def survey_import(
     study: StudyOpt = None,
 ):
     """Import a whole study's answers from a CSV (validated all or nothing)."""
-    from ..surveys import import_rows, read_import
+    from hsastudy.study.surveys import import_rows, read_import
 
     ctx = context(study, protocol, root)
     kind, rows = read_import(file, ctx.protocol)

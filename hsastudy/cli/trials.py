@@ -9,9 +9,9 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from ..attempts import COMPLETE, attempt_status
-from ..errors import HsaStudyError
-from .common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.errors import HsaStudyError
+from hsastudy.study.attempts import COMPLETE, attempt_status
 
 
 def run(
@@ -53,9 +53,10 @@ def run(
     While it runs, a status console shows the trial (on a terminal a panel, otherwise one line
     per event); --foxglove serves it live to Foxglove with the log's topics.
     """
-    from .. import runner, study
-    from ..inputs import Paced
-    from ..mcaplog import read_trial
+    from hsastudy import demo as study
+    from hsastudy import runner
+    from hsastudy.inputs import Paced
+    from hsastudy.logs.mcaplog import read_trial
 
     ctx = context(study_dir, protocol, root)
     p, ws = ctx.protocol, ctx.ws
@@ -83,7 +84,7 @@ def run(
     elif input_kind is InputKind.recorded:
         make = study.recorded_source(p, recording)
     else:
-        from ..inputs.live import LiveInput
+        from hsastudy.inputs.live import LiveInput
 
         live = LiveInput(
             device, p.control.dt_s, p.live.device_timeout_s, allow_remote, p.stylus.workspace_m
@@ -99,8 +100,8 @@ def run(
         def make(layout, row):
             return Paced(unpaced(layout, row), p.control.dt_s)
 
-    from ..status import TrialBoard
-    from .console import OperatorConsole
+    from hsastudy.board import TrialBoard
+    from hsastudy.cli.console import OperatorConsole
 
     stream, board, window = None, None, None
     try:
@@ -111,9 +112,9 @@ def run(
         console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
         board.readers.append(console)
         if view:
-            from ..camera import Camera
-            from ..inputs import KeyboardInspect
-            from .window import ParticipantView
+            from hsastudy.inputs import KeyboardInspect
+            from hsastudy.view.camera import Camera
+            from hsastudy.view.window import ParticipantView
 
             window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
             board.readers.append(window)
@@ -144,7 +145,7 @@ def run(
 
 
 def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
-    from ..livestream import LiveStream, parse_address
+    from hsastudy.logs.livestream import LiveStream, parse_address
 
     stream = LiveStream(*parse_address(address, allow_remote))
     err.print(
@@ -176,8 +177,8 @@ def status(
     study: StudyOpt = None,
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
-    from .. import runner
-    from ..surveys import SurveyStore
+    from hsastudy import runner
+    from hsastudy.study.surveys import SurveyStore
 
     ctx = context(study, protocol, root)
     p, ws = ctx.protocol, ctx.ws
@@ -210,8 +211,8 @@ def status(
 
 def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):
     """Integrity, who, which condition, outcome, duration, metrics and tick count of a log."""
-    from ..analysis import log_metrics
-    from ..mcaplog import read_trial
+    from hsastudy.analysis.analyze import log_metrics
+    from hsastudy.logs.mcaplog import read_trial
 
     log = read_trial(file)
     t = log.trial
@@ -246,7 +247,7 @@ def replay(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Write a new log.")] = None,
 ):
     """Re-simulate a log's recorded device input under its own or another condition."""
-    from ..replay import replay_log
+    from hsastudy.replay import replay_log
 
     result = replay_log(file, condition, output)
     line = f"replayed {result['ticks']} ticks under {result['condition']}: {result['outcome']}"

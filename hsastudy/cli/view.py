@@ -11,8 +11,8 @@ import typer
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from ..errors import HsaStudyError
-from .common import ProtocolOpt, StudyOpt, context, out
+from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, out
+from hsastudy.errors import HsaStudyError
 
 
 class _PlayByDefault(TyperGroup):
@@ -69,10 +69,10 @@ def play(
 ):
     """Play a logged trial in the participant's view (space pause, ←/→ seek 5 s, ↑/↓ speed,
     Home restart, Esc quit); --foxglove serves the log's messages as they are played."""
-    from ..camera import Camera
-    from ..mcaplog import raw_messages, read_trial
-    from ..protocol import from_dict
-    from .window import play_log
+    from hsastudy.logs.mcaplog import raw_messages, read_trial
+    from hsastudy.study.protocol import from_dict
+    from hsastudy.view.camera import Camera
+    from hsastudy.view.window import play_log
 
     log = read_trial(file)
     p = from_dict(log.trial["protocol"]) if "protocol" in log.trial else None
@@ -81,7 +81,7 @@ def play(
     if foxglove is None:
         frames = play_log(log, camera, p.view.fps)
     else:
-        from ..livestream import LiveStream, LogReplay, parse_address
+        from hsastudy.logs.livestream import LiveStream, LogReplay, parse_address
 
         messages = raw_messages(file)
         tick_ns = [ns for topic, ns, _ in messages if topic == "/hsa/tick"]
@@ -111,8 +111,8 @@ def snapshot(
     study: StudyOpt = None,
 ):
     """One frame of the participant's view, offscreen (no display needed), inset included."""
-    from ..camera import Camera, render
-    from ..layout import Layout
+    from hsastudy.study.layout import Layout
+    from hsastudy.view.camera import Camera, render
 
     if output.suffix.lower() != ".png":
         raise typer.BadParameter(f"{output}: the picture is a .png")
@@ -142,9 +142,9 @@ def snapshot(
 
 def _log_frame(file: Path, at: float | None, inspected: str | None):
     """(layout, pose, inspected, protocol) of a log at trial time `at`."""
-    from ..camera import LoggedFlight
-    from ..mcaplog import read_trial
-    from ..protocol import from_dict
+    from hsastudy.logs.mcaplog import read_trial
+    from hsastudy.study.protocol import from_dict
+    from hsastudy.view.camera import LoggedFlight
 
     if at is None:
         raise typer.BadParameter("a trial log needs --at T_S (trial time, s)")

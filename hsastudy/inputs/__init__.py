@@ -11,8 +11,8 @@ from __future__ import annotations
 import time
 from contextlib import AbstractContextManager, nullcontext
 
-from ..records import INSPECT, KEY_INSPECT, Sample
-from ..sim import InputSource
+from hsastudy.engine.sim import InputSource
+from hsastudy.records import INSPECT, KEY_INSPECT, Sample
 
 __all__ = ["InputSource", "KeyboardInspect", "Paced", "SourceBase", "Wrapped"]
 

@@ -21,11 +21,11 @@ from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .. import kernel_pilot
-from ..layout import Layout
-from ..protocol import Protocol
-from ..records import Sample
-from . import SourceBase
+from hsastudy.engine import kernel_pilot
+from hsastudy.inputs import SourceBase
+from hsastudy.records import Sample
+from hsastudy.study.layout import Layout
+from hsastudy.study.protocol import Protocol
 
 GRID_M = 0.2  # planning grid cell
 YAW_DEADBAND_RAD = math.radians(15)  # heading error the pilot tolerates before turning

@@ -11,11 +11,8 @@ from collections import deque
 
 import numpy as np
 
-from ..layout import Layout
-from ..protocol import Protocol
-from ..records import INSPECT, YAW_CCW, YAW_CW, Sample
-from . import SourceBase
-from .pilot import (
+from hsastudy.inputs import SourceBase
+from hsastudy.inputs.pilot import (
     ARM_MASS_KG,
     BRAKE_MPS2,
     HOVER_RADIUS_M,
@@ -24,6 +21,9 @@ from .pilot import (
     pilot_description,
     plan_route,
 )
+from hsastudy.records import INSPECT, YAW_CCW, YAW_CW, Sample
+from hsastudy.study.layout import Layout
+from hsastudy.study.protocol import Protocol
 
 
 class ReferencePilot(SourceBase):

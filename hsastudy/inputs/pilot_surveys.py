@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..surveys import RANK_CRITERIA, TLX_SCALES
+from hsastudy.study.surveys import RANK_CRITERIA, TLX_SCALES
 
 NOISE = 8.0
 

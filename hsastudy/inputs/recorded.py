@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import HsaStudyError
-from ..records import Sample
-from ..sim import Engine
-from ..workspace import file_sha256
-from . import SourceBase
+from hsastudy.engine.sim import Engine
+from hsastudy.errors import HsaStudyError
+from hsastudy.inputs import SourceBase
+from hsastudy.records import Sample
+from hsastudy.study.workspace import file_sha256
 
 CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop

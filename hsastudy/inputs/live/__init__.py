@@ -6,7 +6,7 @@
 - `check`: measuring a bridge before a session (rate, loss, round trip)
 """
 
-from .source import LinkStats, LiveInput, realtime
-from .wire import parse_url
+from hsastudy.inputs.live.source import LinkStats, LiveInput, realtime
+from hsastudy.inputs.live.wire import parse_url
 
 __all__ = ["LinkStats", "LiveInput", "parse_url", "realtime"]

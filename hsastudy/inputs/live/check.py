@@ -5,8 +5,8 @@ from __future__ import annotations
 import statistics
 import time
 
-from ...errors import HsaStudyError
-from .source import LiveInput
+from hsastudy.errors import HsaStudyError
+from hsastudy.inputs.live.source import LiveInput
 
 
 def check_device(url: str, seconds: float, dt_s: float, allow_remote: bool = False) -> dict:

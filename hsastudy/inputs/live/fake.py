@@ -12,7 +12,7 @@ import random
 import socket
 import time
 
-from .wire import pack_sample, receive_forces
+from hsastudy.inputs.live.wire import pack_sample, receive_forces
 
 
 def scripted_motion(t: float) -> tuple[float, float, float, int]:

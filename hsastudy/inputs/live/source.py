@@ -17,11 +17,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-from ...errors import HsaStudyError
-from ...records import Pause, Sample
-from ...sim import Engine
-from .. import SourceBase
-from .wire import RESTART_SEQ, SAMPLE, SAMPLE_MAGIC, VERSION, pack_force, parse_url
+from hsastudy.engine.sim import Engine
+from hsastudy.errors import HsaStudyError
+from hsastudy.inputs import SourceBase
+from hsastudy.inputs.live.wire import (
+    RESTART_SEQ,
+    SAMPLE,
+    SAMPLE_MAGIC,
+    VERSION,
+    pack_force,
+    parse_url,
+)
+from hsastudy.records import Pause, Sample
 
 SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
 RT_PRIORITY = 10  # SCHED_FIFO priority of the live loop, where permitted

@@ -25,8 +25,8 @@ import random
 import socket
 import time
 
-from ...errors import HsaStudyError
-from .wire import pack_sample, receive_forces
+from hsastudy.errors import HsaStudyError
+from hsastudy.inputs.live.wire import pack_sample, receive_forces
 
 LIBRARY_ENV = "HSASTUDY_LIBHD"
 # OpenHaptics hdDefines.h

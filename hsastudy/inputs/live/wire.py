@@ -22,8 +22,8 @@ import socket
 import struct
 from urllib.parse import urlparse
 
-from ...errors import HsaStudyError
-from ...netaddr import listen_ip
+from hsastudy.errors import HsaStudyError
+from hsastudy.netaddr import listen_ip
 
 SAMPLE = struct.Struct("<4sHHII4dI")
 FORCE = struct.Struct("<4sHHI3d")

@@ -1,0 +1,1 @@
+"""Logs and questionnaires to tables, statistics, the replication table, figures."""

@@ -1,0 +1,468 @@
+"""Trial logs and questionnaires -> tidy tables -> statistics, with a cache keyed by file hash.
+
+Which attempt counts: for each scheduled trial, its latest *complete* attempt (`attempts`:
+success, crash or time-out in a file with its summary). Aborted, incomplete and unreadable
+attempts, and complete attempts superseded by a later one (`run --again`), are listed in
+trials.csv with `used = False` and the reason, and excluded. Task metrics (V_avg, T_collision,
+disagreement) use successful trials only, averaged per participant x condition (SPEC §4); a
+participant without a successful trial in some condition drops out of that measure's ANOVA
+(listwise).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hsastudy.analysis import stats
+from hsastudy.analysis.metrics import trial_metrics
+from hsastudy.analysis.replication import replication_table
+from hsastudy.errors import HsaStudyError
+from hsastudy.logs.mcaplog import TrialLog, read_trial
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.attempts import COMPLETE, UNREADABLE, assess, parse_trial_file_name
+from hsastudy.study.workspace import Workspace, atomic_write_text, file_sha256, json_text
+from hsastudy.workers import worker_pool
+
+TASK_MEASURES = {
+    "v_avg_mps": "V_avg (m/s)",
+    "t_collision_s": "T_collision (s)",
+    "disagreement": "Disagreement (m/s²)",
+}
+CACHE_VERSION = 3  # 3: the log's facts only; its status is judged where it lies
+
+
+def log_metrics(log: TrialLog) -> dict:
+    """The metrics row of a trial log (`metrics.trial_metrics` on its ticks and layout)."""
+    t = log.trial
+    try:
+        lay = t["layout"]
+        trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
+        radius = lay["tree_radius_m"] + lay["uav_radius_m"]
+        start = (float(lay["start"][0]), float(lay["start"][1]))
+        dt = t["dt_s"]
+    except (KeyError, TypeError, ValueError, IndexError):
+        raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
+    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
+
+
+HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
+
+
+def _facts_of_log(path: Path) -> dict:
+    """What a log's bytes say (cached by the file's sha256): its header, integrity, outcome, the
+    hash of the protocol it embeds (recomputed, not trusted), and its metrics."""
+    try:
+        log = read_trial(path)
+        m = log_metrics(log) if log.n_ticks else {}
+    except HsaStudyError as exc:
+        return {"readable": False, "reason": str(exc)}
+    t = log.trial
+    try:
+        protocol_hash: str | None = protocol_mod.from_dict(t["protocol"]).hash
+    except (HsaStudyError, KeyError, TypeError):
+        protocol_hash = None
+    return {
+        "readable": True,
+        "header": {k: t.get(k) for k in HEADER_KEYS},
+        "complete": log.complete,
+        "outcome": log.outcome,
+        "problem": log.problem,
+        "corrupt": log.corrupt,
+        "protocol_hash": protocol_hash,
+        "metrics": m,
+    }
+
+
+def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifests) -> dict:
+    """One trials.csv row: the log's facts judged where it lies (`attempts.assess`). The row's
+    participant is the folder's; a header that says otherwise makes the attempt mismatched."""
+    participant = path.parent.parent.name
+    trial, condition, attempt = parse_trial_file_name(path.name) or (None, None, None)
+    base = {"participant": participant, "trial": trial, "condition": condition}
+    base |= {"attempt": attempt, "sha256": digest}
+    if not facts["readable"]:
+        return {**base, "status": UNREADABLE, "reason": facts["reason"], "outcome": ""}
+    status, reason = assess(
+        header=facts["header"],
+        complete=facts["complete"],
+        outcome=facts["outcome"],
+        problem=facts["problem"],
+        corrupt=facts["corrupt"],
+        participant=participant,
+        file_name=path.name,
+        schedule=schedules.get(participant),
+        manifest=manifests.get(participant),
+        sha256=digest,
+    )
+    return {
+        **base,
+        "block": facts["header"].get("block"),
+        "outcome": facts["outcome"] or "",
+        "status": status,
+        "reason": reason,
+        "protocol_hash": facts["protocol_hash"],
+        **facts["metrics"],
+    }
+
+
+def _read_cache(cache_path: Path | None) -> dict:
+    """The cache's entries, or none when it is missing, damaged or of another version."""
+    if not cache_path or not cache_path.exists():
+        return {}
+    try:
+        cache = json.loads(cache_path.read_text(encoding="utf-8"))
+        entries = cache["entries"] if cache.get("version") == CACHE_VERSION else {}
+        if isinstance(entries, dict) and all(
+            isinstance(e, dict) and "readable" in e for e in entries.values()
+        ):
+            return entries
+    except (ValueError, KeyError, TypeError, AttributeError, OSError):
+        pass
+    return {}  # rebuilt from the logs
+
+
+def collect_trials(
+    root: Path, cache_path: Path | None = None, progress: Callable[[int, int], None] | None = None
+) -> tuple[pd.DataFrame, dict]:
+    """One row per trial attempt under root/*/trials/. Returns (table, cache statistics)."""
+    ws = Workspace(root)
+    pids = ws.participants()
+    files = [
+        p
+        for pid in pids
+        if ws.trials_dir(pid).is_dir()
+        for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
+        if parse_trial_file_name(p.name)
+    ]
+    entries = _read_cache(cache_path)
+    digests = [file_sha256(p) for p in files]
+    todo = [(p, d) for p, d in zip(files, digests, strict=True) if d not in entries]
+    hits = len(files) - len(todo)
+    if progress:
+        progress(hits, len(files))
+    workers = min(len(todo), os.cpu_count() or 1)
+    if workers > 1:  # decoding logs is CPU-bound: one process per core
+        with worker_pool(workers) as pool:
+            for i, ((_, d), facts) in enumerate(
+                zip(todo, pool.map(_facts_of_log, [p for p, _ in todo], chunksize=4), strict=True)
+            ):
+                entries[d] = facts
+                if progress:
+                    progress(hits + i + 1, len(files))
+    else:
+        for i, (p, d) in enumerate(todo):
+            entries[d] = _facts_of_log(p)
+            if progress:
+                progress(hits + i + 1, len(files))
+    schedules = {p: ws.read_schedule(p) for p in pids if ws.schedule_path(p).exists()}
+    manifests = {p: ws.read_manifest(p) for p in pids}
+    rows = [
+        {**_row(entries[d], ws, p, d, schedules, manifests), "file": str(p.relative_to(root))}
+        for p, d in zip(files, digests, strict=True)
+    ]
+    if cache_path:
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        seen = {d: entries[d] for d in digests}
+        atomic_write_text(
+            cache_path,
+            json_text({"version": CACHE_VERSION, "entries": seen}, indent=None),
+        )
+    table = pd.DataFrame(rows)
+    if table.empty:
+        return table, {"files": 0, "cached": 0}
+    table = _mark_used(table)
+    return table, {"files": len(files), "cached": hits}
+
+
+def _mark_used(table: pd.DataFrame) -> pd.DataFrame:
+    table = table.copy()
+    table["used"] = False
+    complete = table[table["status"] == COMPLETE]
+    latest = complete.sort_values("attempt").groupby(["participant", "trial"]).tail(1).index
+    table.loc[latest, "used"] = True
+    superseded = (table["status"] == COMPLETE) & ~table["used"]
+    table.loc[superseded, "reason"] = "superseded by a later complete attempt"
+    return table
+
+
+def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
+    used = trials[trials["used"]]
+    rows = []
+    for c in conditions:
+        sub = used[used["condition"] == c]
+        rows.append(
+            {
+                "participant": "all",
+                "condition": c,
+                "trials": len(sub),
+                "failures": int((sub["outcome"] == "crash").sum()),
+                "timeouts": int((sub["outcome"] == "timeout").sum()),
+            }
+        )
+    for pid, sub_p in used.groupby("participant"):
+        for c in conditions:
+            sub = sub_p[sub_p["condition"] == c]
+            rows.append(
+                {
+                    "participant": pid,
+                    "condition": c,
+                    "trials": len(sub),
+                    "failures": int((sub["outcome"] == "crash").sum()),
+                    "timeouts": int((sub["outcome"] == "timeout").sum()),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def participant_means(trials: pd.DataFrame) -> pd.DataFrame:
+    """Long table: participant, condition, measure, value (successful trials only), n_trials."""
+    ok = trials[trials["used"] & (trials["outcome"] == "success")]
+    rows = []
+    for (pid, cond), sub in ok.groupby(["participant", "condition"]):
+        for m in TASK_MEASURES:
+            rows.append(
+                {
+                    "participant": pid,
+                    "condition": cond,
+                    "measure": m,
+                    "value": float(sub[m].mean()),
+                    "n_trials": len(sub),
+                }
+            )
+    return pd.DataFrame(rows, columns=["participant", "condition", "measure", "value", "n_trials"])
+
+
+def task_statistics(
+    means: pd.DataFrame, trials: pd.DataFrame, conditions: list[str], alpha: float = stats.ALPHA
+) -> dict[str, dict]:
+    """rANOVA (+ Tukey) per task measure; participants who flew but lack a condition are dropped."""
+    everyone = sorted(trials.loc[trials["used"], "participant"].unique())
+    out = {}
+    for m in TASK_MEASURES:
+        sub = means[means["measure"] == m]
+        # Every participant who flew appears, so a missing condition shows up as dropped.
+        grid = pd.MultiIndex.from_product(
+            [everyone, conditions], names=["participant", "condition"]
+        )
+        full = sub.set_index(["participant", "condition"])["value"].reindex(grid).reset_index()
+        try:
+            out[m] = stats.analyse_measure(
+                full, "value", "condition", "participant", conditions, alpha
+            )
+        except HsaStudyError as exc:
+            out[m] = {"error": str(exc)}
+        if "anova" in out[m]:
+            for d in out[m]["anova"]["dropped"]:
+                d["reason"] = d["reason"].replace("no value for", "no successful trial in")
+    return out
+
+
+def task_mixed_models(trials: pd.DataFrame, conditions: list[str]) -> dict[str, dict]:
+    """The trial-level mixed model per task measure (`lmm.fit`): every successful trial of
+    every participant who has one, whatever the other conditions hold."""
+    from hsastudy.analysis import lmm
+
+    ok = trials[trials["used"] & (trials["outcome"] == "success")]
+    out = {}
+    for m in TASK_MEASURES:
+        try:
+            out[m] = lmm.fit(ok, m, "condition", "participant", conditions)
+        except HsaStudyError as exc:
+            out[m] = {"error": str(exc)}
+    return out
+
+
+def survey_tables(root: Path, conditions: list[str]):
+    """(tlx, post, rankings) long tables from every participant's stored questionnaires."""
+    from hsastudy.study.surveys import (
+        POST_QUESTIONS,
+        RANK_CRITERIA,
+        TLX_SCALES,
+        SurveyStore,
+        rank_scores,
+    )
+
+    ws = Workspace(root)
+    store = SurveyStore(ws)
+    tlx, post, ranks = [], [], []
+    for pid in ws.participants():
+        for c in conditions:
+            t = store.load(pid, "tlx", c)
+            if t:
+                tlx += [
+                    {"participant": pid, "condition": c, "scale": k, "value": t["answers"][k]}
+                    for k in TLX_SCALES
+                ]
+            q = store.load(pid, "post", c)
+            if q:
+                post += [
+                    {
+                        "participant": pid,
+                        "condition": c,
+                        "question": k,
+                        "value": q["answers"].get(k),
+                    }
+                    for k in POST_QUESTIONS
+                ]
+        r = store.load(pid, "rank")
+        if r:
+            for crit in RANK_CRITERIA:
+                if crit in r["answers"]:
+                    for c, score in rank_scores(r["answers"][crit]).items():
+                        ranks.append(
+                            {"participant": pid, "criterion": crit, "condition": c, "score": score}
+                        )
+    return (
+        pd.DataFrame(tlx, columns=["participant", "condition", "scale", "value"]),
+        pd.DataFrame(post, columns=["participant", "condition", "question", "value"]),
+        pd.DataFrame(ranks, columns=["participant", "criterion", "condition", "score"]),
+    )
+
+
+def survey_statistics(tlx, post, ranks, conditions: list[str]) -> dict:
+    """rANOVA (+ Tukey) per TLX subscale and per Q1-Q5; Q6 described (mean of the answers, and
+    how many did not feel any feedback); mean rank score, Friedman, Kendall W."""
+    out: dict = {"tlx": {}, "post": {}, "rankings": {}}
+    for scale, sub in tlx.groupby("scale", sort=False):
+        out["tlx"][scale] = _safe(sub, "value", conditions)
+    for q, sub in post.groupby("question", sort=False):
+        if q != "q6":  # Q6 is described, not tested (paper)
+            out["post"][q] = _safe(sub, "value", conditions)
+    q6 = post[post["question"] == "q6"]
+    out["q6"] = {  # asked after every block; no answer = "did not feel any"
+        c: {
+            "mean": float(v.mean()) if v.notna().any() else None,
+            "answered": int(v.notna().sum()),
+            "did_not_feel": int(v.isna().sum()),
+        }
+        for c in conditions
+        for v in [pd.to_numeric(q6.loc[q6["condition"] == c, "value"])]
+    }
+    for crit, sub in ranks.groupby("criterion", sort=False):
+        wide = sub.pivot(index="participant", columns="condition", values="score")
+        wide = wide.reindex(columns=conditions).dropna()
+        entry = {
+            "mean_score": {c: float(wide[c].mean()) for c in conditions},
+            "n_subjects": len(wide),
+        }
+        if len(wide) >= 2:
+            entry["friedman"] = stats.friedman_kendall(wide)
+        out["rankings"][crit] = entry
+    return out
+
+
+def _safe(sub, dv, conditions):
+    try:
+        return stats.analyse_measure(sub, dv, "condition", "participant", conditions)
+    except HsaStudyError as exc:
+        return {"error": str(exc)}
+
+
+TRIAL_COLUMNS = [
+    "participant",
+    "condition",
+    "block",
+    "trial",
+    "attempt",
+    "outcome",
+    "status",
+    "used",
+    "reason",
+    "duration_s",
+    "v_avg_mps",
+    "t_collision_s",
+    "disagreement",
+    "path_length_m",
+    "contacts",
+    "min_clearance_m",
+    "infeasible_ticks",
+    "t_wall_contact_s",
+    "wall_contacts",
+    "protocol_hash",
+    "sha256",
+    "file",
+]
+
+
+def check_one_protocol(trials: pd.DataFrame) -> None:
+    """Refuse to pool trials flown under different protocols (unless the caller chose to)."""
+    used = trials[trials["used"]]
+    counts = used.groupby(used["protocol_hash"].fillna("unknown"))["participant"].agg(list)
+    if len(counts) <= 1:
+        return
+    parts = [
+        f"{h[:12]}: {len(ps)} trials ({', '.join(sorted(set(ps))[:4])}"
+        f"{', ...' if len(set(ps)) > 4 else ''})"
+        for h, ps in sorted(counts.items(), key=lambda kv: -len(kv[1]))
+    ]
+    raise HsaStudyError(
+        f"the trial logs were flown under {len(counts)} different protocols — "
+        + "; ".join(parts)
+        + ". Statistics pool them only on request",
+        remedy="mixed_protocols",
+    )
+
+
+def analyse(
+    root: Path,
+    out: Path,
+    conditions: list[str],
+    progress: Callable[[int, int], None] | None = None,
+    mixed_protocols: bool = False,
+) -> dict:
+    """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex and replication.csv (the
+    paper's findings against this study); return the summary.
+
+    Logs made under different protocols are refused unless mixed_protocols; a log that fails its
+    checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
+    """
+    trials, cache_info = collect_trials(root, out / ".cache" / "metrics.json", progress)
+    if trials.empty:
+        raise HsaStudyError(f"no trial logs under {root}/*/trials/")
+    trials = trials.reindex(columns=TRIAL_COLUMNS).sort_values(["participant", "trial", "attempt"])
+    if not mixed_protocols:
+        check_one_protocol(trials)
+    fails = failures(trials, conditions)
+    means = participant_means(trials)
+    results = task_statistics(means, trials, conditions)
+    mixed = task_mixed_models(trials, conditions)
+    tlx, post, ranks = survey_tables(root, conditions)
+    surveys = survey_statistics(tlx, post, ranks, conditions)
+    # Everything is computed before anything is written: no half-updated results folder.
+    out.mkdir(parents=True, exist_ok=True)
+    tables = {"trials": trials, "failures": fails, "means": means, "tlx": tlx, "post": post}
+    for name, table in {**tables, "rankings": ranks}.items():
+        atomic_write_text(out / f"{name}.csv", table.to_csv(index=False))
+    summary = {
+        "measures": results,
+        "lmm": mixed,
+        **surveys,
+        "failures": fails[fails["participant"] == "all"].to_dict("records"),
+        "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
+        "protocols": sorted(trials.loc[trials["used"], "protocol_hash"].dropna().unique()),
+        "cache": cache_info,
+        "conditions": conditions,
+    }
+    synthetic = bool(len(trials)) and trials["participant"].astype(str).str.startswith("S").all()
+    replication = replication_table(summary, modelled_surveys=synthetic)
+    atomic_write_text(out / "replication.csv", replication.to_csv(index=False))
+    summary["replication"] = replication.to_dict("records")
+    atomic_write_text(out / "stats.json", json_text(summary))
+    every = {
+        **results,
+        **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
+        **{k.upper(): v for k, v in surveys["post"].items()},
+    }
+    md = stats.markdown(every)
+    md += "\nThe listwise rANOVA beside the trial-level mixed model (successful trials):\n\n"
+    md += stats.side_by_side(results, mixed, TASK_MEASURES)
+    md += "\n" + stats.lmm_markdown(mixed)
+    atomic_write_text(out / "stats.md", md)
+    atomic_write_text(out / "stats.tex", stats.latex(every) + "\n" + stats.lmm_latex(mixed))
+    return summary

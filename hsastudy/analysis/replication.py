@@ -1,0 +1,161 @@
+"""The replication table: each finding of the paper (`paper_findings.toml`) against a study.
+
+How a finding is judged reproduced:
+
+- failures: the pattern — NA fails more often than HSC, HSC at least once, SA and HSA never
+  (the paper: 26, 8, 0, 0 of 48); the counts are shown, not required to match.
+- a repeated-measures ANOVA: the same verdict at p < 0.05 (significant or not), and every pair the
+  paper calls significant significant here too, in the paper's direction; pairs the paper does not
+  mention are not judged. F, df and p are shown beside the paper's.
+- Q6 (described, not tested): the mean answer is higher in each condition the paper says the
+  feedback helped in than in each of the others (where "did not feel any" is no answer).
+- rankings: the condition the paper names holds that place of the mean scores.
+
+Questionnaire and ranking rows of a synthetic study are marked `modelled`: the synthetic pilot's
+answers come from a hand-written model of its own trials (`inputs.pilot_surveys`), so agreement
+there is built in, not evidence.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+
+import pandas as pd
+
+from hsastudy.analysis.stats import ALPHA, fmt_p
+
+COLUMNS = ["finding", "paper", "ours", "reproduced", "evidence", "note"]
+
+
+def paper_findings() -> list[dict]:
+    """The paper's results, as listed in hsastudy/paper_findings.toml."""
+    text = resources.files("hsastudy").joinpath("paper_findings.toml").read_text("utf-8")
+    return tomllib.loads(text)["finding"]
+
+
+def _paper_anova(f: dict) -> str:
+    stat = f"F({f['df'][0]},{f['df'][1]}) = {f['F']:g}, p = {f['p']:g}" if "F" in f else "n.s."
+    if not f["significant"] and "F" in f:
+        stat += " (n.s.)"
+    if f["pairs"]:
+        stat += "; " + ", ".join(f"{a} < {b}" for a, b in f["pairs"])
+    return stat
+
+
+def _ours_anova(result: dict, conditions: list[str]) -> tuple[str, bool | None, str]:
+    """(shown, significant, why not testable) of one measure's rANOVA result."""
+    if "anova" not in result:
+        return result.get("error", "not testable"), None, result.get("error", "")
+    a = result["anova"]
+    text = f"F({a['df1']},{a['df2']}) = {a['F']:.4g}, p = {fmt_p(a['p'])}"
+    sig = [t for t in result["posthoc"] if t["significant"]]
+    if sig:
+        text += "; " + ", ".join(
+            f"{t['a']} < {t['b']}" if t["diff"] < 0 else f"{t['b']} < {t['a']}" for t in sig
+        )
+    return text, a["p"] < ALPHA, ""
+
+
+def _pair_found(result: dict, lo: str, hi: str) -> bool:
+    """Whether Tukey found lo < hi significant."""
+    for t in result.get("posthoc", []):
+        if {t["a"], t["b"]} == {lo, hi} and t["significant"]:
+            return (t["diff"] < 0) == (t["a"] == lo)
+    return False
+
+
+def _judge_anova(f: dict, result: dict, conditions: list[str]):
+    ours, significant, why = _ours_anova(result, conditions)
+    if significant is None:
+        return ours, False, why
+    missing = [f"{a} < {b}" for a, b in f["pairs"] if not _pair_found(result, a, b)]
+    ok = significant == f["significant"] and not missing
+    note = f.get("note", "")
+    if significant != f["significant"]:
+        note = ("significant here, not in the paper" if significant else
+                "not significant here") + (f"; {note}" if note else "")  # fmt: skip
+    elif missing:
+        note = "not found here: " + ", ".join(missing) + (f"; {note}" if note else "")
+    return ours, ok, note
+
+
+def failure_pattern_holds(failures: dict[str, int]) -> bool:
+    """The paper's failure pattern: NA > HSC > 0 and SA = HSA = 0 (crash counts per condition)."""
+    n = {c: failures.get(c) for c in ("NA", "HSC", "SA", "HSA")}
+    if any(v is None for v in n.values()):
+        return False
+    return n["NA"] > n["HSC"] > 0 and n["SA"] == 0 and n["HSA"] == 0
+
+
+def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions) -> dict:
+    """{finding id: reproduced} for the task-metric findings (failures and the task rANOVAs),
+    from crash counts per condition and `analysis.task_statistics` results."""
+    out = {}
+    for f in paper_findings():
+        if f["kind"] == "failures":
+            out[f["id"]] = failure_pattern_holds(failures)
+        elif f["kind"] == "anova" and f["group"] == "task":
+            result = results.get(f["measure"])
+            out[f["id"]] = result is not None and _judge_anova(f, result, conditions)[1]
+    return out
+
+
+def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
+    """One row per finding of the paper, judged on an analysis summary (`analysis.analyse`)."""
+    conditions = summary["conditions"]
+    rows = []
+    groups = {"task": summary["measures"], "tlx": summary.get("tlx", {}),
+              "post": summary.get("post", {})}  # fmt: skip
+    for f in paper_findings():
+        evidence = "data"
+        if f["kind"] == "failures":
+            by = {r["condition"]: r for r in summary["failures"]}
+            n = {c: by.get(c, {}).get("failures", 0) for c in conditions}
+            of = {c: by.get(c, {}).get("trials", 0) for c in conditions}
+            paper = ", ".join(f"{c} {f['counts'][c]}/{f['of']}" for c in f["counts"])
+            ours = ", ".join(f"{c} {n[c]}/{of[c]}" for c in f["counts"] if c in n)
+            ok = failure_pattern_holds(n)
+            note = "the pattern NA > HSC > SA = HSA = 0 is judged, not the counts"
+        elif f["kind"] == "anova":
+            evidence = "modelled" if modelled_surveys and f["group"] != "task" else "data"
+            result = groups[f["group"]].get(f["measure"])
+            paper = _paper_anova(f)
+            if result is None:
+                ours, ok, note = "no data", False, "no answers or logs for this measure"
+            else:
+                ours, ok, note = _judge_anova(f, result, conditions)
+        elif f["kind"] == "q6":
+            evidence = "modelled" if modelled_surveys else "data"
+            q6 = summary.get("q6", {})
+            mean = {c: (q6.get(c) or {}).get("mean") for c in conditions}
+            paper = "helped in " + " and ".join(f["helped"])
+            ours = ", ".join(
+                f"{c} {'–' if mean[c] is None else f'{mean[c]:.0f}'} "
+                f"({(q6.get(c) or {}).get('did_not_feel', 0)} did not feel any)"
+                for c in conditions
+            )
+            others = [c for c in conditions if c not in f["helped"]]
+            ok = all(mean[h] is not None for h in f["helped"]) and all(
+                mean[o] is None or mean[o] < mean[h] for h in f["helped"] for o in others
+            )
+            note = "mean answer per condition; no answer = did not feel any"
+        else:  # ranking
+            evidence = "modelled" if modelled_surveys else "data"
+            place = f["place"]
+            got, misses = {}, []
+            for crit, want in f["expected"].items():
+                scores = (summary.get("rankings", {}).get(crit) or {}).get("mean_score", {})
+                order = sorted(scores, key=lambda c, s=scores: -s[c])
+                got[crit] = order[place - 1] if len(order) >= place else "–"
+                if got[crit] != want:
+                    misses.append(crit)
+            paper = ", ".join(f"{k} {v}" for k, v in f["expected"].items())
+            ours = ", ".join(f"{k} {v}" for k, v in got.items())
+            ok = not misses
+            note = f"place {place} of the mean scores" + (
+                f"; differs: {', '.join(misses)}" if misses else ""
+            )
+        rows.append({"finding": f["id"], "paper": paper, "ours": ours, "reproduced": bool(ok),
+                     "evidence": evidence, "note": note})  # fmt: skip
+    return pd.DataFrame(rows, columns=COLUMNS)

@@ -1,0 +1,350 @@
+"""Repeated-measures ANOVA and Tukey comparisons. The only module that imports pingouin.
+
+Long (tidy) table in, plain dicts out (JSON-able). One within factor.
+
+rANOVA (`rm_anova`): F, df1 = k − 1, df2 = (k − 1)(n − 1), uncorrected p; Mauchly's W and its p;
+Greenhouse-Geisser ε and p; Huynh-Feldt ε = min(1, (n(k−1)ε_GG − 2)/((k−1)(n − 1 − (k−1)ε_GG)))
+and p; lower-bound ε = 1/(k − 1) and p; partial η² = F·df1 / (F·df1 + df2). F, p, Mauchly, both
+ε and the GG-corrected p come from pingouin (`rm_anova(correction=True)`, `epsilon`); the HF and
+lower-bound p are the F tail at the ε-scaled degrees of freedom. Subjects without a value in every
+condition are dropped (listwise) and reported.
+
+Tukey (`tukey_rm`), as MATLAB's repeated-measures `multcompare` (Tukey-Kramer): for each pair
+(i, j) of the k conditions with n complete subjects, d = mean(y_i − y_j), SE = sd(y_i − y_j)/√n,
+df = n − 1, p = P(Q_{k, n−1} > √2·|d|/SE) (studentized range), and the simultaneous 95 %
+interval d ± q_{0.95; k, n−1}/√2 · SE. Each pair gets its own error term from the paired
+differences. This is *not* pingouin's `pairwise_tukey`, a between-subjects Tukey HSD whose pooled
+error ignores the pairing (invalid for repeated measures), nor a pooled-error Tukey on the rANOVA's
+MSE (which assumes sphericity); the three give very different p-values.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+
+import numpy as np
+import pandas as pd
+import pingouin as pg
+from scipy import stats as sps
+
+from hsastudy.errors import HsaStudyError
+
+ALPHA = 0.05
+MAX_ABS_VALUE = 1e150  # a sum of squares of larger values overflows a float
+
+
+class NotTestable(HsaStudyError):
+    """A measure whose test cannot be computed; the message says why ("not testable: ...")."""
+
+
+def to_wide(
+    data: pd.DataFrame, dv: str, within: str, subject: str, levels: list[str] | None = None
+):
+    """(wide table subjects x levels with complete rows, dropped [{subject, reason}])."""
+    values = numeric_column(data, dv, within, subject)
+    d = pd.DataFrame({"s": data[subject].astype(str), "w": data[within].astype(str), "y": values})
+    dup = d.dropna().duplicated(["s", "w"])
+    if dup.any():
+        row = d.dropna()[dup].iloc[0]
+        raise HsaStudyError(
+            f"subject {row.s!r} has more than one {dv!r} value for {within} "
+            f"{row.w!r}; aggregate to one value per subject and condition first"
+        )
+    wide = d.pivot_table(index="s", columns="w", values="y", aggfunc="first", dropna=False)
+    levels = levels or list(pd.unique(d["w"]))  # order of appearance
+    wide = wide.reindex(columns=levels)
+    all_subjects = sorted(d["s"].unique())
+    wide = wide.reindex(all_subjects)
+    dropped = []
+    for s, row in wide.iterrows():
+        missing = [str(c) for c, v in row.items() if pd.isna(v)]
+        if missing:
+            dropped.append({"subject": s, "reason": f"no value for {', '.join(missing)}"})
+    return wide.dropna(), dropped
+
+
+def numeric_column(data: pd.DataFrame, dv: str, *others: str) -> pd.Series:
+    """The dv column as numbers (an empty cell is missing); refuses a missing column or a
+    non-numeric value, naming it and its CSV row."""
+    for col in (dv, *others):
+        if col not in data.columns:
+            raise HsaStudyError(f"no column {col!r} (columns: {', '.join(map(str, data.columns))})")
+    values = pd.to_numeric(data[dv], errors="coerce")
+    bad = data[values.isna() & data[dv].notna() & (data[dv].astype(str).str.strip() != "")]
+    if len(bad):
+        raise HsaStudyError(
+            f"column {dv!r} has a non-numeric value {bad[dv].iloc[0]!r} (row {bad.index[0] + 2})"
+        )
+    return values
+
+
+def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
+    """One-way repeated-measures ANOVA on a complete wide table (subjects x conditions)."""
+    n, k = wide.shape
+    if k < 2:
+        raise NotTestable(f"not testable: a repeated-measures ANOVA needs 2 conditions, got {k}")
+    if n < 3:
+        raise NotTestable(
+            f"not testable: a repeated-measures ANOVA needs at least 3 complete subjects, got {n}"
+        )
+    wide = wide.astype(float)
+    y = wide.to_numpy()
+    if not np.isfinite(y).all():
+        raise NotTestable("not testable: a value is infinite")
+    if np.abs(y).max() > MAX_ABS_VALUE:
+        raise NotTestable(
+            f"not testable: values up to {np.abs(y).max():.3g} (beyond {MAX_ABS_VALUE:g} a sum "
+            "of squares overflows)"
+        )
+    if np.ptp(y) == 0:
+        raise NotTestable(f"not testable: zero variance (every value is {y.flat[0]:g})")
+    resid = y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + y.mean()
+    if np.abs(resid).max() <= 1e-12 * np.abs(y).max():
+        raise NotTestable(
+            "not testable: zero residual variance (every subject differs between the "
+            "conditions by exactly the same amounts)"
+        )
+    with warnings.catch_warnings():  # pingouin 0.7 on pandas 3 warns about its own internals
+        warnings.filterwarnings("ignore", message="The inplace keyword")
+        warnings.filterwarnings("ignore", category=RuntimeWarning)  # NaN checked below
+        res = pg.rm_anova(wide, correction=True).iloc[0]
+        eps_hf = float(pg.epsilon(wide, correction="hf"))
+    if not all(key in res and np.isfinite(float(res[key])) for key in ("F", "p_unc", "eps")):
+        raise NotTestable("not testable: the ANOVA's F or p is not a number for these values")
+    F, df1, df2 = float(res["F"]), int(res["ddof1"]), int(res["ddof2"])
+    p = float(res["p_unc"])
+    eps_gg = float(res["eps"])
+    # Two levels: sphericity holds trivially, and pingouin reports no test or correction.
+    p_gg = float(res["p_GG_corr"]) if "p_GG_corr" in res else p
+    W = float(res["W_spher"]) if "W_spher" in res else 1.0
+    p_spher = float(res["p_spher"]) if "p_spher" in res else 1.0
+    eps_lb = 1.0 / (k - 1)
+
+    def corrected(eps):
+        return float(sps.f.sf(F, df1 * eps, df2 * eps)) if math.isfinite(F) else float("nan")
+
+    return {
+        "F": F,
+        "df1": df1,
+        "df2": df2,
+        "p": p,
+        "p_gg": p_gg,
+        "eps_gg": eps_gg,
+        "p_hf": corrected(eps_hf),
+        "eps_hf": eps_hf,
+        "p_lb": corrected(eps_lb),
+        "eps_lb": eps_lb,
+        "W": W,
+        "p_spher": p_spher,
+        "np2": F * df1 / (F * df1 + df2) if math.isfinite(F) else float("nan"),
+        "n_subjects": n,
+        "subjects": [str(s) for s in wide.index],
+        "dropped": list(dropped or []),
+    }
+
+
+def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA) -> list[dict]:
+    """All pairs, MATLAB repeated-measures multcompare (Tukey-Kramer); see module docstring."""
+    n, k = wide.shape
+    q_crit = float(sps.studentized_range.ppf(1 - alpha, k, n - 1))
+    out = []
+    for a, b in itertools.combinations(wide.columns, 2):
+        diff = wide[a].to_numpy(float) - wide[b].to_numpy(float)
+        d = float(diff.mean())
+        se = float(diff.std(ddof=1) / math.sqrt(n))
+        if se > 0:
+            p = float(sps.studentized_range.sf(math.sqrt(2) * abs(d) / se, k, n - 1))
+        else:
+            p = 0.0 if d != 0 else 1.0
+        half = q_crit / math.sqrt(2) * se
+        out.append(
+            {
+                "a": str(a),
+                "b": str(b),
+                "diff": d,
+                "se": se,
+                "df": n - 1,
+                "p": min(p, 1.0),
+                "ci_low": d - half,
+                "ci_high": d + half,
+                "significant": p < alpha,
+            }
+        )
+    return out
+
+
+def analyse_measure(
+    data: pd.DataFrame,
+    dv: str,
+    within: str,
+    subject: str,
+    levels: list[str] | None = None,
+    alpha: float = ALPHA,
+) -> dict:
+    """rANOVA, and Tukey pairs when p < alpha: {"anova": {...}, "posthoc": [...]}."""
+    wide, dropped = to_wide(data, dv, within, subject, levels)
+    anova = rm_anova(wide, dropped)
+    posthoc = tukey_rm(wide, alpha) if anova["p"] < alpha else []
+    return {"anova": anova, "posthoc": posthoc}
+
+
+def friedman_kendall(wide: pd.DataFrame) -> dict:
+    """Friedman's test and Kendall's W on a complete wide table of ranks or scores."""
+    n, k = wide.shape
+    chi2, p = sps.friedmanchisquare(*[wide[c].to_numpy(float) for c in wide.columns])
+    return {
+        "chi2": float(chi2),
+        "df": k - 1,
+        "p": float(p),
+        "kendall_w": float(chi2 / (n * (k - 1))),
+        "n_subjects": n,
+    }
+
+
+# ---- reports ------------------------------------------------------------------------------
+def fmt_p(p: float) -> str:
+    return f"{p:.4g}" if p >= 1e-4 else f"{p:.3e}"
+
+
+def markdown(results: dict[str, dict]) -> str:
+    """The rANOVA and Tukey tables; a measure that could not be tested gets its reason."""
+    lines = [
+        "| measure | F(df1, df2) | p | p (GG) | ε GG | ε HF | Mauchly W (p) | partial η² | "
+        "n | dropped |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        if "anova" not in r:
+            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | | | | |")
+            continue
+        a = r["anova"]
+        lines.append(
+            f"| {name} | F({a['df1']},{a['df2']}) = {a['F']:.5g} | {fmt_p(a['p'])} | "
+            f"{fmt_p(a['p_gg'])} | {a['eps_gg']:.4f} | {a['eps_hf']:.4f} | "
+            f"{a['W']:.4f} ({fmt_p(a['p_spher'])}) | {a['np2']:.3f} | "
+            f"{a['n_subjects']} | {len(a['dropped'])} |"
+        )
+    lines += [
+        "",
+        "Tukey (repeated-measures, as MATLAB multcompare), pairs of measures with p < 0.05:",
+        "",
+        "| measure | pair | diff | SE | df | p | 95 % CI |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for t in r.get("posthoc", []):
+            mark = " *" if t["significant"] else ""
+            lines.append(
+                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
+                f"{t['df']} | {fmt_p(t['p'])}{mark} | [{t['ci_low']:.4g}, "
+                f"{t['ci_high']:.4g}] |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def latex(results: dict[str, dict]) -> str:
+    rows = []
+    for name, r in results.items():
+        if "anova" not in r:
+            reason = _tex(r.get("error", "not testable"))
+            rows.append(f"{_tex(name)} & \\multicolumn{{6}}{{l}}{{{reason}}} \\\\")
+            continue
+        a = r["anova"]
+        rows.append(
+            f"{_tex(name)} & $F({a['df1']},{a['df2']}) = {a['F']:.4g}$ & "
+            f"{fmt_p(a['p'])} & {fmt_p(a['p_gg'])} & {a['eps_gg']:.3f} & "
+            f"{a['np2']:.3f} & {a['n_subjects']} \\\\"
+        )
+    body = "\n".join(rows)
+    return (
+        "\\begin{tabular}{lllllll}\n\\toprule\nMeasure & $F$ & $p$ & $p_{GG}$ & "
+        "$\\varepsilon_{GG}$ & $\\eta^2_p$ & $n$ \\\\\n\\midrule\n"
+        + body
+        + "\n\\bottomrule\n\\end{tabular}\n"
+    )
+
+
+def _tex(s: str) -> str:
+    return s.replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+
+
+def lmm_markdown(results: dict[str, dict]) -> str:
+    """The mixed models (`lmm.fit`): F with Satterthwaite df, variance components, who was
+    used; then the Tukey-adjusted pairs."""
+    lines = [
+        "| measure | F(df1, df2) | p | var participant | var residual | participants | trials |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        if "lmm" not in r:
+            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | |")
+            continue
+        m = r["lmm"]
+        lines.append(
+            f"| {name} | F({m['df1']},{m['df2']:.2f}) = {m['F']:.5g} | {fmt_p(m['p'])} | "
+            f"{m['var_subject']:.4g} | {m['var_residual']:.4g} | {m['n_subjects']} | "
+            f"{m['n_obs']} |"
+        )
+    lines += [
+        "",
+        "Mixed model, pairwise contrasts (Satterthwaite df, Tukey-adjusted p):",
+        "",
+        "| measure | pair | estimate | SE | df | t | p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for t in r.get("posthoc", []):
+            mark = " *" if t["p"] < ALPHA else ""
+            lines.append(
+                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
+                f"{t['df']:.2f} | {t['t']:.3f} | {fmt_p(t['p'])}{mark} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def lmm_latex(results: dict[str, dict]) -> str:
+    rows = []
+    for name, r in results.items():
+        if "lmm" not in r:
+            reason = _tex(r.get("error", "not testable"))
+            rows.append(f"{_tex(name)} & \\multicolumn{{4}}{{l}}{{{reason}}} \\\\")
+            continue
+        m = r["lmm"]
+        rows.append(
+            f"{_tex(name)} & $F({m['df1']},{m['df2']:.1f}) = {m['F']:.4g}$ & {fmt_p(m['p'])} & "
+            f"{m['n_subjects']} & {m['n_obs']} \\\\"
+        )
+    return (
+        "\\begin{tabular}{lllll}\n\\toprule\nMeasure & $F$ (Satterthwaite) & $p$ & "
+        "participants & trials \\\\\n\\midrule\n" + "\n".join(rows) + "\n\\bottomrule\n"
+        "\\end{tabular}\n"
+    )
+
+
+def side_by_side(ranova: dict[str, dict], lmm_results: dict[str, dict], labels=None) -> str:
+    """The listwise rANOVA beside the trial-level mixed model, with whom each one used."""
+    lines = [
+        "| measure | rANOVA (listwise) | participants used | mixed model (every trial) | "
+        "participants, trials used |",
+        "|---|---|---|---|---|",
+    ]
+    for key, r in ranova.items():
+        name = (labels or {}).get(key, key)
+        if "anova" in r:
+            a = r["anova"]
+            left = f"F({a['df1']},{a['df2']}) = {a['F']:.4g}, p = {fmt_p(a['p'])}"
+            dropped = ", ".join(d["subject"] for d in a["dropped"])
+            used = f"{a['n_subjects']}" + (f" (dropped: {dropped})" if dropped else "")
+        else:
+            left, used = r.get("error", "not testable"), "–"
+        m = lmm_results.get(key, {})
+        if "lmm" in m:
+            x = m["lmm"]
+            right = f"F({x['df1']},{x['df2']:.1f}) = {x['F']:.4g}, p = {fmt_p(x['p'])}"
+            used_m = f"{x['n_subjects']}, {x['n_obs']} trials"
+        else:
+            right, used_m = m.get("error", "not fitted"), "–"
+        lines.append(f"| {name} | {left} | {used} | {right} | {used_m} |")
+    return "\n".join(lines) + "\n"

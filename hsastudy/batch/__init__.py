@@ -1,0 +1,1 @@
+"""Many synthetic studies at once: the executor, the metrics-only path, power, sweeps."""

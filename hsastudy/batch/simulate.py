@@ -1,0 +1,110 @@
+"""The metrics-only path: synthetic trials, participants and whole studies flown without a log.
+
+A trial here is flown by `kernel_pilot.fly_synthetic` (one compiled loop: the same engine and pilot
+steps as a logged `hsastudy run`, so the same trial, bit for bit) and returns the metrics row
+`analysis.log_metrics` would give for its log. A study is the real design: Williams-square
+block orders, every participant's skill drawn from the protocol's pilot population, one fresh
+layout per trial, all from one study seed (`study_seeds`), so any single study can be flown again
+and logged with `hsastudy demo --seed`. Pure library code: no file or terminal I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from hsastudy.engine import kernel_pilot
+from hsastudy.engine.sim import OUTCOMES, Engine
+from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill
+from hsastudy.study.layout import Layout, generate_layout
+from hsastudy.study.protocol import Condition, Protocol
+from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
+
+METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
+    "duration_s": kernel_pilot.M_DURATION,
+    "v_avg_mps": kernel_pilot.M_V_AVG,
+    "t_collision_s": kernel_pilot.M_T_COLLISION,
+    "disagreement": kernel_pilot.M_DISAGREEMENT,
+    "path_length_m": kernel_pilot.M_PATH,
+    "contacts": kernel_pilot.M_CONTACTS,
+    "min_clearance_m": kernel_pilot.M_MIN_CLEARANCE,
+    "infeasible_ticks": kernel_pilot.M_INFEASIBLE,
+    "ticks": kernel_pilot.M_TICKS,
+    "t_wall_contact_s": kernel_pilot.M_T_WALL,
+    "wall_contacts": kernel_pilot.M_WALL_CONTACTS,
+}
+COUNTS = ("contacts", "infeasible_ticks", "ticks", "wall_contacts")
+
+
+def fly_trial(
+    protocol: Protocol, layout: Layout, condition: Condition, skill: Skill, seed: int
+) -> dict:
+    """One synthetic trial without a log: its metrics row, its outcome and its tick count."""
+    engine = Engine(protocol, layout, condition)
+    pilot = SyntheticPilot(protocol, layout, skill, seed)
+    max_ticks = int(np.ceil(protocol.trial.timeout_s / engine.dt)) + 2
+    out = kernel_pilot.fly_synthetic(
+        engine.state, engine.params, engine.trees, engine.walls, engine.targets, engine.insp,
+        pilot.state, pilot.params, pilot.ring, pilot.leg_target, pilot.leg_start,
+        pilot.leg_points, pilot.noise(max_ticks), float(layout.start[0]), float(layout.start[1]),
+        layout.tree_radius_m + layout.uav_radius_m,
+    )  # fmt: skip
+    row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}
+    for name in COUNTS:
+        row[name] = int(row[name])
+    row["outcome"] = OUTCOMES[int(out[kernel_pilot.M_OUTCOME])]
+    return row
+
+
+def participant_seed(study_seed: int, participant: str) -> int:
+    """The seed of a synthetic participant's skill (as `study.synthetic_source`)."""
+    ss = np.random.SeedSequence(study_seed, spawn_key=(participant_number(participant),))
+    return int(ss.generate_state(1)[0])
+
+
+def fly_participant(protocol: Protocol, participant: str, position: int, study_seed: int):
+    """Every scheduled trial of one synthetic participant: a list of trials.csv-like rows."""
+    schedule = participant_schedule(protocol, participant, position, study_seed)
+    skill = draw_skill(protocol, participant_seed(study_seed, participant))
+    rows = []
+    for t in schedule["trials"]:
+        layout = generate_layout(t["layout_seed"], protocol)
+        row = fly_trial(
+            protocol,
+            layout,
+            protocol.condition(t["condition"]),
+            skill.for_trial(t["index"]),
+            t["layout_seed"],
+        )
+        rows.append(
+            {
+                "participant": participant,
+                "condition": t["condition"],
+                "block": t["block"],
+                "trial": t["index"],
+                "attempt": 1,
+                "status": "complete",
+                "used": True,
+                **row,
+            }
+        )
+    return rows
+
+
+def fly_study(protocol: Protocol, participants: int, study_seed: int) -> pd.DataFrame:
+    """A whole synthetic study without logs: the trials table `analysis` would build from its
+    logs (one complete attempt per trial), in participant and trial order."""
+    rows = []
+    for position, pid in enumerate(participant_ids(participants, "S")):
+        rows += fly_participant(protocol, pid, position, study_seed)
+    return pd.DataFrame(rows)
+
+
+def study_seeds(base_seed: int, n_participants: int, studies: int) -> list[int]:
+    """The seeds of `studies` studies of a size: each study its own, from (base, size, index),
+    so every study of a power analysis can be flown again on its own (and logged)."""
+    return [
+        int(np.random.SeedSequence(base_seed, spawn_key=(n_participants, k)).generate_state(1)[0])
+        & 0x7FFFFFFF
+        for k in range(studies)
+    ]

@@ -1,0 +1,1 @@
+"""The trial engine: the safety filter, the compiled tick, the reference engine, the trial loop."""

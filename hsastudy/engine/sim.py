@@ -1,0 +1,396 @@
+"""The trial engine and the one trial loop.
+
+Pure library code: no file or terminal I/O. One `Engine` advances one trial tick by tick: stylus
+mapping, plant, safety filter, contact/crash, targets, force; each `step(sample)` returns a
+`Tick` (everything the metrics and the log need) and the events of that tick. Its tick is
+compiled (`kernel`); `reference.ReferenceEngine` is the same engine in pure Python, the reference
+the tests hold it to. `make_engine` picks one. `fly` runs an
+engine against an input source until the trial ends, handing every tick and event to sinks (the
+log, a status console, a view): every caller (runner, replay, benchmarks, the live loop) uses it.
+Frames: world x along the arena's long side; body x forward (the camera), body y left; device x
+right, y up, z toward the user (metres). The flying plane of the stylus is (forward, left) =
+(−z, −x).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from contextlib import AbstractContextManager
+from typing import Protocol as _Protocol
+
+import numpy as np
+
+from hsastudy.engine import kernel
+from hsastudy.engine.cbf import INFEASIBLE, SOLVED, Barriers
+from hsastudy.records import (
+    INSPECT,
+    YAW_CCW,
+    YAW_CW,
+    Event,
+    Pause,
+    Sample,
+    Tick,
+    inspect_event_data,
+)
+from hsastudy.study.layout import Layout
+from hsastudy.study.protocol import Condition, Protocol
+
+__all__ = [
+    "ABORTED",
+    "CRASH",
+    "INSPECT",
+    "SUCCESS",
+    "TIMEOUT",
+    "YAW_CCW",
+    "YAW_CW",
+    "Engine",
+    "Event",
+    "make_engine",
+    "InputSource",
+    "Pause",
+    "Sample",
+    "Tick",
+    "TickSink",
+    "fly",
+]
+
+# An overlap shallower than this is floating-point rounding on the surface (a UAV that the
+# filter holds against a trunk approaches it asymptotically), not contact.
+CONTACT_TOL_M = 1e-9
+
+# Outcomes of a trial
+SUCCESS, CRASH, TIMEOUT, ABORTED = "success", "crash", "timeout", "aborted"
+
+
+def stylus_to_body_velocity(
+    x_m: float, z_m: float, kv_per_s: float, dead_zone_m: float, speed_limit_mps: float
+) -> tuple[float, float]:
+    """Desired body velocity (forward, left) in m/s from the stylus's plane position.
+
+    Radial dead-zone with offset: |v| = Kv (|p| − dead-zone) outside it, so speed starts at 0;
+    then capped at the speed limit.
+    """
+    fwd, left = -z_m, -x_m
+    r = math.hypot(fwd, left)
+    if r <= dead_zone_m:
+        return 0.0, 0.0
+    speed = min(kv_per_s * (r - dead_zone_m), speed_limit_mps)
+    return speed * fwd / r, speed * left / r
+
+
+def body_to_world(vx: float, vy: float, yaw: float) -> tuple[float, float]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return c * vx - s * vy, s * vx + c * vy
+
+
+def world_force_to_device(fx: float, fy: float, yaw: float) -> tuple[float, float, float]:
+    """A world-frame planar force as a device-frame force (the inverse of the stylus mapping)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    fwd, left = c * fx + s * fy, -s * fx + c * fy
+    return -left, 0.0, -fwd
+
+
+def restoring_force(
+    x_m: float, z_m: float, dead_zone_m: float, magnitude_n: float
+) -> tuple[float, float, float]:
+    """Constant force toward the dead-zone centre while the stylus is outside it (device frame)."""
+    r = math.hypot(x_m, z_m)
+    if r <= dead_zone_m:
+        return 0.0, 0.0, 0.0
+    return -magnitude_n * x_m / r, 0.0, -magnitude_n * z_m / r
+
+
+def saturate(f: tuple[float, float, float], limit: float) -> tuple[float, float, float]:
+    n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    if n <= limit:
+        return f
+    k = limit / n
+    return f[0] * k, f[1] * k, f[2] * k
+
+
+class Engine:
+    """One trial, its tick compiled (`kernel.engine_step`): state, filter and lifecycle.
+
+    The same engine as `reference.ReferenceEngine` (the tests hold them to 1e-12 on the same
+    states), with the exact filter. State (world frame, SI): px, py (m), vx, vy (m/s), yaw
+    (rad); tick_index counts steps, and t_s is the trial time of the next tick. Only the
+    engine's own methods change it. Deterministic: same inputs, same ticks.
+    """
+
+    kind = "compiled"
+
+    def __init__(
+        self,
+        protocol: Protocol,
+        layout: Layout,
+        condition: Condition,
+        filter_kind: str | None = None,
+        plant: str | None = None,
+        dt_s: float | None = None,
+    ):
+        if (filter_kind or protocol.control.filter) != "exact":
+            raise ValueError("the compiled engine has the exact filter; use make_engine")
+        self.p, self.layout, self.condition = protocol, layout, condition
+        self.dt = dt_s or protocol.control.dt_s
+        self.plant = plant or protocol.plant.model
+        c = protocol.control
+        self.barriers = Barriers.from_layout(
+            layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m
+        )
+        self.trees = np.ascontiguousarray(layout.trees, dtype=float).reshape(-1, 2)
+        self.walls = np.ascontiguousarray(
+            np.column_stack([self.barriers.wall_normals, self.barriers.wall_offsets]), dtype=float
+        ).reshape(-1, 3)
+        self.targets = np.ascontiguousarray(layout.targets, dtype=float).reshape(-1, 2)
+        self.insp = np.full(max(1, len(self.targets)), -1, np.int64)
+        self.params = kernel.engine_params(protocol, layout, condition, self.dt, self.plant)
+        self.state = np.zeros(kernel.ES_SIZE)
+        k = kernel
+        self.state[[k.ES_PX, k.ES_PY, k.ES_YAW]] = layout.start
+        self.state[k.ES_START] = -1.0
+        m = len(self.trees) + len(self.walls)
+        self._scratch = tuple(np.empty(m) for _ in range(4))
+        self._o = np.empty(kernel.EO_SIZE)
+        self._inspected: tuple[int, ...] = ()
+
+    # ---- state, read through the compiled arrays -----------------------------------------
+    px = property(lambda self: float(self.state[kernel.ES_PX]))
+    py = property(lambda self: float(self.state[kernel.ES_PY]))
+    vx = property(lambda self: float(self.state[kernel.ES_VX]))
+    vy = property(lambda self: float(self.state[kernel.ES_VY]))
+    yaw = property(lambda self: float(self.state[kernel.ES_YAW]))
+    tick_index = property(lambda self: int(self.state[kernel.ES_TICK]))
+    in_contact = property(lambda self: bool(self.state[kernel.ES_IN_CONTACT]))
+
+    @property
+    def pos(self) -> np.ndarray:
+        """Position x1 (2,), m, world frame (a copy)."""
+        return self.state[kernel.ES_PX : kernel.ES_PY + 1].copy()
+
+    @pos.setter
+    def pos(self, value) -> None:
+        self.state[kernel.ES_PX], self.state[kernel.ES_PY] = float(value[0]), float(value[1])
+
+    @property
+    def vel(self) -> np.ndarray:
+        """Velocity x2 (2,), m/s, world frame (a copy)."""
+        return self.state[kernel.ES_VX : kernel.ES_VY + 1].copy()
+
+    @vel.setter
+    def vel(self, value) -> None:
+        self.state[kernel.ES_VX], self.state[kernel.ES_VY] = float(value[0]), float(value[1])
+
+    @property
+    def start_tick(self) -> int | None:
+        start = self.state[kernel.ES_START]
+        return None if start < 0 else int(start)
+
+    @start_tick.setter
+    def start_tick(self, tick: int | None) -> None:
+        self.state[kernel.ES_START] = -1.0 if tick is None else float(tick)
+
+    @property
+    def inspected(self) -> list[int]:
+        return self.insp[: int(self.state[kernel.ES_N_INSPECTED])].tolist()
+
+    @property
+    def started(self) -> bool:
+        return self.state[kernel.ES_START] >= 0
+
+    @property
+    def outcome(self) -> str | None:
+        return OUTCOMES[int(self.state[kernel.ES_OUTCOME])]
+
+    @property
+    def done(self) -> bool:
+        return self.state[kernel.ES_OUTCOME] != kernel.NO_OUTCOME
+
+    @property
+    def t_s(self) -> float:
+        """Trial time of the tick about to run (0 before the start)."""
+        s = self.state
+        return (s[kernel.ES_TICK] - s[kernel.ES_START]) * self.dt if self.started else 0.0
+
+    def kernel_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled state arrays (engine state, inspected order), read by the pilot."""
+        return self.state, self.insp
+
+    def step(self, sample: Sample) -> tuple[Tick, list[Event]]:
+        if self.done:
+            raise RuntimeError("step() after the trial ended")  # a programming error
+        o = self._o
+        # (floats and an int, always: another argument type would compile anew mid-trial)
+        x, y, z = float(sample.x_m), float(sample.y_m), float(sample.z_m)
+        kernel.engine_step(
+            self.state, self.params, self.trees, self.walls, self.targets, self.insp,
+            x, y, z, int(sample.buttons), o, *self._scratch,
+        )  # fmt: skip
+        # fmt: off
+        (t, x2d0, x2d1, p0, p1, v0, v1, yaw, ur0, ur1, uc0, uc1, ua0, ua1, f0, f1, f2, h_min,
+         active, contact, status_code, started_now, begin, end, crash, inspected_now,
+         outcome_code, wall, wall_begin, wall_end) = o.tolist()  # the kernel's EO_*, in order
+        # fmt: on
+        events = []
+        if started_now:
+            events.append(Event(0.0, "trial_start"))
+        status = STATUS_NAMES[int(status_code)]
+        if status == INFEASIBLE:
+            events.append(Event(t, "filter_infeasible", {"h_min": h_min}))
+        if begin:
+            events.append(Event(t, "contact_begin"))
+        elif end:
+            events.append(Event(t, "contact_end"))
+        if wall_begin:
+            events.append(Event(t, "wall_contact_begin"))
+        elif wall_end:
+            events.append(Event(t, "wall_contact_end"))
+        if inspected_now >= 0:
+            self._inspected = (*self._inspected, int(inspected_now))
+            events.append(
+                Event(t, "inspect", inspect_event_data(int(inspected_now), sample.buttons))
+            )
+        if crash >= 0:
+            events.append(Event(t, "crash", {"normal_speed_mps": crash}))
+        outcome = OUTCOMES[int(outcome_code)]
+        if outcome is not None:
+            events.append(Event(t, "trial_end", {"outcome": outcome}))
+        tick = Tick(
+            t, (x, y, z), sample.buttons, (x2d0, x2d1), (p0, p1), (v0, v1), yaw, (ur0, ur1),
+            (uc0, uc1), (ua0, ua1), (f0, f1, f2), h_min, int(active), contact != 0.0, status,
+            self._inspected, wall != 0.0,
+        )  # fmt: skip
+        return tick, events
+
+    def hover(self) -> None:
+        """Hold the UAV in place (the device is lost): velocity and lag acceleration zero."""
+        self.state[[kernel.ES_VX, kernel.ES_VY, kernel.ES_AX, kernel.ES_AY]] = 0.0
+
+    def abort(self, reason: str) -> Event:
+        """End the trial as aborted (input ended, device lost too long, operator stop)."""
+        self.state[kernel.ES_OUTCOME] = kernel.ABORTED
+        return Event(self.t_s, "trial_end", {"outcome": ABORTED, "reason": reason})
+
+    def _advance_plant(self, u) -> None:
+        """Integrate the plant exactly over dt with the input u (m/s², world) held."""
+        kernel._advance_plant(self.state, self.params, float(u[0]), float(u[1]))
+
+
+OUTCOMES = (None, SUCCESS, CRASH, TIMEOUT, ABORTED)  # indexed by the kernel's outcome codes
+STATUS_NAMES = (SOLVED, INFEASIBLE)  # indexed by the kernel's filter status codes
+
+
+def make_engine(
+    protocol: Protocol,
+    layout: Layout,
+    condition: Condition,
+    filter_kind: str | None = None,
+    plant: str | None = None,
+    dt_s: float | None = None,
+    kind: str = "compiled",
+):
+    """The engine of a trial: compiled (the default), or the reference one (kind="reference",
+    and always for the OSQP filter, which runs in Python)."""
+    if kind == "compiled" and (filter_kind or protocol.control.filter) == "exact":
+        return Engine(protocol, layout, condition, filter_kind, plant, dt_s)
+    from hsastudy.engine.reference import ReferenceEngine
+
+    return ReferenceEngine(protocol, layout, condition, filter_kind, plant, dt_s)
+
+
+# ---- the trial loop ---------------------------------------------------------------------------
+class InputSource(_Protocol):
+    """Where a trial's stylus samples come from; every member the trial loop uses.
+
+    `inputs.SourceBase` gives the defaults of the optional parts (no extras, no link, no pacing).
+    """
+
+    kind: str  # "recorded" | "synthetic" | "live"
+
+    def describe(self) -> dict:
+        """What the log records about this input (no personal data)."""
+        ...
+
+    def next_sample(self, engine: Engine) -> Sample | Pause | None:
+        """The sample for the tick about to run; a Pause while the device is lost; None when the
+        input has ended."""
+        ...
+
+    def feel(self, force_n: tuple[float, float, float]) -> None:
+        """The force (device frame, N) to put on the stylus after this tick (zero while paused)."""
+        ...
+
+    def tick_extra(self) -> dict | None:
+        """More fields for this tick's log message (`records.TICK_EXTRAS`), or None."""
+        ...
+
+    def link_summary(self) -> dict | None:
+        """The device link's statistics after a trial, for the log's metadata, or None."""
+        ...
+
+    def pacing(self) -> AbstractContextManager:
+        """A context held for the length of the trial (the live loop's real-time scheduling)."""
+        ...
+
+
+class TickSink(_Protocol):
+    """Receives every tick and event of a trial: the log, a status console, a view."""
+
+    def tick(self, tick: Tick, extra: dict | None = None) -> None: ...
+
+    def event(self, event: Event) -> None: ...
+
+
+def fly(
+    engine: Engine,
+    source: InputSource,
+    sinks: Iterable[TickSink] = (),
+    abort_after_s: float = 30.0,
+) -> str:
+    """Run the engine against an input source until the trial ends; returns the outcome.
+
+    Every tick and event goes to every sink, in order. A source may answer `Pause` (device
+    lost): the engine is not stepped (the UAV hovers, trial time stands still), the force is zero,
+    device_lost/device_regained are events, and a pause longer than abort_after_s (by the source's
+    wall clock) ends the attempt as aborted. An input that ends early, and Ctrl-C
+    (KeyboardInterrupt, re-raised), end it as aborted too, with the reason in the trial_end event.
+    """
+    sinks = tuple(sinks)
+
+    def emit(event: Event) -> None:
+        for s in sinks:
+            s.event(event)
+
+    paused_at: float | None = None
+    try:
+        while not engine.done:
+            sample = source.next_sample(engine)
+            if sample is None:  # the input ended before the trial did
+                emit(engine.abort("input_ended"))
+                break
+            if isinstance(sample, Pause):
+                source.feel((0.0, 0.0, 0.0))
+                if paused_at is None:
+                    paused_at = sample.wall_s
+                    engine.hover()
+                    emit(Event(engine.t_s, "device_lost", {"wall_s": sample.wall_s}))
+                elif sample.wall_s - paused_at > abort_after_s:
+                    emit(engine.abort(sample.reason))
+                    break
+                continue
+            if paused_at is not None:
+                paused_at = None
+                now = source.tick_extra() or {}
+                emit(Event(engine.t_s, "device_regained", {"wall_s": now.get("wall_s")}))
+            tick, events = engine.step(sample)
+            source.feel(tick.force_n)
+            extra = source.tick_extra()
+            for s in sinks:
+                s.tick(tick, extra)
+            for ev in events:
+                emit(ev)
+    except KeyboardInterrupt:
+        if not engine.done:
+            emit(engine.abort("interrupted"))
+        raise
+    return engine.outcome or ABORTED

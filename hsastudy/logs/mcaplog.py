@@ -1,0 +1,248 @@
+"""Trial logs in MCAP: writing one trial attempt, reading it back. The only module importing mcap.
+
+Every message is JSON with a JSON-Schema schema embedded in the file, so any MCAP reader (Python,
+TypeScript, C++) decodes it; the topics and their messages are `topics` (the live Foxglove
+stream sends the same). The tick decoder (`TICK_ARRAYS`) is made from the one table of tick
+fields, `records.TICK_FIELDS`, as the schema and the encoder are. Crash safety: `flush()` closes
+the chunk in progress at least every `flush_interval_s` of wall time, so a killed process loses
+at most that much; a file without its summary is still read record by record (`read_trial` marks
+it incomplete).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+from mcap.exceptions import EndOfFile
+from mcap.records import Channel, DataEnd, Footer, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import CompressionType, Writer
+
+from hsastudy.errors import HsaStudyError
+from hsastudy.logs.topics import HSA_SCHEMAS, TOPICS, TopicEncoder, encode_tick, topic_schemas
+from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick
+
+__all__ = ["HSA_SCHEMAS", "TICK_ARRAYS", "TOPICS", "TrialLog", "TrialLogWriter", "encode_tick"]
+__all__ += ["raw_messages", "read_trial"]
+
+PROFILE = "hsastudy"
+FLUSH_INTERVAL_S = 0.5
+
+
+class TrialLogWriter:
+    """Writes one trial attempt to an MCAP file or stream (`topics.TopicEncoder`'s messages).
+    Use as a context manager."""
+
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        trial: dict,
+        dt_s: float,
+        start_ns: int | None = None,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+    ):
+        self._own = not hasattr(output, "write")
+        self._stream = open(output, "wb") if self._own else output  # noqa: SIM115
+        self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        self._w.start(profile=PROFILE, library=f"hsastudy {trial.get('software_version', '')}")
+        self._channels = {}
+        schema_ids: dict[str, int] = {}
+        for topic, schema_name, data in topic_schemas():
+            if schema_name not in schema_ids:
+                schema_ids[schema_name] = self._w.register_schema(schema_name, "jsonschema", data)
+            self._channels[topic] = self._w.register_channel(topic, "json", schema_ids[schema_name])
+        start_ns = start_ns if start_ns is not None else time.time_ns()
+        self._flush_interval = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._seq = 0
+        self._w.add_metadata(
+            "hsa.trial", {k: v if isinstance(v, str) else json.dumps(v) for k, v in trial.items()}
+        )
+        self.encoder = TopicEncoder(self._put, trial, dt_s, start_ns)
+        self.encoder.header()
+        self.flush()
+
+    @property
+    def start_ns(self) -> int:
+        return self.encoder.start_ns
+
+    def _put(self, topic: str, ns: int, data: bytes) -> None:
+        self._w.add_message(
+            self._channels[topic], log_time=ns, data=data, publish_time=ns, sequence=self._seq
+        )
+        self._seq += 1
+
+    def tick(self, tick: Tick, extra: dict | None = None, ns: int | None = None) -> None:
+        """Log one tick (ns: log time; default start + tick index × dt).
+
+        extra: more fields for this tick's message (`records.TICK_EXTRAS`: the live loop's
+        wall_s, sample_age_s).
+        """
+        self.encoder.tick(tick, extra, ns)
+        if time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def event(self, event: Event, ns: int | None = None) -> None:
+        self.encoder.event(event, ns)
+
+    def metadata(self, name: str, data: dict) -> None:
+        self._w.add_metadata(name, {k: json.dumps(v) for k, v in data.items()})
+
+    def flush(self) -> None:
+        self._w.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        self._w.finish()
+        if self._own:
+            self._stream.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---- reading ------------------------------------------------------------------------------
+_DTYPES = {"float": float, "int": int, "bool": bool}
+TICK_ARRAYS = {  # field -> (dtype, width): the numeric fields of the tick table, as arrays
+    f.name: (_DTYPES[f.kind], f.width) for f in TICK_FIELDS if f.kind in _DTYPES
+}
+
+
+@dataclass
+class TrialLog:
+    """A trial log read back: meta, time-major tick arrays, events, integrity."""
+
+    path: str
+    trial: dict
+    ticks: dict[str, np.ndarray]  # field -> (n_ticks,) or (n_ticks, width)
+    solver_status: list[str]
+    events: list[dict]
+    complete: bool  # the file ended with its summary and footer
+    problem: str | None = None  # why it is incomplete
+    corrupt: bool = False  # a CRC did not match: changed after it was written
+
+    @property
+    def outcome(self) -> str | None:
+        ends = [e for e in self.events if e["kind"] == "trial_end"]
+        return ends[-1].get("outcome") if ends else None
+
+    @property
+    def n_ticks(self) -> int:
+        return len(self.ticks["t_s"])
+
+
+def _messages(stream: IO[bytes]):
+    """Yield (channel topic, Message) record by record, every CRC checked; a truncated or
+    damaged tail stops it.
+
+    The generator's return value (StopIteration.value) is (complete, problem, corrupt): corrupt
+    is True when a CRC did not match (the bytes were changed after they were written).
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    reader = StreamReader(stream, skip_magic=False, validate_crcs=True, record_size_limit=1 << 30)
+    complete = False
+    try:
+        for r in reader.records:
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
+                channels[r.id] = r
+            elif isinstance(r, Message):
+                ch = channels.get(r.channel_id)
+                if ch is not None:
+                    yield ch.topic, r
+            elif isinstance(r, (DataEnd, Footer)):
+                complete = True
+    except CRCValidationError as exc:
+        where = type(exc.record).__name__
+        return False, f"CRC mismatch in a {where} record: the file was changed after writing", True
+    except (EndOfFile, struct.error):  # the file stops inside a record: cut short, not changed
+        return False, "truncated after the last complete record", False
+    except Exception as exc:  # noqa: BLE001  (damaged bytes raise many kinds: zstd, magic, ...)
+        return False, f"damaged data after the last good record ({type(exc).__name__})", True
+    return complete, None if complete else "no footer", False
+
+
+def raw_messages(path: str | Path) -> list[tuple[str, int, bytes]]:
+    """Every message of a log as written: (topic, log time in ns, JSON bytes), in file order
+    (as far as the file is readable; `read_trial` says whether it is whole)."""
+    read_trial(path, with_ticks=False)  # the same checks and errors as reading it
+    with open(path, "rb") as f:
+        return [(topic, m.log_time, m.data) for topic, m in _messages(f)]
+
+
+def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
+    """Read a trial log. Raises HsaStudyError for a file that is empty, not MCAP, or not ours.
+
+    with_ticks=False skips decoding the ticks (for status scans): `ticks` is then empty.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError:
+        raise HsaStudyError(f"{path}: no such file") from None
+    if not path.is_file():
+        raise HsaStudyError(f"{path}: not a file (a trial log is one .mcap file)")
+    if size == 0:
+        raise HsaStudyError(f"{path}: empty file (not an hsastudy log)")
+    with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise HsaStudyError(f"{path}: not an MCAP file")
+        f.seek(0)
+        trial, ticks, events = None, [], []
+        gen = _messages(f)
+        complete, problem, corrupt = False, None, False
+        while True:
+            try:
+                topic, msg = next(gen)
+            except StopIteration as stop:
+                complete, problem, corrupt = stop.value
+                break
+            if topic == "/hsa/tick":
+                if with_ticks:
+                    ticks.append(msg.data)
+            elif topic == "/hsa/event":
+                events.append(json.loads(msg.data))
+            elif topic == "/hsa/trial":
+                trial = json.loads(msg.data)
+    if trial is None:
+        raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")
+    try:
+        arrays, status = _tick_arrays(ticks)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise HsaStudyError(
+            f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
+            "not a log this version can read"
+        ) from None
+    return TrialLog(str(path), trial, arrays, status, events, complete, problem, corrupt)
+
+
+def _tick_arrays(raw: list[bytes]):
+    """The decoded ticks: arrays of TICK_ARRAYS (a field added after a log was written reads as
+    its kind's zero), of each TICK_EXTRAS field the ticks carry (null becomes NaN), n_inspected,
+    and the list of solver statuses. A missing field of the original table is malformed."""
+    decoded = [json.loads(b) for b in raw]
+    later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
+    extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
+    arrays = {}
+    for name, (dtype, width) in TICK_ARRAYS.items():
+        if name in later:
+            values = [d.get(name, later[name]) for d in decoded]
+        else:
+            values = [d[name] for d in decoded]
+        shape = (len(values),) if width == 1 else (len(values), width)
+        arrays[name] = np.array(values, dtype=dtype).reshape(shape)
+    for name in extras:
+        arrays[name] = np.array([d.get(name) for d in decoded], dtype=float)
+    arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)
+    return arrays, [d["solver_status"] for d in decoded]

@@ -1,0 +1,1 @@
+"""The study's bookkeeping: protocol, schedules, layouts, folder, attempts, integrity, surveys."""

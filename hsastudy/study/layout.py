@@ -1,0 +1,267 @@
+"""Forest and target layouts: sampling from a passed-in seed, and the rules a layout must meet.
+
+A layout is drawn by sequential rejection sampling from `numpy.random.default_rng(seed)` (PCG64,
+identical on every platform), checked against every rule of the protocol, and redrawn from the same
+generator until it passes — so a seed always gives the same layout, byte for byte.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy import ndimage
+
+from hsastudy.errors import HsaStudyError
+from hsastudy.study.protocol import Protocol
+
+CANDIDATES_PER_OBJECT = 64  # darts thrown per tree/target before a draw is abandoned
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """One trial's world. Positions in metres, world frame (origin at an arena corner)."""
+
+    arena_m: tuple[float, float]
+    trees: np.ndarray  # (n_trees, 2) trunk centres
+    tree_radius_m: float
+    uav_radius_m: float
+    targets: np.ndarray  # (n_targets, 2)
+    start: tuple[float, float, float]  # x_m, y_m, yaw_rad
+
+    def to_dict(self) -> dict:
+        """The log schema's `layout` object."""
+        return {
+            "arena_m": list(self.arena_m),
+            "trees": self.trees.tolist(),
+            "tree_radius_m": self.tree_radius_m,
+            "uav_radius_m": self.uav_radius_m,
+            "targets": self.targets.tolist(),
+            "start": list(self.start),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Layout:
+        (w, h), (sx, sy, yaw) = d["arena_m"], d["start"]
+        return cls(
+            arena_m=(float(w), float(h)),
+            trees=np.asarray(d["trees"], dtype=float).reshape(-1, 2),
+            tree_radius_m=float(d["tree_radius_m"]),
+            uav_radius_m=float(d["uav_radius_m"]),
+            targets=np.asarray(d["targets"], dtype=float).reshape(-1, 2),
+            start=(float(sx), float(sy), float(yaw)),
+        )
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Layout) and self.to_dict() == other.to_dict()
+
+
+def empty_layout(protocol: Protocol) -> Layout:
+    """The practice arena: no trees, no targets."""
+    return Layout(
+        arena_m=(protocol.arena.width_m, protocol.arena.height_m),
+        trees=np.zeros((0, 2)),
+        tree_radius_m=protocol.trees.radius_m,
+        uav_radius_m=protocol.uav.radius_m,
+        targets=np.zeros((0, 2)),
+        start=(*protocol.uav.start_xy_m, protocol.uav.start_yaw_rad),
+    )
+
+
+# ---- rules --------------------------------------------------------------------------------
+RULES = {
+    "tree_spacing": "trunk centres at least 2 r_tree + min_gap apart",
+    "tree_margin": "trunks at least edge_margin inside the arena",
+    "start_clear": "no tree or target centre within start_clear_radius of the start",
+    "target_trees": "targets at least tree_clearance from every trunk surface",
+    "target_edge": "targets at least edge_clearance from the arena edge",
+    "target_separation": "targets at least min_separation apart",
+    "target_start": "targets at least min_start_distance from the start",
+    "reachability": "every target reachable from the start by the UAV's disc",
+}
+
+
+def _pairwise_min(points: np.ndarray) -> float:
+    if len(points) < 2:
+        return np.inf
+    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    return float(d[np.triu_indices(len(points), 1)].min())
+
+
+def check_layout(layout: Layout, p: Protocol, *, reachability: bool = True) -> list[str]:
+    """Names of the RULES the layout breaks (empty when it is valid)."""
+    w, h = layout.arena_m
+    trees, targets = layout.trees, layout.targets
+    start = np.asarray(layout.start[:2])
+    broken = []
+    if _pairwise_min(trees) < 2 * p.trees.radius_m + p.trees.min_gap_m - 1e-9:
+        broken.append("tree_spacing")
+    inset = p.trees.radius_m + p.trees.edge_margin_m
+    if (
+        len(trees)
+        and (trees.min(axis=0) < inset - 1e-9).any()
+        or len(trees)
+        and (trees.max(axis=0) > np.array([w, h]) - inset + 1e-9).any()
+    ):
+        broken.append("tree_margin")
+    objects = np.vstack([trees, targets])
+    if len(objects) and np.linalg.norm(objects - start, axis=1).min() < p.uav.start_clear_radius_m:
+        broken.append("start_clear")
+    if len(targets) and len(trees):
+        gap = np.linalg.norm(targets[:, None] - trees[None], axis=-1).min() - p.trees.radius_m
+        if gap < p.targets.tree_clearance_m - 1e-9:
+            broken.append("target_trees")
+    e = p.targets.edge_clearance_m
+    if len(targets) and (
+        (targets.min(axis=0) < e - 1e-9).any()
+        or (targets.max(axis=0) > np.array([w, h]) - e + 1e-9).any()
+    ):
+        broken.append("target_edge")
+    if _pairwise_min(targets) < p.targets.min_separation_m - 1e-9:
+        broken.append("target_separation")
+    if (
+        len(targets)
+        and np.linalg.norm(targets - start, axis=1).min() < p.targets.min_start_distance_m - 1e-9
+    ):
+        broken.append("target_start")
+    if reachability and not broken and not all_reachable(layout, p.layout.reachability_cell_m):
+        broken.append("reachability")
+    return broken
+
+
+def free_space_grid(layout: Layout, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Configuration space of the UAV's centre on a grid of cell centres.
+
+    Returns (free, xs, ys): free[i, j] is True where a disc of radius uav_radius centred at
+    (xs[i], ys[j]) touches no trunk and stays inside the arena.
+    """
+    w, h = layout.arena_m
+    r_uav = layout.uav_radius_m
+    xs = np.arange(cell_m / 2, w, cell_m)
+    ys = np.arange(cell_m / 2, h, cell_m)
+    free = np.ones((len(xs), len(ys)), dtype=bool)
+    free[(xs < r_uav) | (xs > w - r_uav), :] = False
+    free[:, (ys < r_uav) | (ys > h - r_uav)] = False
+    r = layout.tree_radius_m + r_uav
+    for cx, cy in layout.trees:  # mark each inflated trunk inside its bounding box only
+        i0, i1 = np.searchsorted(xs, [cx - r, cx + r])
+        j0, j1 = np.searchsorted(ys, [cy - r, cy + r])
+        dx = xs[i0:i1, None] - cx
+        dy = ys[None, j0:j1] - cy
+        free[i0:i1, j0:j1] &= dx * dx + dy * dy >= r * r
+    return free, xs, ys
+
+
+def all_reachable(layout: Layout, cell_m: float) -> bool:
+    """Whether every target lies in the start's 4-connected free component (a conservative test)."""
+    free, xs, ys = free_space_grid(layout, cell_m)
+    labels, _ = ndimage.label(free)
+
+    def label_at(x, y):
+        return labels[min(int(x / cell_m), len(xs) - 1), min(int(y / cell_m), len(ys) - 1)]
+
+    home = label_at(*layout.start[:2])
+    return home != 0 and all(label_at(x, y) == home for x, y in layout.targets)
+
+
+# ---- sampling -----------------------------------------------------------------------------
+def _place(rng: np.random.Generator, n: int, low, high, rules) -> np.ndarray | None:
+    """Place n points one at a time, each the first of a batch of uniform darts that keeps every
+    rule: rules(placed (m, 2)) -> [(points (k, 2), distance), ...], a dart being kept only at
+    `distance` or more from each of the `points`. None if a point cannot be placed."""
+    placed = np.zeros((0, 2))
+    for _ in range(n):
+        darts = rng.uniform(low, high, size=(CANDIDATES_PER_OBJECT, 2))
+        groups = rules(placed)
+        groups += [(np.zeros((0, 2)), 0.0)] * (3 - len(groups))
+        (a, da), (b, db), (c, dc) = groups
+        k = _first_far(darts, a, da, b, db, c, dc)
+        if k < 0:
+            return None
+        placed = np.vstack([placed, darts[k]])
+    return placed
+
+
+@njit(cache=True)
+def _first_far(darts, a, da, b, db, c, dc) -> int:
+    """The index of the first dart at least da from every point of a, db from b and dc from c
+    (squared distances against squared limits, as numpy would); -1 if none is."""
+    for i in range(darts.shape[0]):
+        x, y = darts[i, 0], darts[i, 1]
+        ok = True
+        for pts, d in ((a, da), (b, db), (c, dc)):
+            for j in range(pts.shape[0]):
+                dx, dy = x - pts[j, 0], y - pts[j, 1]
+                if not dx * dx + dy * dy >= d * d:
+                    ok = False
+                    break
+            if not ok:
+                break
+        if ok:
+            return i
+    return -1
+
+
+def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
+    """One draw: (layout, "") if it meets every rule, else (None, the first rule it broke)."""
+    w, h = p.arena.width_m, p.arena.height_m
+    start = np.asarray(p.uav.start_xy_m)
+    clear = p.uav.start_clear_radius_m
+    spacing = 2 * p.trees.radius_m + p.trees.min_gap_m
+    inset = p.trees.radius_m + p.trees.edge_margin_m
+    trees = _place(
+        rng,
+        p.trees.count,
+        [inset, inset],
+        [w - inset, h - inset],
+        lambda placed: [(placed, spacing), (start[None], clear)],
+    )
+    if trees is None:
+        return None, "tree_spacing"
+    e = p.targets.edge_clearance_m
+    target_tree_dist = p.trees.radius_m + p.targets.tree_clearance_m
+    targets = _place(
+        rng,
+        p.targets.count,
+        [e, e],
+        [w - e, h - e],
+        lambda placed: [
+            (placed, p.targets.min_separation_m),
+            (trees, target_tree_dist),
+            (start[None], max(clear, p.targets.min_start_distance_m)),
+        ],
+    )
+    if targets is None:
+        return None, "target_trees"
+    layout = Layout(
+        arena_m=(w, h),
+        trees=trees,
+        tree_radius_m=p.trees.radius_m,
+        uav_radius_m=p.uav.radius_m,
+        targets=targets,
+        start=(float(start[0]), float(start[1]), p.uav.start_yaw_rad),
+    )
+    broken = check_layout(layout, p)
+    return (layout, "") if not broken else (None, broken[0])
+
+
+def generate_layout(seed: int, p: Protocol) -> Layout:
+    """The layout of one trial: deterministic in (seed, protocol).
+
+    Raises HsaStudyError naming the rule that failed most if max_attempts draws all fail.
+    """
+    rng = np.random.default_rng(seed)
+    failures: Counter[str] = Counter()
+    for _ in range(p.layout.max_attempts):
+        layout, broken = _draw(rng, p)
+        if layout is not None:
+            return layout
+        failures[broken] += 1
+    rule, count = failures.most_common(1)[0]
+    raise HsaStudyError(
+        f"protocol {p.protocol.name!r} is infeasible: no valid layout in "
+        f"{p.layout.max_attempts} draws (seed {seed}); the rule that failed most "
+        f"({count} draws): {rule} — {RULES[rule]}"
+    )

@@ -1,0 +1,290 @@
+"""The study's folders on disk: participants, schedules, demographics.
+
+participants/
+  schedule.csv                 study-wide plan (one row per trial)
+  P07/participant.json         pseudonymous id + optional demographics
+  P07/schedule.json            the participant's schedule (see schedule.py)
+  P07/trials/*.mcap            one file per trial attempt
+  P07/manifest.json            the sha256 and size of every trial file, recorded when it closed
+Writes are atomic (temporary file + rename), so a crash never leaves half a JSON file. Ids have one
+width per study (P01..P99, or P001..P999), so P01 and P001 can never both exist.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import hashlib
+import io
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from hsastudy.errors import HsaStudyError
+from hsastudy.study.schedule import check_participant_id
+
+SEXES = ("F", "M", "X")  # X: another answer or prefers not to say
+HANDEDNESS = ("left", "right", "ambidextrous")
+AGE_RANGE = (18, 100)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def plain(o):
+    """o as JSON-able data: numpy scalars as Python numbers, and every NaN or infinity as None
+    (JSON has neither, and a reader must never meet one)."""
+    if isinstance(o, dict):
+        return {str(k): plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [plain(v) for v in o]
+    if hasattr(o, "item") and not isinstance(o, (str, bytes)):  # numpy scalar
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def json_text(data, indent: int | None = 2) -> str:
+    """Strict JSON of `plain(data)`: never NaN or Infinity."""
+    return json.dumps(plain(data), indent=indent, allow_nan=False)
+
+
+def write_json(path: Path, data) -> None:
+    atomic_write_text(path, json_text(data) + "\n")
+
+
+def read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise HsaStudyError(f"{path}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise HsaStudyError(f"{path}: unreadable JSON ({exc.__class__.__name__})") from None
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def id_list(ids: list[str]) -> str:
+    """A short list of ids for a message: all of them, or the first and last few."""
+    if not ids:
+        return "none"
+    if len(ids) <= 8:
+        return ", ".join(ids)
+    return f"{', '.join(ids[:3])}, …, {', '.join(ids[-2:])} ({len(ids)} in all)"
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """A study folder holding `participants/`."""
+
+    root: Path
+
+    def participant_dir(self, participant: str) -> Path:
+        check_participant_id(participant)
+        return self.root / participant
+
+    def schedule_path(self, participant: str) -> Path:
+        return self.participant_dir(participant) / "schedule.json"
+
+    def trials_dir(self, participant: str) -> Path:
+        return self.participant_dir(participant) / "trials"
+
+    def has_flown(self, participant: str) -> bool:
+        d = self.trials_dir(participant)
+        return d.is_dir() and any(d.glob("*.mcap"))
+
+    def participants(self) -> list[str]:
+        if not self.root.is_dir():
+            return []
+        found = []
+        for d in sorted(self.root.iterdir()):
+            try:
+                check_participant_id(d.name)
+            except HsaStudyError:
+                continue
+            if d.is_dir():
+                found.append(d.name)
+        return found
+
+    def scheduled(self) -> list[str]:
+        """The participants with a schedule."""
+        return [p for p in self.participants() if self.schedule_path(p).exists()]
+
+    def check_id_width(self, participant: str) -> None:
+        """Refuse an id whose digits are not as many as the study's (P01 beside P001)."""
+        check_participant_id(participant)
+        widths = {len(p) for p in self.participants() if p[0] == participant[0]}
+        if widths and len(participant) not in widths:
+            w = min(widths) - 1
+            raise HsaStudyError(
+                f"{participant}: this study's {participant[0]} ids have {w} digits "
+                f"({participant[0]}{'0' * (w - 1)}1 ...); one width per study"
+            )
+
+    # ---- schedules ----------------------------------------------------------------------
+    def read_schedule(self, participant: str) -> dict:
+        """A participant's schedule; an id without one is refused, naming the known ids."""
+        path = self.schedule_path(participant)
+        if not path.exists():
+            raise HsaStudyError(
+                f"{participant} has no schedule in {self.root}/ (scheduled: "
+                f"{id_list(self.scheduled())}); check the id, or write its schedule first"
+            )
+        return read_json(path)
+
+    def save_schedules(self, schedules: list[dict], force: bool) -> dict[str, str]:
+        """Write each participant's schedule; returns participant -> 'written'|'unchanged'|'kept'.
+
+        An existing different schedule is refused unless force; a participant who has flown trials
+        is never changed (reported as 'kept'), force or not. Nothing is written if any is refused.
+        """
+        actions: dict[str, str] = {}
+        refused = []
+        for s in schedules:
+            pid = s["participant"]
+            self.check_id_width(pid)
+            path = self.schedule_path(pid)
+            if not path.exists():
+                actions[pid] = "written"
+                continue
+            old = read_json(path)
+            if old.get("schedule_hash") == s["schedule_hash"]:
+                actions[pid] = "unchanged"
+            elif self.has_flown(pid):
+                actions[pid] = "kept"
+            elif force:
+                actions[pid] = "written"
+            else:
+                refused.append(pid)
+        if refused:
+            raise HsaStudyError(
+                f"{len(refused)} participant(s) ({', '.join(refused[:4])}"
+                f"{', ...' if len(refused) > 4 else ''}) already have a different schedule; "
+                "pass --force to replace them (participants who have flown are never changed)"
+            )
+        for s in schedules:
+            pid = s["participant"]
+            if actions[pid] == "written":
+                write_json(self.schedule_path(pid), s)
+                if not self.manifest_path(pid).exists() and not self.has_flown(pid):
+                    write_json(self.manifest_path(pid), {"participant": pid, "files": {}})
+        all_schedules = [
+            self.read_schedule(p) for p in self.participants() if self.schedule_path(p).exists()
+        ]
+        atomic_write_text(self.root / "schedule.csv", schedule_csv(all_schedules))
+        return actions
+
+    # ---- demographics -------------------------------------------------------------------
+    def add_participant(
+        self, participant: str, age: int | None, sex: str | None, handedness: str | None
+    ) -> dict:
+        record = participant_record(participant, age, sex, handedness)
+        self.check_id_width(participant)
+        path = self.participant_dir(participant) / "participant.json"
+        if path.exists():
+            old = read_json(path)
+            if old == record:
+                return record
+            raise HsaStudyError(
+                f"{participant} already exists with other details; "
+                "edit is not supported, nothing was changed"
+            )
+        write_json(path, record)
+        return record
+
+    def participant_info(self, participant: str) -> dict:
+        path = self.participant_dir(participant) / "participant.json"
+        return read_json(path) if path.exists() else {"participant": participant}
+
+    # ---- the manifest of trial files ----------------------------------------------------
+    def manifest_path(self, participant: str) -> Path:
+        return self.participant_dir(participant) / "manifest.json"
+
+    def read_manifest(self, participant: str) -> dict[str, dict] | None:
+        """file name -> {"sha256", "bytes", "status", "recorded_at"}; None without a manifest
+        (a participant whose logs were written before hsastudy 0.2)."""
+        path = self.manifest_path(participant)
+        if not path.exists():
+            return None
+        data = read_json(path)
+        files = data.get("files") if isinstance(data, dict) else None
+        if not isinstance(files, dict):
+            raise HsaStudyError(f"{path}: not a manifest (no files table)")
+        return files
+
+    def record_in_manifest(self, participant: str, trial_file: Path, status: str) -> dict:
+        """Record a closed trial file's sha256 and size (call under the participant's lock)."""
+        files = self.read_manifest(participant) or {}
+        entry = {
+            "sha256": file_sha256(trial_file),
+            "bytes": trial_file.stat().st_size,
+            "status": status,
+            "recorded_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        }
+        files[trial_file.name] = entry
+        write_json(self.manifest_path(participant), {"participant": participant, "files": files})
+        return entry
+
+
+def participant_record(participant: str, age, sex, handedness) -> dict:
+    check_participant_id(participant)
+    # (the values given are never echoed: a mistyped field may hold something personal)
+    if age is not None and not AGE_RANGE[0] <= age <= AGE_RANGE[1]:
+        raise HsaStudyError(f"age must be between {AGE_RANGE[0]} and {AGE_RANGE[1]}")
+    if sex is not None and sex not in SEXES:
+        raise HsaStudyError(f"sex must be one of {', '.join(SEXES)}")
+    if handedness is not None and handedness not in HANDEDNESS:
+        raise HsaStudyError(f"handedness must be one of {', '.join(HANDEDNESS)}")
+    return {"participant": participant, "age": age, "sex": sex, "handedness": handedness}
+
+
+SCHEDULE_COLUMNS = (
+    "participant",
+    "square_row",
+    "index",
+    "block",
+    "condition",
+    "trial_in_block",
+    "layout_seed",
+)
+
+
+def schedule_csv(schedules: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SCHEDULE_COLUMNS)
+    for s in schedules:
+        for t in s["trials"]:
+            w.writerow(
+                [
+                    s["participant"],
+                    s["square_row"],
+                    t["index"],
+                    t["block"],
+                    t["condition"],
+                    t["trial_in_block"],
+                    t["layout_seed"],
+                ]
+            )
+    return buf.getvalue()

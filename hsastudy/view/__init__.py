@@ -1,0 +1,1 @@
+"""The participant's view: the camera picture and the window."""

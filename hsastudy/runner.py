@@ -1,42 +1,44 @@
-"""One trial attempt end to end: schedule row + input source + the trial loop + log; locking.
+"""Running a participant: the schedule, the attempt index, the input source, the observers, the log.
+
+`ParticipantRun` is built once per command: it reads the schedule once, holds the participant's
+`ledger.AttemptIndex` (files are re-read only when new or changed) and, while entered, the
+participant's lock (an flock on participants/P07/.lock, released by the kernel even if the
+process is killed: one run per participant at a time). Each `fly` is one trial attempt.
 
 A trial is *done* when it has a complete attempt (`attempts`); an aborted, truncated or
 unreadable attempt is kept, reported, and the trial runs again as a new attempt. A complete trial
 is re-run only on request (`again`), as a new attempt: nothing is ever overwritten or deleted.
-One run per participant at a time (an flock on participants/P07/.lock, released by the kernel
-even if the process is killed).
+A trial is *finished* only when its log and its manifest entry are both durable (fsync of the
+file and of its folder); an entry that cannot be written is an error (the log is kept, and
+re-admitted by the next run or `verify --repair`).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import fcntl
 import os
 import shutil
 import signal
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol as _Protocol
+
+__all__ = ["ParticipantRun", "TrialResult", "participant_lock", "run_trial", "scan_attempts"]
 
 from hsastudy import __version__
 from hsastudy.engine import kernel
 from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
-from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
-from hsastudy.study.attempts import (
-    COMPLETE,
-    INCOMPLETE,
-    UNREADABLE,
-    assess,
-    attempt_status,
-    parse_trial_file_name,
-    trial_file_name,
-)
+from hsastudy.ledger import Attempt, AttemptIndex
+from hsastudy.logs.mcaplog import TrialLogWriter
+from hsastudy.study.attempts import COMPLETE, trial_file_name
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Protocol
-from hsastudy.study.workspace import Workspace, file_sha256
+from hsastudy.study.workspace import Workspace, fsync_dir, participant_lock
+
+SourceFactory = Callable[[Layout, dict], InputSource]  # (layout, schedule row) -> a new source
 
 
 class TrialObserver(_Protocol):
@@ -46,88 +48,6 @@ class TrialObserver(_Protocol):
         """A trial attempt starts: its /hsa/trial record, control period (s) and the log's start
         time (ns since the epoch). Returns the sink that sees its ticks and events."""
         ...
-
-
-@dataclass(frozen=True)
-class Attempt:
-    path: Path
-    trial: int
-    condition: str
-    attempt: int
-    status: str  # one of attempts.STATUSES
-    outcome: str | None
-    problem: str | None = None  # why it does not count (empty for a complete attempt)
-
-
-def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
-    """Every trial attempt on disk for a participant, in (trial, attempt) order, each checked
-    against its name, its folder, the participant's schedule and manifest (`attempts.assess`)."""
-    d = ws.trials_dir(participant)
-    if not d.is_dir():
-        return []
-    schedule = ws.read_schedule(participant) if ws.schedule_path(participant).exists() else None
-    manifest = ws.read_manifest(participant)
-    found = []
-    for path in d.glob("*.mcap"):
-        parsed = parse_trial_file_name(path.name)
-        if parsed is None:
-            continue
-        trial, condition, attempt = parsed
-        try:
-            log = read_trial(path, with_ticks=False)
-        except HsaStudyError as exc:
-            found.append(Attempt(path, trial, condition, attempt, UNREADABLE, None, str(exc)))
-            continue
-        status, reason = assess(
-            header=log.trial,
-            complete=log.complete,
-            outcome=log.outcome,
-            problem=log.problem,
-            corrupt=log.corrupt,
-            participant=participant,
-            file_name=path.name,
-            schedule=schedule,
-            manifest=manifest,
-            sha256=file_sha256(path),
-        )
-        found.append(Attempt(path, trial, condition, attempt, status, log.outcome, reason))
-    return sorted(found, key=lambda a: (a.trial, a.attempt))
-
-
-def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
-    """Per scheduled trial: done or pending, its final outcome, and every attempt."""
-    rows = []
-    for t in schedule["trials"]:
-        mine = [a for a in attempts if a.trial == t["index"]]
-        done = [a for a in mine if a.status == COMPLETE]
-        rows.append(
-            {
-                **t,
-                "attempts": mine,
-                "done": bool(done),
-                "outcome": done[-1].outcome if done else None,
-            }
-        )
-    return rows
-
-
-@contextmanager
-def participant_lock(ws: Workspace, participant: str) -> Iterator[None]:
-    path = ws.participant_dir(participant) / ".lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise HsaStudyError(
-                f"{participant} is being run by another process; one run per participant at a time"
-            ) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
-        yield
-    finally:
-        os.close(fd)
 
 
 @contextmanager
@@ -178,81 +98,195 @@ def trial_record(
     }
 
 
+@dataclass(frozen=True)
+class TrialResult:
+    """One attempt flown: its log, the attempt as judged and recorded, its /hsa/trial record,
+    and the live link's summary (None for other input)."""
+
+    path: Path
+    attempt: Attempt
+    record: dict
+    link: dict | None
+
+
+class ParticipantRun:
+    """One participant's run, built once: the schedule (read once), the attempt index, the source
+    factory and the observers. Use as a context manager around `fly` (it holds the lock).
+
+    make_source: builds the input source of each trial from its layout and schedule row.
+    observers: watchers of each trial (a status console, a live stream), handed their sink when
+    the log has started. Both may be set after construction, before `fly`.
+    """
+
+    def __init__(
+        self,
+        protocol: Protocol,
+        ws: Workspace,
+        participant: str,
+        make_source: SourceFactory | None = None,
+        observers: Iterable[TrialObserver] = (),
+    ):
+        self.protocol, self.ws, self.participant = protocol, ws, participant
+        self.schedule = ws.read_schedule(participant)
+        if not protocol.matches(self.schedule["protocol_hash"]):
+            raise HsaStudyError(
+                f"{participant}'s schedule was made with protocol "
+                f"{self.schedule['protocol_hash'][:12]}, not this one "
+                f"({protocol.hash[:12]}); use the same protocol file"
+            )
+        self.rows = {t["index"]: t for t in self.schedule["trials"]}
+        self.index = AttemptIndex(ws, participant, self.schedule)
+        self.make_source = make_source
+        self.observers = tuple(observers)
+        self.settled: list[Attempt] = []  # logs the manifest lacked, written when entered
+        self._held: ExitStack | None = None
+
+    @property
+    def n_trials(self) -> int:
+        return len(self.schedule["trials"])
+
+    def attempts(self) -> list[Attempt]:
+        """Every attempt on disk, judged, in (trial, attempt) order."""
+        return self.index.attempts()
+
+    def trial_status(self) -> list[dict]:
+        return trial_status(self.schedule, self.attempts())
+
+    def pending(self) -> list[int]:
+        """The scheduled trials without a complete attempt, in schedule order."""
+        return [r["index"] for r in self.trial_status() if not r["done"]]
+
+    def __enter__(self) -> ParticipantRun:
+        stack = ExitStack()
+        stack.enter_context(participant_lock(self.ws, self.participant))
+        try:
+            _check_free_space(self.ws.participant_dir(self.participant), self.protocol)
+            self.settled = self.index.settle()
+        except HsaStudyError:
+            stack.close()
+            raise
+        except OSError as exc:
+            stack.close()
+            raise HsaStudyError(
+                f"{self.index.manifest_path}: cannot be written ({exc.strerror or exc}); "
+                "it lacks logs that are on disk, and a trial flown now could not be recorded "
+                "either: nothing was flown"
+            ) from None
+        self._held = stack
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._held is not None:
+            self._held.close()
+            self._held = None
+
+    def fly(self, index: int, again: bool = False) -> TrialResult:
+        """Fly one scheduled trial as a new attempt, log it and record it. Refused for a trial
+        that is complete already unless again."""
+        if self._held is None or self.make_source is None:
+            raise HsaStudyError("a ParticipantRun flies inside `with`, with a source factory")
+        row = self.rows.get(index)
+        if row is None:
+            raise HsaStudyError(f"{self.participant} has no trial {index} (1..{self.n_trials})")
+        p = self.protocol
+        _check_free_space(self.ws.participant_dir(self.participant), p)
+        attempts = [a for a in self.attempts() if a.trial == index]
+        if any(a.status == COMPLETE for a in attempts) and not again:
+            raise HsaStudyError(
+                f"{self.participant} trial {index} is already complete; it runs again only on "
+                "request, as a new attempt (the earlier one is kept)",
+                remedy="again",
+            )
+        attempt = max((a.attempt for a in attempts), default=0) + 1
+        layout = generate_layout(row["layout_seed"], p)
+        source = self.make_source(layout, row)
+        engine = make_engine(p, layout, p.condition(row["condition"]))
+        kernel.warm_up()  # the compiled tick loaded now, not on a live trial's first tick
+        path = self.ws.trials_dir(self.participant) / trial_file_name(index, row["condition"],
+                                                                      attempt)  # fmt: skip
+        path.parent.mkdir(parents=True, exist_ok=True)
+        record = trial_record(p, self.schedule, row, attempt, layout, source)
+        record["engine"] = engine.kind
+        link = None
+        try:
+            with _sigterm_as_interrupt(), _opened_log(path, record, p) as log:
+                watching = [o.begin(record, p.control.dt_s, log.start_ns) for o in self.observers]
+                with source.pacing():
+                    fly(engine, source, (log, *watching), abort_after_s=p.live.abort_after_s)
+                link = source.link_summary()
+                if link is not None:
+                    log.metadata("hsa.live", link)
+        except OSError as exc:  # disk full, the folder made read-only mid-trial, ...
+            self._record_as_found(path)
+            raise HsaStudyError(
+                f"{path.name}: could not be written ({exc.strerror or exc}); the attempt is kept "
+                "as it is (incomplete) and the trial runs again as a new attempt"
+            ) from None
+        except BaseException:  # Ctrl-C, SIGTERM: the log closed as aborted
+            self._record_as_found(path)
+            raise
+        try:
+            judged = self.index.record(path)
+        except OSError as exc:
+            raise HsaStudyError(
+                f"{path.name} is kept, but its manifest entry could not be written "
+                f"({exc.strerror or exc}), so the trial is not finished; once "
+                f"{self.index.manifest_path} can be written, `hsastudy verify --repair` (or the "
+                "next run) re-admits it"
+            ) from None
+        return TrialResult(path, judged, record, link)
+
+    def _record_as_found(self, path: Path) -> None:
+        """Best effort: an attempt that ended badly goes into the manifest as it is (it is kept
+        and reported either way, and settled by the next run)."""
+        if path.exists():
+            with suppress(OSError, HsaStudyError):
+                self.index.record(path)
+
+
 def run_trial(
     protocol: Protocol,
     ws: Workspace,
     participant: str,
     index: int,
-    make_source: Callable[[Layout, dict], InputSource],
+    make_source: SourceFactory,
     again: bool = False,
     observers: Iterable[TrialObserver] = (),
 ) -> Path:
-    """Run one scheduled trial as a new attempt and log it. Returns the log's path.
+    """Run one scheduled trial as a new attempt and log it (a `ParticipantRun` of one trial).
+    Returns the log's path."""
+    with ParticipantRun(protocol, ws, participant, make_source, observers) as run:
+        return run.fly(index, again).path
 
-    observers: watchers of the trial (a status console, a live stream), each handed its sink
-    when the log has started.
-    """
-    schedule = ws.read_schedule(participant)
-    if not protocol.matches(schedule["protocol_hash"]):
-        raise HsaStudyError(
-            f"{participant}'s schedule was made with protocol "
-            f"{schedule['protocol_hash'][:12]}, not this one "
-            f"({protocol.hash[:12]}); use the same protocol file"
+
+def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
+    """Every trial attempt on disk for a participant, judged (`ledger.AttemptIndex`)."""
+    schedule = ws.read_schedule(participant) if ws.schedule_path(participant).exists() else None
+    return AttemptIndex(ws, participant, schedule).attempts()
+
+
+def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
+    """Per scheduled trial: done or pending, its final outcome, and every attempt."""
+    rows = []
+    for t in schedule["trials"]:
+        mine = [a for a in attempts if a.trial == t["index"]]
+        done = [a for a in mine if a.status == COMPLETE]
+        rows.append(
+            {
+                **t,
+                "attempts": mine,
+                "done": bool(done),
+                "outcome": done[-1].outcome if done else None,
+            }
         )
-    rows = [t for t in schedule["trials"] if t["index"] == index]
-    if not rows:
-        raise HsaStudyError(f"{participant} has no trial {index} (1..{len(schedule['trials'])})")
-    row = rows[0]
-    with participant_lock(ws, participant):
-        _check_free_space(ws.participant_dir(participant), protocol)
-        every = scan_attempts(ws, participant)
-        _record_interrupted(ws, participant, every)
-        attempts = [a for a in every if a.trial == index]
-        if any(a.status == COMPLETE for a in attempts) and not again:
-            raise HsaStudyError(
-                f"{participant} trial {index} is already complete; it runs again only on "
-                "request, as a new attempt (the earlier one is kept)",
-                remedy="again",
-            )
-        attempt = max((a.attempt for a in attempts), default=0) + 1
-        layout = generate_layout(row["layout_seed"], protocol)
-        source = make_source(layout, row)
-        engine = make_engine(protocol, layout, protocol.condition(row["condition"]))
-        kernel.warm_up()  # the compiled tick loaded now, not on a live trial's first tick
-        path = ws.trials_dir(participant) / trial_file_name(index, row["condition"], attempt)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.exists():  # never overwrite
-            raise HsaStudyError(f"{path} exists already; nothing was overwritten")
-        record = trial_record(protocol, schedule, row, attempt, layout, source)
-        record["engine"] = engine.kind
-        try:
-            with _sigterm_as_interrupt(), _opened_log(path, record, protocol) as log:
-                dt = protocol.control.dt_s
-                watching = [o.begin(record, dt, log.start_ns) for o in observers]
-                with source.pacing():
-                    fly(engine, source, (log, *watching), abort_after_s=protocol.live.abort_after_s)
-                link = source.link_summary()
-                if link is not None:
-                    log.metadata("hsa.live", link)
-        except OSError as exc:  # disk full, the folder made read-only mid-trial, ...
-            raise HsaStudyError(
-                f"{path.name}: could not be written ({exc.strerror or exc}); the attempt is kept "
-                "as it is (incomplete) and the trial runs again as a new attempt"
-            ) from None
-        finally:  # closed (or as far as it got): its sha256 goes into the manifest
-            _record(ws, participant, path)
-    return path
+    return rows
 
 
-def _record(ws: Workspace, participant: str, path: Path) -> None:
-    if not path.exists():
-        return
-    try:
-        log = read_trial(path, with_ticks=False)
-        status, _ = attempt_status(log.complete, log.outcome, log.problem)
-        ws.record_in_manifest(participant, path, status)
-    except (HsaStudyError, OSError):
-        pass  # the file is kept either way; an unrecorded attempt is reported, never counted
+def pending_trials(ws: Workspace, participant: str) -> list[int]:
+    """The scheduled trials of a participant without a complete attempt."""
+    schedule = ws.read_schedule(participant)
+    attempts = AttemptIndex(ws, participant, schedule).attempts()
+    return [r["index"] for r in trial_status(schedule, attempts) if not r["done"]]
 
 
 # A logged tick takes 230-270 bytes (measured on the demo's 192 logs; short trials up to 770
@@ -279,33 +313,27 @@ def _check_free_space(folder: Path, protocol: Protocol) -> None:
 
 @contextmanager
 def _opened_log(path: Path, record: dict, protocol: Protocol) -> Iterator[TrialLogWriter]:
-    """The attempt's log writer; a file that failed before it held anything is removed (it is
-    not an attempt: no 0-byte files pile up when the disk is full)."""
+    """The attempt's log: a new file (never one that exists), made durable when it closes (fsync
+    of the file and of its folder, also after an abort). A file that failed before it held
+    anything is removed (it is not an attempt: no 0-byte files pile up when the disk is full)."""
     try:
-        writer = TrialLogWriter(path, record, protocol.control.dt_s)
-    except OSError:
-        path.unlink(missing_ok=True)
-        raise
-    with writer:
-        yield writer
-
-
-def _record_interrupted(ws: Workspace, participant: str, attempts: list[Attempt]) -> None:
-    """Put the attempts that a killed process left behind (never closed, so never recorded) in
-    the manifest, as found: from now on they cannot change unnoticed."""
-    manifest = ws.read_manifest(participant)
-    if manifest is None:
-        return
-    for a in attempts:
-        if a.status == INCOMPLETE and a.path.name not in manifest:
+        f = open(path, "xb")  # noqa: SIM115  (closed below, after its fsync)
+    except FileExistsError:
+        raise HsaStudyError(f"{path} exists already; nothing was overwritten") from None
+    try:
+        try:
+            writer = TrialLogWriter(f, record, protocol.control.dt_s)
+        except OSError:
+            f.close()
+            path.unlink(missing_ok=True)
+            raise
+        with writer:
+            yield writer
+    finally:
+        if not f.closed:
             try:
-                ws.record_in_manifest(participant, a.path, INCOMPLETE)
-            except OSError:
-                return  # best effort: the attempt is kept and reported either way
-
-
-def pending_trials(ws: Workspace, participant: str) -> list[int]:
-    schedule = ws.read_schedule(participant)
-    return [
-        r["index"] for r in trial_status(schedule, scan_attempts(ws, participant)) if not r["done"]
-    ]
+                f.flush()
+                os.fsync(f.fileno())
+            finally:
+                f.close()
+    fsync_dir(path.parent)

@@ -9,6 +9,7 @@ from hsastudy.analysis.analyze import analyse, collect_trials
 from hsastudy.demo import synthetic_source
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import pending_trials, run_trial, scan_attempts
+from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.study.workspace import Workspace, file_sha256
 from tests.conftest import run_cli
@@ -29,9 +30,10 @@ def study(protocol, tmp_path):
 def test_every_closed_attempt_is_in_the_manifest(study):
     for pid in ("S01", "S02"):
         (path,) = study.trials_dir(pid).glob("*.mcap")
-        entry = study.read_manifest(pid)[path.name]
-        assert entry["sha256"] == file_sha256(path) and entry["bytes"] == path.stat().st_size
-        assert entry["status"] == "complete"
+        entry = read_manifest(study.manifest_path(pid), pid).get(path.name)
+        assert entry.sha256 == file_sha256(path) and entry.bytes == path.stat().st_size
+        assert entry.status == "complete" and entry.mtime_ns == path.stat().st_mtime_ns
+        assert entry.facts["complete"] and entry.facts["header"]["participant"] == pid
     res = run_cli("verify", "--root", study.root)
     assert res.exit_code == 0 and "no problem" in res.stdout
 
@@ -80,7 +82,7 @@ def test_a_log_copied_into_another_folder_is_named_and_excluded(protocol, study,
     assert attempts[copy.name].status == "mismatched"
     why = attempts[copy.name].problem
     assert "header says participant 'S01', its folder says 'S02'" in why
-    assert "not in the participant's manifest" in why
+    assert not attempts[copy.name].recorded
     assert attempts[real.name].status == "complete"  # the real attempt still counts
     res = run_cli("verify", "--root", study.root)
     assert res.exit_code == 1 and copy.name in res.stdout and "mismatched" in res.stdout

@@ -19,6 +19,7 @@ from hsastudy.inputs.recorded import RecordedInput, read_csv, write_csv
 from hsastudy.logs.mcaplog import TOPICS, read_trial
 from hsastudy.replay import replay_log
 from hsastudy.runner import participant_lock, run_trial, scan_attempts
+from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
 from tests.conftest import INTEROP, PROTOCOL_PATH, node_interop, run_cli
@@ -177,8 +178,8 @@ def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
         assert killed.exists() and len(list(trials.glob("t02_*_a2.mcap"))) == 1
         assert read_trial(next(trials.glob("t02_*_a2.mcap"))).complete
         # the killed attempt is now in the manifest, as it was found
-        manifest = Workspace(root).read_manifest("P01")
-        assert manifest[killed.name]["status"] == "incomplete"
+        manifest = read_manifest(Workspace(root).manifest_path("P01"), "P01")
+        assert manifest.get(killed.name).status == "incomplete"
     finally:
         fake.kill()
         fake.wait()

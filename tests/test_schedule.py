@@ -105,7 +105,7 @@ def test_schedule_files_are_reproducible(protocol, tmp_path):
         return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
     a, b = write(tmp_path / "a"), write(tmp_path / "b")
-    assert a == b and len(a) == 25  # 12 schedules, 12 empty manifests, schedule.csv
+    assert a == b and len(a) == 13  # 12 schedules, schedule.csv (a manifest comes with a log)
 
 
 def test_rerun_noop_refuse_force_and_flown(protocol, tmp_path):

@@ -26,6 +26,7 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog, read_trial
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.attempts import COMPLETE, UNREADABLE, assess, parse_trial_file_name
+from hsastudy.study.manifest import read_manifest
 from hsastudy.study.workspace import Workspace, atomic_write_text, file_sha256, json_text
 from hsastudy.workers import worker_pool
 
@@ -97,7 +98,7 @@ def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifes
         participant=participant,
         file_name=path.name,
         schedule=schedules.get(participant),
-        manifest=manifests.get(participant),
+        recorded_sha256=_recorded(manifests.get(participant), path.name),
         sha256=digest,
     )
     return {
@@ -109,6 +110,11 @@ def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifes
         "protocol_hash": facts["protocol_hash"],
         **facts["metrics"],
     }
+
+
+def _recorded(manifest, name: str) -> str | None:
+    entry = manifest.get(name) if manifest is not None else None
+    return entry.sha256 if entry is not None else None
 
 
 def _read_cache(cache_path: Path | None) -> dict:
@@ -161,7 +167,7 @@ def collect_trials(
             if progress:
                 progress(hits + i + 1, len(files))
     schedules = {p: ws.read_schedule(p) for p in pids if ws.schedule_path(p).exists()}
-    manifests = {p: ws.read_manifest(p) for p in pids}
+    manifests = {p: read_manifest(ws.manifest_path(p), p) for p in pids}
     rows = [
         {**_row(entries[d], ws, p, d, schedules, manifests), "file": str(p.relative_to(root))}
         for p, d in zip(files, digests, strict=True)

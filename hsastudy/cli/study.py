@@ -35,15 +35,25 @@ def init(
     )
 
 
-def verify(root: RootOpt = None, study: StudyOpt = None):
-    """Check every trial log against its manifest, its file name and its schedule.
+def verify(
+    repair: Annotated[
+        bool,
+        typer.Option(
+            help="Re-admit into the manifest every log it lacks that nothing contradicts "
+            "(nothing is ever removed)."
+        ),
+    ] = False,
+    root: RootOpt = None,
+    study: StudyOpt = None,
+):
+    """Check every trial log (read and hashed) against its manifest, file name and schedule.
 
     Exits 1 when a problem is found (each is named), 0 when there is none.
     """
-    from hsastudy.study.integrity import verify_study
+    from hsastudy.ledger import verify_study
 
     ctx = context(study, None, root)
-    findings = verify_study(ctx.ws, ctx.protocol)
+    findings = verify_study(ctx.ws, ctx.protocol, repair=repair)
     problems = [f for f in findings if f.problem]
     if findings:
         table = Table("participant", "file", "finding", title="verify")
@@ -51,7 +61,10 @@ def verify(root: RootOpt = None, study: StudyOpt = None):
             mark = "[red]problem[/]" if f.problem else "note"
             table.add_row(f.participant, escape(f.file or "–"), f"{mark}: {escape(f.what)}")
         out.print(table)
-    n_files = sum(1 for pid in ctx.ws.participants() for _ in ctx.ws.trials_dir(pid).glob("*"))
+    n_files = sum(
+        1 for pid in ctx.ws.participants() if ctx.ws.trials_dir(pid).is_dir()
+        for _ in ctx.ws.trials_dir(pid).iterdir()
+    )  # fmt: skip
     if problems:
         out.print(f"[red]{len(problems)} problem(s)[/] in {ctx.ws.root}/ ({n_files} files)")
         raise typer.Exit(1)

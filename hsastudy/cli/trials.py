@@ -53,17 +53,14 @@ def run(
     While it runs, a status console shows the trial (on a terminal a panel, otherwise one line
     per event); --foxglove serves it live to Foxglove with the log's topics.
     """
-    from hsastudy import demo as study
-    from hsastudy import runner
-    from hsastudy.inputs import Paced
-    from hsastudy.logs.mcaplog import read_trial
+    from hsastudy.runner import ParticipantRun
 
     ctx = context(study_dir, protocol, root)
     p, ws = ctx.protocol, ctx.ws
-    ws.read_schedule(participant)  # an id without a schedule is refused before anything else
+    prun = ParticipantRun(p, ws, participant)  # an id without a schedule is refused here
     if input_kind is InputKind.recorded and recording is None:
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
-    for a in runner.scan_attempts(ws, participant):
+    for a in prun.attempts():
         if a.status != COMPLETE:
             err.print(
                 f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
@@ -73,11 +70,70 @@ def run(
     if trial is not None:
         todo = [trial]
     else:
-        todo = runner.pending_trials(ws, participant)
+        todo = prun.pending()
         if not todo:
             out.print(f"{participant}: every scheduled trial is complete")
             return
         todo = todo if run_all else todo[:1]
+    prun.make_source, live = _source(p, participant, input_kind, recording, seed, device,
+                                     allow_remote, realtime)  # fmt: skip
+
+    from hsastudy.board import TrialBoard
+    from hsastudy.cli.console import OperatorConsole
+
+    stream, board, window = None, None, None
+    try:
+        if foxglove is not None:
+            stream = _foxglove_stream(foxglove, allow_remote, paced=realtime or live is not None)
+        board = TrialBoard(None if live is None else live.stats_counters)
+        console = OperatorConsole(board.board, prun.n_trials, p.trial.timeout_s)
+        board.readers.append(console)
+        if view:
+            from hsastudy.inputs import KeyboardInspect
+            from hsastudy.view.camera import Camera
+            from hsastudy.view.window import ParticipantView
+
+            window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
+            board.readers.append(window)
+            if live is not None:  # the space bar inspects, as in the paper
+                with_keys = prun.make_source
+
+                def make(layout, row):
+                    return KeyboardInspect(with_keys(layout, row), window.keys)
+
+                prun.make_source = make
+        prun.observers = (board,) if stream is None else (board, stream)
+        with prun:
+            for a in prun.settled:
+                err.print(
+                    f"[yellow]note:[/] {escape(a.path.name)} ({a.status}) was not in the "
+                    "manifest: re-admitted (its own header, CRCs and schedule agree)"
+                )
+            for index in todo:
+                result = prun.fly(index, again=again)
+                console.shown()
+                if result.link is not None:
+                    _print_link(result.link)
+                out.print(
+                    f"{participant} trial {index}: {result.attempt.outcome} -> "
+                    f"{escape(str(result.path))}"
+                )
+                if window is not None:
+                    out.print(f"participant view: {window.frames_per_second():.0f} frames/s")
+    finally:
+        if board is not None:
+            board.close()
+        if stream is not None:
+            stream.close()
+        if live is not None:
+            live.close()
+
+
+def _source(p, participant, input_kind, recording, seed, device, allow_remote, realtime):
+    """(the source factory of each trial, the live input or None)."""
+    from hsastudy import demo as study
+    from hsastudy.inputs import Paced
+
     live = None
     if input_kind is InputKind.synthetic:
         make = study.synthetic_source(p, participant, seed)
@@ -100,48 +156,7 @@ def run(
         def make(layout, row):
             return Paced(unpaced(layout, row), p.control.dt_s)
 
-    from hsastudy.board import TrialBoard
-    from hsastudy.cli.console import OperatorConsole
-
-    stream, board, window = None, None, None
-    try:
-        if foxglove is not None:
-            stream = _foxglove_stream(foxglove, allow_remote, paced=realtime or live is not None)
-        board = TrialBoard(None if live is None else live.stats_counters)
-        n_trials = len(ws.read_schedule(participant)["trials"])
-        console = OperatorConsole(board.board, n_trials, p.trial.timeout_s)
-        board.readers.append(console)
-        if view:
-            from hsastudy.inputs import KeyboardInspect
-            from hsastudy.view.camera import Camera
-            from hsastudy.view.window import ParticipantView
-
-            window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
-            board.readers.append(window)
-            if live is not None:  # the space bar inspects, as in the paper
-                with_keys = make
-
-                def make(layout, row):
-                    return KeyboardInspect(with_keys(layout, row), window.keys)
-
-        observers = (board,) if stream is None else (board, stream)
-        for index in todo:
-            path = runner.run_trial(p, ws, participant, index, make, again=again,
-                                    observers=observers)  # fmt: skip
-            console.shown()
-            if live is not None:
-                _print_link(live.link_summary())
-            log = read_trial(path, with_ticks=False)
-            out.print(f"{participant} trial {index}: {log.outcome} -> {escape(str(path))}")
-            if window is not None:
-                out.print(f"participant view: {window.frames_per_second():.0f} frames/s")
-    finally:
-        if board is not None:
-            board.close()
-        if stream is not None:
-            stream.close()
-        if live is not None:
-            live.close()
+    return make, live
 
 
 def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
@@ -177,27 +192,31 @@ def status(
     study: StudyOpt = None,
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
-    from hsastudy import runner
+    from hsastudy.ledger import study_indexes
+    from hsastudy.runner import trial_status
     from hsastudy.study.surveys import SurveyStore
 
     ctx = context(study, protocol, root)
     p, ws = ctx.protocol, ctx.ws
     store = SurveyStore(ws)
     ids = [participant] if participant else ws.participants()
+    indexes = study_indexes(ws, ids)
     table = Table(
         "participant", "done", "pending", "kept attempts", "outcomes", "questionnaires missing"
     )
     for pid in ids:
-        if not ws.schedule_path(pid).exists():
+        if pid not in indexes:
             table.add_row(pid, "–", "no schedule", "", "", "")
             continue
-        attempts = runner.scan_attempts(ws, pid)
-        rows = runner.trial_status(ws.read_schedule(pid), attempts)
+        ix = indexes[pid]
+        attempts = ix.attempts()
+        rows = trial_status(ix.schedule, attempts)
         done = [r for r in rows if r["done"]]
         kept = [a for a in attempts if a.status != COMPLETE]
         outcomes: dict[str, int] = {}
         for r in done:
             outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+        unrecorded = [a for a in attempts if not a.recorded]
         table.add_row(
             pid,
             str(len(done)),
@@ -206,6 +225,12 @@ def status(
             ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())) or "–",
             ", ".join(store.missing(pid, p.condition_names)) or "–",
         )
+        if unrecorded or ix.manifest.problems:
+            err.print(
+                f"[yellow]note:[/] {pid}: {len(unrecorded)} log(s) not in its manifest"
+                f"{'; ' + escape('; '.join(ix.manifest.problems)) if ix.manifest.problems else ''}"
+                " (`hsastudy verify` says more; `verify --repair` re-admits them)"
+            )
     out.print(table)
 
 

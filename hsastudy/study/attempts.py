@@ -20,12 +20,31 @@ reported and excluded, and the trial runs again as a new attempt.
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
+from pathlib import Path
 
 FINAL_OUTCOMES = ("success", "crash", "timeout")
 COMPLETE, ABORTED, INCOMPLETE = "complete", "aborted", "incomplete"
 CORRUPT, MISMATCHED, UNREADABLE = "corrupt", "mismatched", "unreadable"
 STATUSES = (COMPLETE, ABORTED, INCOMPLETE, CORRUPT, MISMATCHED, UNREADABLE)
 TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One trial attempt on disk, judged: its status (STATUSES), outcome, why it does not count
+    (problem; empty for a complete attempt), whether the participant's manifest records it, and
+    its sha256."""
+
+    path: Path
+    trial: int
+    condition: str
+    attempt: int
+    status: str
+    outcome: str | None
+    problem: str | None = None
+    recorded: bool = True
+    sha256: str = ""
 
 
 def trial_file_name(trial: int, condition: str, attempt: int) -> str:
@@ -105,20 +124,22 @@ def assess(
     participant: str,
     file_name: str,
     schedule: dict | None,
-    manifest: dict[str, dict] | None,
+    recorded_sha256: str | None,
     sha256: str,
+    recorded_as: str | None = None,
 ) -> tuple[str, str]:
     """(status, reason) of a readable attempt, from everything that can be checked about it.
 
-    manifest: the participant's manifest (None: the participant has none, written before
-    hsastudy 0.2; not checked). A complete file missing from an existing manifest was not closed
-    by hsastudy's runner (copied in by hand): mismatched. A truncated file never reaches the
-    manifest (the process died before it could write it): incomplete, as it is.
+    recorded_sha256: the file's sha256 in the participant's manifest (None: not recorded there).
+    A file whose bytes differ from what the manifest recorded is corrupt. A file the manifest
+    does not record is judged by its own bytes alone (CRCs, header against its folder, name and
+    schedule): the manifest is a witness, not the only one (`hsastudy.ledger`).
+    recorded_as: the other name under which the manifest records these very bytes (a file that
+    was moved or swapped: misplaced, not changed).
     """
-    entry = manifest.get(file_name) if manifest is not None else None
-    if entry is not None and entry.get("sha256") != sha256:
-        corrupt, problem = True, "its sha256 differs from the manifest: changed after it closed"
     mismatch = header_problems(header, participant, file_name, schedule)
-    if manifest is not None and entry is None and complete:
-        mismatch.append("it is not in the participant's manifest (not written by this study)")
+    if recorded_as is not None and recorded_as != file_name:
+        mismatch.insert(0, f"misplaced: these are the bytes the manifest records as {recorded_as}")
+    elif recorded_sha256 is not None and recorded_sha256 != sha256:
+        corrupt, problem = True, "its sha256 differs from the manifest: changed after it closed"
     return attempt_status(complete, outcome, problem, corrupt=corrupt, mismatch=mismatch)

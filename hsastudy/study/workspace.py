@@ -5,7 +5,7 @@ participants/
   P07/participant.json         pseudonymous id + optional demographics
   P07/schedule.json            the participant's schedule (see schedule.py)
   P07/trials/*.mcap            one file per trial attempt
-  P07/manifest.json            the sha256 and size of every trial file, recorded when it closed
+  P07/manifest.json            the journal of every trial file admitted (`study.manifest`)
 Writes are atomic (temporary file + rename), so a crash never leaves half a JSON file. Ids have one
 width per study (P01..P99, or P001..P999), so P01 and P001 can never both exist.
 """
@@ -13,13 +13,15 @@ width per study (P01..P99, or P001..P999), so P01 and P001 can never both exist.
 from __future__ import annotations
 
 import csv
-import datetime as _dt
+import fcntl
 import hashlib
 import io
 import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +34,8 @@ AGE_RANGE = (18, 100)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
+    """Write a whole file or nothing, durably: a temporary file beside it, fsync, rename over
+    the old one, fsync of the folder (so the rename itself survives a power loss)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -43,6 +47,16 @@ def atomic_write_text(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    fsync_dir(path.parent)
+
+
+def fsync_dir(folder: Path) -> None:
+    """Make a new, renamed or removed file's directory entry in folder durable."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def plain(o):
@@ -187,8 +201,6 @@ class Workspace:
             pid = s["participant"]
             if actions[pid] == "written":
                 write_json(self.schedule_path(pid), s)
-                if not self.manifest_path(pid).exists() and not self.has_flown(pid):
-                    write_json(self.manifest_path(pid), {"participant": pid, "files": {}})
         all_schedules = [
             self.read_schedule(p) for p in self.participants() if self.schedule_path(p).exists()
         ]
@@ -217,34 +229,30 @@ class Workspace:
         path = self.participant_dir(participant) / "participant.json"
         return read_json(path) if path.exists() else {"participant": participant}
 
-    # ---- the manifest of trial files ----------------------------------------------------
     def manifest_path(self, participant: str) -> Path:
+        """The participant's manifest (`study.manifest`)."""
         return self.participant_dir(participant) / "manifest.json"
 
-    def read_manifest(self, participant: str) -> dict[str, dict] | None:
-        """file name -> {"sha256", "bytes", "status", "recorded_at"}; None without a manifest
-        (a participant whose logs were written before hsastudy 0.2)."""
-        path = self.manifest_path(participant)
-        if not path.exists():
-            return None
-        data = read_json(path)
-        files = data.get("files") if isinstance(data, dict) else None
-        if not isinstance(files, dict):
-            raise HsaStudyError(f"{path}: not a manifest (no files table)")
-        return files
 
-    def record_in_manifest(self, participant: str, trial_file: Path, status: str) -> dict:
-        """Record a closed trial file's sha256 and size (call under the participant's lock)."""
-        files = self.read_manifest(participant) or {}
-        entry = {
-            "sha256": file_sha256(trial_file),
-            "bytes": trial_file.stat().st_size,
-            "status": status,
-            "recorded_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        }
-        files[trial_file.name] = entry
-        write_json(self.manifest_path(participant), {"participant": participant, "files": files})
-        return entry
+@contextmanager
+def participant_lock(ws: Workspace, participant: str) -> Iterator[None]:
+    """One writer of a participant's trials and manifest at a time: an flock on
+    participants/P07/.lock, released by the kernel even if the process is killed."""
+    path = ws.participant_dir(participant) / ".lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise HsaStudyError(
+                f"{participant} is being run by another process; one run per participant at a time"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        yield
+    finally:
+        os.close(fd)
 
 
 def participant_record(participant: str, age, sex, handedness) -> dict:

@@ -36,6 +36,7 @@ from hsastudy.inputs.recorded import RecordedInput
 from hsastudy.logs.mcaplog import TrialLogWriter
 from hsastudy.study.layout import generate_layout
 from hsastudy.study.protocol import Protocol, default_protocol_path, load
+from hsastudy.vocab import FilterStatus
 
 TARGETS = {
     "filter_exact_median_us": ("<=", 50.0),
@@ -102,9 +103,9 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
     for (B, pos, vel, u), r in list(zip(problems, ref, strict=True))[:: max(1, n // 500)]:
         ax, ay, b, _ = B.constraints(pos, vel)
         e, _ = cbf.enumerate_halfplanes(np.stack([ax, ay], 1), b, np.asarray(u))
-        if e is not None and r.status == cbf.SOLVED:
+        if e is not None and r.status == FilterStatus.SOLVED:
             err = max(err, math.hypot(e[0] - r.u[0], e[1] - r.u[1]))
-    rows["exact"] = _timing_row(times, err, sum(r.status != cbf.SOLVED for r in ref))
+    rows["exact"] = _timing_row(times, err, sum(r.status != FilterStatus.SOLVED for r in ref))
     # OSQP as users get it: constraints, warm-started solve, the check, and the exact answer
     # where OSQP did not solve (counted as unsolved).
     times, err, unsolved = [], 0.0, 0
@@ -115,9 +116,9 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
         t0 = time.perf_counter_ns()
         res = f(pos, vel, u)
         times.append(time.perf_counter_ns() - t0)
-        if res.status == cbf.SOLVER_FAILED:
+        if res.status == FilterStatus.SOLVER_FAILED:
             unsolved += 1
-        elif res.status == cbf.SOLVED:
+        elif res.status == FilterStatus.SOLVED:
             err = max(err, math.hypot(res.u[0] - r.u[0], res.u[1] - r.u[1]))
     rows["osqp_warm"] = _timing_row(times, err, unsolved)
     rows["cvxpy_per_tick"] = _bench_cvxpy(problems[:cvxpy_n], ref[:cvxpy_n])
@@ -151,7 +152,7 @@ def _bench_compiled(problems, ref, dt: float) -> dict:
         u0, u1, _, _, status = kernel.exact_filter(*args)
         times.append(time.perf_counter_ns() - t0)
         unsolved += status != kernel.SOLVED
-        if r.status == cbf.SOLVED:
+        if r.status == FilterStatus.SOLVED:
             err = max(err, math.hypot(u0 - r.u[0], u1 - r.u[1]))
         states.append(args[:6])
     row = _timing_row(times, err, unsolved)

@@ -19,12 +19,13 @@ from multiprocessing import shared_memory
 from typing import Any
 
 from hsastudy.records import Event, Tick
+from hsastudy.vocab import OUTCOME_BY_CODE, EventKind, Outcome
 
 
 @dataclass(frozen=True)
 class Snapshot:
     """The board as read at one moment. Its fields are the slots of the shared array, in order
-    (float64 each; `outcome` is stored as an index into OUTCOMES)."""
+    (float64 each; `outcome` is stored as its kernel code, `vocab.OUTCOME_BY_CODE`)."""
 
     trial: int  # generation: 1 + the number of trials begun in this run (0: none yet)
     t_s: float  # trial clock (s)
@@ -34,7 +35,7 @@ class Snapshot:
     paused: bool  # while the device is lost (the trial waits)
     pauses: int  # pauses so far
     ended: bool  # once the trial_end event has passed; outcome below
-    outcome: str  # "" until the trial ends, then one of OUTCOMES
+    outcome: str  # "" until the trial ends, then its `vocab.Outcome`
     wall_s: float  # live: the loop's wall clock (s since the first tick)
     sample_age_s: float  # live: age of the newest sample (s; NaN: none)
     accepted: int  # live: samples accepted
@@ -85,7 +86,6 @@ _WALL_S, _AGE, _ACCEPTED, _REJECTED, _LOST, _LINK_WALL_S, _OVERRUNS, _TICKS = (
     for n in ("wall_s", "sample_age_s", "accepted", "rejected", "lost", "link_wall_s",
               "overruns", "ticks")
 )  # fmt: skip
-OUTCOMES = ("", "success", "crash", "timeout", "aborted")
 LINK_EVERY = 16  # ticks between copies of the link counters
 
 
@@ -149,7 +149,7 @@ class StatusBoard:
     def read(self) -> Snapshot:
         """Every slot as of now (see the module's docstring)."""
         g: dict[str, Any] = dict(zip(SLOTS, self.values.tolist(), strict=True))
-        g["outcome"] = OUTCOMES[int(g["outcome"])]
+        g["outcome"] = OUTCOME_BY_CODE[int(g["outcome"])] or ""
         return Snapshot(**{k: cast(g[k]) if cast else g[k] for k, cast in _CAST.items()})
 
     def begin_trial(self) -> int:
@@ -215,19 +215,19 @@ class StatusSink:
     def event(self, event: Event) -> None:
         v = self.values
         kind = event.kind
-        if kind == "contact_begin":
+        if kind == EventKind.CONTACT_BEGIN:
             v[_CONTACTS] += 1
-        elif kind == "wall_contact_begin":
+        elif kind == EventKind.WALL_CONTACT_BEGIN:
             v[_WALLS] += 1
-        elif kind == "device_lost":
+        elif kind == EventKind.DEVICE_LOST:
             v[_PAUSED] = 1.0
             v[_PAUSES] += 1
-        elif kind == "device_regained":
+        elif kind == EventKind.DEVICE_REGAINED:
             v[_PAUSED] = 0.0
-        elif kind == "trial_end":
+        elif kind == EventKind.TRIAL_END:
             self._copy_link()
             v[_PAUSED] = 0.0
-            v[_OUTCOME] = OUTCOMES.index(event.data.get("outcome", "aborted"))
+            v[_OUTCOME] = OUTCOME_BY_CODE.index(event.data.get("outcome", Outcome.ABORTED))
             v[_ENDED] = 1.0
 
 

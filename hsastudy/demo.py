@@ -16,6 +16,7 @@ from hsastudy.runner import pending_trials, run_trial
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
 from hsastudy.study.workspace import Workspace, read_json, write_json
+from hsastudy.vocab import Outcome
 from hsastudy.workers import worker_pool
 
 DEMO_SEED = 2021
@@ -76,9 +77,9 @@ def answer_synthetic_surveys(protocol: Protocol, root: Path, trials, study_seed:
         per = {}
         for c in protocol.condition_names:
             sub = mine[mine["condition"] == c]
-            ok = sub[sub["outcome"] == "success"]
+            ok = sub[sub["outcome"] == Outcome.SUCCESS]
             per[c] = {
-                "crash_rate": float((sub["outcome"] == "crash").mean()) if len(sub) else 0,
+                "crash_rate": float((sub["outcome"] == Outcome.CRASH).mean()) if len(sub) else 0,
                 "disagreement": float(sub["disagreement"].mean()) if len(sub) else 0.0,
                 "t_collision": float(sub["t_collision_s"].mean()) if len(sub) else 0.0,
                 "v_avg": float(ok["v_avg_mps"].mean()) if len(ok) else float("nan"),

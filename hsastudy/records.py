@@ -8,7 +8,10 @@ along the arena's long side; device x right, y up, z toward the user (metres). S
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
+
+from hsastudy.vocab import EventKind, FilterStatus
 
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
 KEY_INSPECT = 8  # with INSPECT: the inspection came from the keyboard (the view's space bar)
@@ -48,7 +51,8 @@ class TickField:
     """One field of the /hsa/tick message.
 
     kind: "float", "int", "bool", "str" or "int_list"; width: 1 for a scalar, the length of a
-    fixed vector otherwise, 0 for a variable-length list.
+    fixed vector otherwise, 0 for a variable-length list; choices: a "str" field's only values
+    (its `vocab` enum), () for any.
     """
 
     name: str
@@ -57,12 +61,20 @@ class TickField:
     description: str
     nullable: bool = False
     since: str | None = None  # the version that added it: older logs lack it
+    choices: tuple[str, ...] = ()
 
 
-def _f(kind: str, width: int, description: str, since: str | None = None):
+def _f(
+    kind: str,
+    width: int,
+    description: str,
+    since: str | None = None,
+    choices: Iterable[str] = (),
+):
     """A tick field's metadata; `since`: the version that added it (older logs lack it, and
-    read it as its kind's zero)."""
+    read it as its kind's zero); choices: a "str" field's only values."""
     meta = {"kind": kind, "width": width, "description": description, "since": since}
+    meta["choices"] = tuple(choices)
     return field(metadata=meta)
 
 
@@ -86,7 +98,9 @@ class Tick:
     h_min: float = _f("float", 1, "smallest barrier value (m² trunks, m walls; 1e999: none)")
     active: int = _f("int", 1, "constraints active at u_cbf (0, 1 or 2)")
     contact: bool = _f("bool", 1, "the UAV's disc touches a trunk (0.1 logs: a trunk or a wall)")
-    solver_status: str = _f("str", 1, "solved, infeasible (braking) or solver_failed")
+    solver_status: FilterStatus = _f(
+        "str", 1, "solved, infeasible (braking) or solver_failed", choices=FilterStatus
+    )
     inspected: tuple[int, ...] = _f("int_list", 0, "indices of the targets inspected so far")
     wall_contact: bool = _f("bool", 1, "the UAV's disc touches an arena wall", since="0.2")
 
@@ -98,6 +112,7 @@ TICK_FIELDS: tuple[TickField, ...] = tuple(
         f.metadata["width"],
         f.metadata["description"],
         since=f.metadata["since"],
+        choices=f.metadata["choices"],
     )
     for f in fields(Tick)
 )
@@ -113,5 +128,5 @@ class Event:
     """Something that happened at trial time t_s (s); data is JSON-able."""
 
     t_s: float
-    kind: str  # trial_start, inspect, contact_begin, contact_end, crash, filter_infeasible, ...
+    kind: EventKind
     data: dict = field(default_factory=dict)

@@ -26,9 +26,6 @@ from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
 from hsastudy.study.attempts import (
-    COMPLETE,
-    INCOMPLETE,
-    UNREADABLE,
     assess,
     attempt_status,
     parse_trial_file_name,
@@ -37,6 +34,7 @@ from hsastudy.study.attempts import (
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import Workspace, file_sha256
+from hsastudy.vocab import AttemptStatus
 
 
 class TrialObserver(_Protocol):
@@ -54,7 +52,7 @@ class Attempt:
     trial: int
     condition: str
     attempt: int
-    status: str  # one of attempts.STATUSES
+    status: AttemptStatus
     outcome: str | None
     problem: str | None = None  # why it does not count (empty for a complete attempt)
 
@@ -76,7 +74,9 @@ def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
         try:
             log = read_trial(path, with_ticks=False)
         except HsaStudyError as exc:
-            found.append(Attempt(path, trial, condition, attempt, UNREADABLE, None, str(exc)))
+            found.append(
+                Attempt(path, trial, condition, attempt, AttemptStatus.UNREADABLE, None, str(exc))
+            )
             continue
         status, reason = assess(
             header=log.trial,
@@ -99,7 +99,7 @@ def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
     rows = []
     for t in schedule["trials"]:
         mine = [a for a in attempts if a.trial == t["index"]]
-        done = [a for a in mine if a.status == COMPLETE]
+        done = [a for a in mine if a.status == AttemptStatus.COMPLETE]
         rows.append(
             {
                 **t,
@@ -208,7 +208,7 @@ def run_trial(
         every = scan_attempts(ws, participant)
         _record_interrupted(ws, participant, every)
         attempts = [a for a in every if a.trial == index]
-        if any(a.status == COMPLETE for a in attempts) and not again:
+        if any(a.status == AttemptStatus.COMPLETE for a in attempts) and not again:
             raise HsaStudyError(
                 f"{participant} trial {index} is already complete; it runs again only on "
                 "request, as a new attempt (the earlier one is kept)",
@@ -297,9 +297,9 @@ def _record_interrupted(ws: Workspace, participant: str, attempts: list[Attempt]
     if manifest is None:
         return
     for a in attempts:
-        if a.status == INCOMPLETE and a.path.name not in manifest:
+        if a.status == AttemptStatus.INCOMPLETE and a.path.name not in manifest:
             try:
-                ws.record_in_manifest(participant, a.path, INCOMPLETE)
+                ws.record_in_manifest(participant, a.path, AttemptStatus.INCOMPLETE)
             except OSError:
                 return  # best effort: the attempt is kept and reported either way
 

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from hsastudy.engine import cbf
 from hsastudy.study.layout import generate_layout
+from hsastudy.vocab import FilterStatus
 
 
 def brute_force_qp(A: np.ndarray, b: np.ndarray, u_ref: np.ndarray, tol=1e-9):
@@ -134,7 +135,7 @@ def test_safe_command_is_returned_unchanged(vx, vy):
     f = cbf.ExactFilter(barriers, 0.01)
     u_ref = np.array([vx, vy])  # far from the only trunk, slow: every constraint holds
     res = f(np.array([2.0, 2.0]), np.array([0.1, 0.0]), u_ref)
-    assert res.u == (vx, vy) and res.active == 0 and res.status == cbf.SOLVED
+    assert res.u == (vx, vy) and res.active == 0 and res.status == FilterStatus.SOLVED
 
 
 def test_single_trunk_closed_form():
@@ -158,7 +159,7 @@ def test_infeasible_gives_braking():
     ax, ay, b, _ = barriers.constraints(pos, vel)
     assert brute_force_qp(np.stack([ax, ay], 1), b, np.zeros(2)) is None
     res = f(pos, vel, np.array([1.0, 1.0]))
-    assert res.status == cbf.INFEASIBLE and res.u == pytest.approx((-30.0, 40.0))
+    assert res.status == FilterStatus.INFEASIBLE and res.u == pytest.approx((-30.0, 40.0))
 
 
 def test_osqp_agrees_where_it_reports_solved(protocol):
@@ -169,7 +170,7 @@ def test_osqp_agrees_where_it_reports_solved(protocol):
     solved = 0
     for _, pos, vel, u_ref in _random_states(protocol, 300, seed=5):
         a, o = exact(pos, vel, u_ref), osqp_filter(pos, vel, u_ref)
-        if o.status == cbf.SOLVED:
+        if o.status == FilterStatus.SOLVED:
             solved += 1
             np.testing.assert_allclose(o.u, a.u, atol=1e-4 * (1 + np.abs(u_ref).sum()))
         else:  # never unchecked: the exact answer replaces it

@@ -10,6 +10,7 @@ from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
 from hsastudy.study.layout import generate_layout
+from hsastudy.vocab import FilterStatus
 from tests.test_cbf import _random_states
 
 
@@ -34,7 +35,7 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
         scale = 1.0 + np.abs(u_ref).sum()
         assert abs(u0 - ref.u[0]) <= 1e-12 * scale and abs(u1 - ref.u[1]) <= 1e-12 * scale
         assert active == ref.active and abs(h_min - ref.h_min) <= 1e-12 * (1 + abs(ref.h_min))
-        assert (status == kernel.INFEASIBLE) == (ref.status == cbf.INFEASIBLE)
+        assert (status == kernel.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
         seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
     # and states inside two overlapping barriers (after a contact): where no command is safe,
     # both brake
@@ -46,7 +47,7 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
         vel, u_ref = rng.normal(0, 2.0, 2), rng.normal(0, 200, 2)
         ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
         u0, u1, active, _, status = _compiled_filter(B, pos, vel, u_ref)
-        assert (status == kernel.INFEASIBLE) == (ref.status == cbf.INFEASIBLE)
+        assert (status == kernel.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
         np.testing.assert_allclose((u0, u1), ref.u, rtol=0, atol=1e-12 * (1 + np.abs(u_ref).sum()))
         seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
     assert seen[2] > 100 and seen[1] > 100 and seen["infeasible"] > 10, seen

@@ -7,6 +7,7 @@ from hsastudy.engine import sim
 from hsastudy.inputs import SourceBase
 from hsastudy.records import Pause, Sample
 from hsastudy.study.layout import Layout
+from hsastudy.vocab import Outcome
 
 
 class Script(SourceBase):
@@ -54,7 +55,7 @@ def test_a_pause_hovers_stops_the_clock_and_resumes(protocol):
     e, keep = _engine(protocol), Keep()
     pauses = [Pause("device_lost", 1.0 + 0.01 * k) for k in range(50)]
     src = Script([FWD] * 10 + pauses + [FWD] * 5)
-    assert sim.fly(e, src, (keep,)) == sim.ABORTED  # the script ends: input_ended
+    assert sim.fly(e, src, (keep,)) == Outcome.ABORTED  # the script ends: input_ended
     kinds = [ev.kind for ev in keep.events]
     assert kinds == ["trial_start", "device_lost", "device_regained", "trial_end"]
     lost, regained, end = keep.events[1:]
@@ -72,7 +73,7 @@ def test_a_long_pause_aborts(protocol):
     sim.fly(e, Script([FWD] * 3 + long), (keep,), abort_after_s=2.0)
     end = keep.events[-1]
     assert end.kind == "trial_end" and end.data == {"outcome": "aborted", "reason": "device_lost"}
-    assert e.outcome == sim.ABORTED and len(keep.ticks) == 3
+    assert e.outcome == Outcome.ABORTED and len(keep.ticks) == 3
 
 
 def test_ctrl_c_ends_the_attempt_aborted_and_is_reraised(protocol):

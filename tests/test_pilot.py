@@ -12,6 +12,7 @@ from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
 from hsastudy.inputs.pilot_reference import ReferencePilot
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
+from hsastudy.vocab import Outcome
 from tests.conftest import PROTOCOL_PATH
 
 
@@ -91,8 +92,8 @@ def _mini_study(seed: int, participants: int = 2, trials: int = 3):
                     tick, _ = e.step(pilot.next_sample(e))
                     pilot.feel(tick.force_n)
                     dis += math.hypot(tick.u_ref[0] - tick.u_cbf[0], tick.u_ref[1] - tick.u_cbf[1])
-                out[c]["crash"] += e.outcome == sim.CRASH
-                if e.outcome == sim.SUCCESS:
+                out[c]["crash"] += e.outcome == Outcome.CRASH
+                if e.outcome == Outcome.SUCCESS:
                     out[c]["dis"].append(dis / e.tick_index)
     return out
 

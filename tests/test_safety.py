@@ -17,6 +17,7 @@ import pytest
 from hsastudy.engine import sim
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
+from hsastudy.vocab import Outcome
 from tests.conftest import PROTOCOL_PATH
 
 TOL_M = sim.CONTACT_TOL_M
@@ -96,7 +97,7 @@ def _runs(seeds, dt, duration_s, condition, adversaries=ADVERSARIES):
 def test_assisted_never_touches_sample(condition, dt, seeds, duration_s):
     for seed, adversary, h_min, contacts, outcome in _runs(seeds, dt, duration_s, condition):
         assert h_min >= -TOL_M, (seed, adversary, h_min)
-        assert contacts == 0 and outcome != sim.CRASH, (seed, adversary)
+        assert contacts == 0 and outcome != Outcome.CRASH, (seed, adversary)
 
 
 @pytest.mark.parametrize("dt", [0.01, 0.001])
@@ -105,7 +106,7 @@ def test_unassisted_adversaries_do_hit(dt):
     if dt == 0.01:
         runs += _runs(range(3), dt, 20.0, "NA", ("spin", "random_walk"))
     for seed, adversary, _, contacts, outcome in runs:
-        assert contacts > 0 or outcome == sim.CRASH, (seed, adversary)
+        assert contacts > 0 or outcome == Outcome.CRASH, (seed, adversary)
 
 
 def test_hsa_moves_exactly_as_sa_for_force_blind_input(protocol):
@@ -126,7 +127,7 @@ def _sweep_chunk(args):
     for seed in seeds:
         adversary = ADVERSARIES[seed % 3]
         h_min, contacts, outcome = adversarial_run(seed, "SA", adversary, dt, duration_s)
-        if contacts or outcome == sim.CRASH or h_min < worst[0]:
+        if contacts or outcome == Outcome.CRASH or h_min < worst[0]:
             worst = min(
                 worst, (h_min if not contacts else -np.inf, (seed, adversary)), key=lambda w: w[0]
             )

@@ -8,6 +8,7 @@ import pytest
 
 from hsastudy.engine import sim
 from hsastudy.study.layout import Layout, empty_layout
+from hsastudy.vocab import Outcome
 
 KIND = "compiled"
 
@@ -173,7 +174,7 @@ def _fly_into_trunk(protocol, speed_mps):
 
 def test_crash_above_threshold(protocol):
     e, ticks, events = _fly_into_trunk(protocol, 2.0)
-    assert e.outcome == sim.CRASH
+    assert e.outcome == Outcome.CRASH
     crash = [ev for ev in events if ev.kind == "crash"]
     assert len(crash) == 1 and crash[0].data["normal_speed_mps"] == pytest.approx(2.0)
 
@@ -193,7 +194,7 @@ def test_inspection_and_success(protocol):
         tick, events = e.step(sim.Sample(0.0, 0.0, -0.015, sim.INSPECT))
         if e.done:
             break
-    assert e.outcome == sim.SUCCESS and tick.inspected == (0,)
+    assert e.outcome == Outcome.SUCCESS and tick.inspected == (0,)
     assert [ev.kind for ev in events][-2:] == ["inspect", "trial_end"]
     # No inspection outside the radius or without the button.
     e = _engine(protocol, "NA", targets=[(8.0, 7.5)])
@@ -208,7 +209,7 @@ def test_timeout(protocol):
     while not e.done:
         e.step(sim.Sample(0.0, 0.0, -0.0101, 0))
         n += 1
-    assert e.outcome == sim.TIMEOUT and n == round(protocol.trial.timeout_s / 0.01)
+    assert e.outcome == Outcome.TIMEOUT and n == round(protocol.trial.timeout_s / 0.01)
 
 
 def test_walls_keep_the_disc_inside(protocol):

@@ -25,8 +25,9 @@ from hsastudy.analysis.replication import replication_table
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog, read_trial
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import COMPLETE, UNREADABLE, assess, parse_trial_file_name
+from hsastudy.study.attempts import assess, parse_trial_file_name
 from hsastudy.study.workspace import Workspace, atomic_write_text, file_sha256, json_text
+from hsastudy.vocab import AttemptStatus, Outcome
 from hsastudy.workers import worker_pool
 
 TASK_MEASURES = {
@@ -87,7 +88,12 @@ def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifes
     base = {"participant": participant, "trial": trial, "condition": condition}
     base |= {"attempt": attempt, "sha256": digest}
     if not facts["readable"]:
-        return {**base, "status": UNREADABLE, "reason": facts["reason"], "outcome": ""}
+        return {
+            **base,
+            "status": AttemptStatus.UNREADABLE,
+            "reason": facts["reason"],
+            "outcome": "",
+        }
     status, reason = assess(
         header=facts["header"],
         complete=facts["complete"],
@@ -183,10 +189,10 @@ def collect_trials(
 def _mark_used(table: pd.DataFrame) -> pd.DataFrame:
     table = table.copy()
     table["used"] = False
-    complete = table[table["status"] == COMPLETE]
+    complete = table[table["status"] == AttemptStatus.COMPLETE]
     latest = complete.sort_values("attempt").groupby(["participant", "trial"]).tail(1).index
     table.loc[latest, "used"] = True
-    superseded = (table["status"] == COMPLETE) & ~table["used"]
+    superseded = (table["status"] == AttemptStatus.COMPLETE) & ~table["used"]
     table.loc[superseded, "reason"] = "superseded by a later complete attempt"
     return table
 
@@ -201,8 +207,8 @@ def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
                 "participant": "all",
                 "condition": c,
                 "trials": len(sub),
-                "failures": int((sub["outcome"] == "crash").sum()),
-                "timeouts": int((sub["outcome"] == "timeout").sum()),
+                "failures": int((sub["outcome"] == Outcome.CRASH).sum()),
+                "timeouts": int((sub["outcome"] == Outcome.TIMEOUT).sum()),
             }
         )
     for pid, sub_p in used.groupby("participant"):
@@ -213,8 +219,8 @@ def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
                     "participant": pid,
                     "condition": c,
                     "trials": len(sub),
-                    "failures": int((sub["outcome"] == "crash").sum()),
-                    "timeouts": int((sub["outcome"] == "timeout").sum()),
+                    "failures": int((sub["outcome"] == Outcome.CRASH).sum()),
+                    "timeouts": int((sub["outcome"] == Outcome.TIMEOUT).sum()),
                 }
             )
     return pd.DataFrame(rows)
@@ -222,7 +228,7 @@ def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
 
 def participant_means(trials: pd.DataFrame) -> pd.DataFrame:
     """Long table: participant, condition, measure, value (successful trials only), n_trials."""
-    ok = trials[trials["used"] & (trials["outcome"] == "success")]
+    ok = trials[trials["used"] & (trials["outcome"] == Outcome.SUCCESS)]
     rows = []
     for (pid, cond), sub in ok.groupby(["participant", "condition"]):
         for m in TASK_MEASURES:
@@ -268,7 +274,7 @@ def task_mixed_models(trials: pd.DataFrame, conditions: list[str]) -> dict[str, 
     every participant who has one, whatever the other conditions hold."""
     from hsastudy.analysis import lmm
 
-    ok = trials[trials["used"] & (trials["outcome"] == "success")]
+    ok = trials[trials["used"] & (trials["outcome"] == Outcome.SUCCESS)]
     out = {}
     for m in TASK_MEASURES:
         try:

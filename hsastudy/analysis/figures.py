@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
 from hsastudy.study.layout import Layout
+from hsastudy.vocab import EventKind
 
 # Fixed metadata so the same data always gives byte-identical files.
 PNG_METADATA = {"Software": None}
@@ -282,8 +283,8 @@ def trajectory_figure(
     fig.colorbar(sc, ax=ax, label="speed (m/s)", shrink=0.8)
     contact = ticks["contact"].astype(bool)
     ax.plot(pos[contact, 0], pos[contact, 1], "o", ms=4, mfc="none", mec="#d62728", label="contact")
-    if any(e["kind"] == "crash" for e in events):
-        ax.plot(pos[-1, 0], pos[-1, 1], "X", ms=12, color="black", label="crash")
+    if any(e["kind"] == EventKind.CRASH for e in events):
+        ax.plot(pos[-1, 0], pos[-1, 1], "X", ms=12, color="black", label=EventKind.CRASH)
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title)
     save(fig, path)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hsastudy.vocab import FilterStatus
+
 METRIC_UNITS = {
     "duration_s": "s",
     "v_avg_mps": "m/s",
@@ -85,7 +87,7 @@ def trial_metrics(
         "path_length_m": float(np.linalg.norm(np.diff(track, axis=0), axis=1).sum()),
         "contacts": onsets,
         "min_clearance_m": clearance,
-        "infeasible_ticks": int((status == "infeasible").sum()),
+        "infeasible_ticks": int((status == FilterStatus.INFEASIBLE).sum()),
         "ticks": n,
         "t_wall_contact_s": float(wall.sum() * dt_s),
         "wall_contacts": _onsets(wall),

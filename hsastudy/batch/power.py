@@ -27,6 +27,7 @@ from hsastudy.batch.executor import Task, run_kept
 from hsastudy.batch.simulate import fly_study, study_seeds
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import atomic_write_text
+from hsastudy.vocab import Outcome
 
 Z95 = 1.959963984540054  # the 97.5 % point of the standard normal
 CACHE = "power_studies.jsonl"
@@ -53,7 +54,9 @@ def study_findings(protocol: Protocol, n_participants: int, seed: int, alpha: fl
         for name in effects(conditions)[1:]:
             found[name] = bool(found["rANOVA"] and pairs.get(name, False))
         out[measure] = {"effects": found, "n_subjects": r["anova"]["n_subjects"]}
-    crashes = trials.groupby("condition")["outcome"].apply(lambda o: int((o == "crash").sum()))
+    crashes = trials.groupby("condition")["outcome"].apply(
+        lambda o: int((o == Outcome.CRASH).sum())
+    )
     return {"measures": out, "crashes": crashes.to_dict()}
 
 

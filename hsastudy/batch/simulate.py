@@ -14,11 +14,12 @@ import numpy as np
 import pandas as pd
 
 from hsastudy.engine import kernel_pilot
-from hsastudy.engine.sim import OUTCOMES, Engine
+from hsastudy.engine.sim import Engine
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
 from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
+from hsastudy.vocab import OUTCOME_BY_CODE, AttemptStatus
 
 METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
     "duration_s": kernel_pilot.M_DURATION,
@@ -52,7 +53,7 @@ def fly_trial(
     row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}
     for name in COUNTS:
         row[name] = int(row[name])
-    row["outcome"] = OUTCOMES[int(out[kernel_pilot.M_OUTCOME])]
+    row["outcome"] = OUTCOME_BY_CODE[int(out[kernel_pilot.M_OUTCOME])]
     return row
 
 
@@ -83,7 +84,7 @@ def fly_participant(protocol: Protocol, participant: str, position: int, study_s
                 "block": t["block"],
                 "trial": t["index"],
                 "attempt": 1,
-                "status": "complete",
+                "status": AttemptStatus.COMPLETE,
                 "used": True,
                 **row,
             }

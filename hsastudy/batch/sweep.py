@@ -34,6 +34,7 @@ from hsastudy.errors import HsaStudyError, ProtocolError
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import atomic_write_text
+from hsastudy.vocab import Outcome
 
 CACHE = "sweep_cells.jsonl"
 MEASURES = (*TASK_MEASURES, "t_wall_contact_s")
@@ -102,7 +103,7 @@ def cell_summary(protocol: Protocol, participants: int, seed: int, alpha: float)
     conditions = list(protocol.condition_names)
     means = participant_means(trials)
     results = task_statistics(means, trials, conditions, alpha)
-    ok = trials[trials["outcome"] == "success"]
+    ok = trials[trials["outcome"] == Outcome.SUCCESS]
     out: dict = {"measures": {}}
     for m in MEASURES:
         r = results.get(m, {})
@@ -124,7 +125,7 @@ def cell_summary(protocol: Protocol, participants: int, seed: int, alpha: float)
             entry["error"] = r["error"]
         out["measures"][m] = entry
     by = {c: trials[trials["condition"] == c] for c in conditions}
-    out["failures"] = {c: int((t["outcome"] == "crash").sum()) for c, t in by.items()}
+    out["failures"] = {c: int((t["outcome"] == Outcome.CRASH).sum()) for c, t in by.items()}
     # the guarantee: the share of all trials with a trunk contact, and the smallest clearance
     out["contact_rate"] = {c: float((t["contacts"] > 0).mean()) for c, t in by.items()}
     out["min_clearance_m"] = {c: float(t["min_clearance_m"].min()) for c, t in by.items()}

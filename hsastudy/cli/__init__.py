@@ -54,7 +54,7 @@ class _Commands(TyperGroup):
                 _fail(message)
             code = getattr(exc, "exit_code", 2)
         except typer.Abort:
-            _fail("aborted")
+            _fail("aborted by the user")
             code = 1
         except OSError as exc:  # a read-only folder, a full disk, a file that vanished, ...
             where = f"{exc.filename}: " if exc.filename else ""

@@ -67,8 +67,8 @@ def figures_trials(
     from hsastudy.analysis.figures import trajectory_figure
     from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import scan_attempts
-    from hsastudy.study.attempts import UNREADABLE
     from hsastudy.study.layout import Layout
+    from hsastudy.vocab import AttemptStatus
 
     c = context(study, None, root)
     ws = c.ws
@@ -77,7 +77,7 @@ def figures_trials(
     if not attempts:
         raise HsaStudyError(f"{participant} has no trial logs in {ws.root}/")
     for a in attempts:
-        if a.status == UNREADABLE:
+        if a.status == AttemptStatus.UNREADABLE:
             err.print(f"[yellow]skipped[/] {escape(a.path.name)}: {escape(a.problem or '')}")
             continue
         log = read_trial(a.path)
@@ -107,7 +107,7 @@ def figures_overlay(
     from hsastudy.analysis.figures import overlay_figure
     from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import scan_attempts
-    from hsastudy.study.attempts import COMPLETE
+    from hsastudy.vocab import AttemptStatus, Outcome
 
     c = context(study, protocol, root)
     p, ws = c.protocol, c.ws
@@ -116,11 +116,11 @@ def figures_overlay(
     synthetic = True
     for pid in ws.participants():
         for a in scan_attempts(ws, pid):
-            if a.status != COMPLETE or a.condition not in paths:
+            if a.status != AttemptStatus.COMPLETE or a.condition not in paths:
                 continue
             log = read_trial(a.path)
             synthetic &= log.trial["input"].get("kind") == "synthetic"
-            paths[a.condition].append((log.ticks["pos_m"], log.outcome == "crash"))
+            paths[a.condition].append((log.ticks["pos_m"], log.outcome == Outcome.CRASH))
     if not any(paths.values()):
         raise HsaStudyError(f"no complete trial logs under {ws.root}/")
     overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, synthetic)

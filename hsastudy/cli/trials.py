@@ -11,7 +11,8 @@ from rich.table import Table
 
 from hsastudy.cli.common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
 from hsastudy.errors import HsaStudyError
-from hsastudy.study.attempts import COMPLETE, attempt_status
+from hsastudy.study.attempts import attempt_status
+from hsastudy.vocab import AttemptStatus
 
 
 def run(
@@ -64,7 +65,7 @@ def run(
     if input_kind is InputKind.recorded and recording is None:
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
     for a in runner.scan_attempts(ws, participant):
-        if a.status != COMPLETE:
+        if a.status != AttemptStatus.COMPLETE:
             err.print(
                 f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
                 f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
@@ -194,7 +195,7 @@ def status(
         attempts = runner.scan_attempts(ws, pid)
         rows = runner.trial_status(ws.read_schedule(pid), attempts)
         done = [r for r in rows if r["done"]]
-        kept = [a for a in attempts if a.status != COMPLETE]
+        kept = [a for a in attempts if a.status != AttemptStatus.COMPLETE]
         outcomes: dict[str, int] = {}
         for r in done:
             outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1

@@ -13,6 +13,7 @@ from typer.core import TyperGroup
 
 from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, out
 from hsastudy.errors import HsaStudyError
+from hsastudy.vocab import Topic
 
 
 class _PlayByDefault(TyperGroup):
@@ -84,7 +85,7 @@ def play(
         from hsastudy.logs.livestream import LiveStream, LogReplay, parse_address
 
         messages = raw_messages(file)
-        tick_ns = [ns for topic, ns, _ in messages if topic == "/hsa/tick"]
+        tick_ns = [ns for topic, ns, _ in messages if topic == Topic.TICK]
         with LiveStream(*parse_address(foxglove, allow_remote)) as stream:
             out.print(f"serving the playback to Foxglove at {stream.url}")
             replay = LogReplay(stream, messages)

@@ -33,10 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SOLVED = "solved"
-INFEASIBLE = "infeasible"  # no u satisfies every constraint: braking fallback
-SOLVER_FAILED = "solver_failed"  # OSQP did not solve (or was inaccurate): exact answer used
-STATUSES = (SOLVED, INFEASIBLE, SOLVER_FAILED)
+from hsastudy.vocab import FilterStatus
 
 FEAS_TOL = 1e-9  # relative: a·u − b ≥ −FEAS_TOL (1 + |b|) counts as satisfied
 
@@ -46,7 +43,7 @@ class FilterResult:
     u: tuple[float, float]  # u_CBF, m/s², world frame
     active: int  # constraints active at the answer (0, 1 or 2; 0 when braking)
     h_min: float  # smallest barrier value this tick (m² for trunks, m for walls)
-    status: str  # one of STATUSES
+    status: FilterStatus
 
 
 class Barriers:
@@ -260,8 +257,8 @@ class ExactFilter:
         )
         if u is None:  # braking: the ideal plant stops in one tick
             brake = (-float(vel[0]) / self.dt_s, -float(vel[1]) / self.dt_s)
-            return FilterResult(brake, 0, h_min, INFEASIBLE)
-        return FilterResult(u, active, h_min, SOLVED)
+            return FilterResult(brake, 0, h_min, FilterStatus.INFEASIBLE)
+        return FilterResult(u, active, h_min, FilterStatus.SOLVED)
 
 
 class OsqpFilter:
@@ -315,9 +312,10 @@ class OsqpFilter:
             slack = ax * u0 + ay * u1 - b
             if slack.min() >= -self.CHECK_TOL:
                 active = min(int((slack <= self.CHECK_TOL).sum()), 2)
-                return FilterResult((u0, u1), active, h_min, SOLVED)
+                return FilterResult((u0, u1), active, h_min, FilterStatus.SOLVED)
         exact = self.exact.solve(ax, ay, b, h_min, vel, u_ref)
-        status = INFEASIBLE if exact.status == INFEASIBLE else SOLVER_FAILED
+        infeasible = exact.status is FilterStatus.INFEASIBLE
+        status = FilterStatus.INFEASIBLE if infeasible else FilterStatus.SOLVER_FAILED
         return FilterResult(exact.u, exact.active, h_min, status)
 
 

@@ -20,11 +20,20 @@ import math
 import numpy as np
 from numba import njit
 
+from hsastudy.vocab import OUTCOME_BY_CODE, STATUS_BY_CODE, FilterStatus, Outcome
+
 FEAS_TOL = 1e-9
 MAX_ITERATIONS = 64
 CONTACT_TOL_M = 1e-9
-SOLVED, INFEASIBLE = 0, 1  # filter status codes (OSQP's solver_failed never happens here)
-NO_OUTCOME, SUCCESS, CRASH, TIMEOUT, ABORTED = 0, 1, 2, 3, 4
+# The integer codes of the filter status and the outcome (`vocab`: positions in its tuples;
+# OSQP's solver_failed never happens here).
+SOLVED = STATUS_BY_CODE.index(FilterStatus.SOLVED)
+INFEASIBLE = STATUS_BY_CODE.index(FilterStatus.INFEASIBLE)
+NO_OUTCOME = OUTCOME_BY_CODE.index(None)
+SUCCESS = OUTCOME_BY_CODE.index(Outcome.SUCCESS)
+CRASH = OUTCOME_BY_CODE.index(Outcome.CRASH)
+TIMEOUT = OUTCOME_BY_CODE.index(Outcome.TIMEOUT)
+ABORTED = OUTCOME_BY_CODE.index(Outcome.ABORTED)
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4
 
 # fmt: off

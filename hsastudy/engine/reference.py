@@ -11,13 +11,9 @@ import math
 
 import numpy as np
 
-from hsastudy.engine.cbf import INFEASIBLE, Barriers, make_filter
+from hsastudy.engine.cbf import Barriers, make_filter
 from hsastudy.engine.sim import (
-    ABORTED,
     CONTACT_TOL_M,
-    CRASH,
-    SUCCESS,
-    TIMEOUT,
     body_to_world,
     restoring_force,
     saturate,
@@ -27,6 +23,7 @@ from hsastudy.engine.sim import (
 from hsastudy.records import INSPECT, YAW_CCW, YAW_CW, Event, Sample, Tick, inspect_event_data
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Condition, Protocol
+from hsastudy.vocab import EventKind, FilterStatus, Outcome
 
 
 class ReferenceEngine:
@@ -70,7 +67,7 @@ class ReferenceEngine:
         self.inspected: list[int] = []
         self.in_contact = False
         self.at_wall = False
-        self.outcome: str | None = None
+        self.outcome: Outcome | None = None
         self._r = layout.tree_radius_m + layout.uav_radius_m  # contact: the true surfaces
         self._w, self._h = layout.arena_m
         self._r_uav = layout.uav_radius_m
@@ -117,7 +114,7 @@ class ReferenceEngine:
         )
         if not self.started and (bx != 0.0 or by != 0.0):
             self.start_tick = self.tick_index
-            events.append(Event(0.0, "trial_start"))
+            events.append(Event(0.0, EventKind.TRIAL_START))
         t = self.t_s
         yaw = self.yaw
         x2d = body_to_world(bx, by, yaw)
@@ -125,8 +122,8 @@ class ReferenceEngine:
         tau = p.control.velocity_tau_s  # the velocity tracker's time constant (paper: tau = dt)
         u_ref = ((x2d[0] - vel[0]) / tau, (x2d[1] - vel[1]) / tau)
         res = self.filter((self.px, self.py), vel, u_ref)
-        if res.status == INFEASIBLE:
-            events.append(Event(t, "filter_infeasible", {"h_min": res.h_min}))
+        if res.status is FilterStatus.INFEASIBLE:
+            events.append(Event(t, EventKind.FILTER_INFEASIBLE, {"h_min": res.h_min}))
         applied = res.u if self.condition.command == "u_cbf" else u_ref
         # Force on the stylus (device frame): restoring force always, haptic term if the
         # condition has it, saturated at the device's limit.
@@ -145,25 +142,25 @@ class ReferenceEngine:
         self._advance_plant(applied)
         contact, wall, crash_speed = self._resolve_contacts()
         if contact and not self.in_contact:
-            events.append(Event(t, "contact_begin"))
+            events.append(Event(t, EventKind.CONTACT_BEGIN))
         elif self.in_contact and not contact:
-            events.append(Event(t, "contact_end"))
+            events.append(Event(t, EventKind.CONTACT_END))
         if wall and not self.at_wall:
-            events.append(Event(t, "wall_contact_begin"))
+            events.append(Event(t, EventKind.WALL_CONTACT_BEGIN))
         elif self.at_wall and not wall:
-            events.append(Event(t, "wall_contact_end"))
+            events.append(Event(t, EventKind.WALL_CONTACT_END))
         self.in_contact, self.at_wall = contact, wall
         if self.started and sample.buttons & INSPECT:
             self._inspect(t, events, sample.buttons)
         if crash_speed is not None and self.started:
-            events.append(Event(t, "crash", {"normal_speed_mps": crash_speed}))
-            self.outcome = CRASH
+            events.append(Event(t, EventKind.CRASH, {"normal_speed_mps": crash_speed}))
+            self.outcome = Outcome.CRASH
         elif self.started and len(self.inspected) == len(self.layout.targets) > 0:
-            self.outcome = SUCCESS
+            self.outcome = Outcome.SUCCESS
         elif self.started and t + self.dt >= p.trial.timeout_s - 1e-9:
-            self.outcome = TIMEOUT
+            self.outcome = Outcome.TIMEOUT
         if self.outcome is not None:
-            events.append(Event(t, "trial_end", {"outcome": self.outcome}))
+            events.append(Event(t, EventKind.TRIAL_END, {"outcome": self.outcome}))
         tick = Tick(
             t_s=t,
             stylus_m=(sample.x_m, sample.y_m, sample.z_m),
@@ -193,8 +190,8 @@ class ReferenceEngine:
 
     def abort(self, reason: str) -> Event:
         """End the trial as aborted (input ended, device lost too long, operator stop)."""
-        self.outcome = ABORTED
-        return Event(self.t_s, "trial_end", {"outcome": ABORTED, "reason": reason})
+        self.outcome = Outcome.ABORTED
+        return Event(self.t_s, EventKind.TRIAL_END, {"outcome": self.outcome, "reason": reason})
 
     # ---- internals ------------------------------------------------------------------------
     def _advance_plant(self, u) -> None:
@@ -284,7 +281,7 @@ class ReferenceEngine:
         for k in np.flatnonzero(d <= self.p.targets.inspect_radius_m):
             if int(k) not in self.inspected:
                 self.inspected.append(int(k))
-                events.append(Event(t, "inspect", inspect_event_data(int(k), buttons)))
+                events.append(Event(t, EventKind.INSPECT, inspect_event_data(int(k), buttons)))
 
     def kernel_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The state as the compiled pilot reads it: (`kernel` engine state, inspected order)."""

@@ -22,7 +22,7 @@ from typing import Protocol as _Protocol
 import numpy as np
 
 from hsastudy.engine import kernel
-from hsastudy.engine.cbf import INFEASIBLE, SOLVED, Barriers
+from hsastudy.engine.cbf import Barriers
 from hsastudy.records import (
     INSPECT,
     YAW_CCW,
@@ -35,13 +35,10 @@ from hsastudy.records import (
 )
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Condition, Protocol
+from hsastudy.vocab import OUTCOME_BY_CODE, STATUS_BY_CODE, EventKind, FilterStatus, Outcome
 
 __all__ = [
-    "ABORTED",
-    "CRASH",
     "INSPECT",
-    "SUCCESS",
-    "TIMEOUT",
     "YAW_CCW",
     "YAW_CW",
     "Engine",
@@ -58,9 +55,6 @@ __all__ = [
 # An overlap shallower than this is floating-point rounding on the surface (a UAV that the
 # filter holds against a trunk approaches it asymptotically), not contact.
 CONTACT_TOL_M = 1e-9
-
-# Outcomes of a trial
-SUCCESS, CRASH, TIMEOUT, ABORTED = "success", "crash", "timeout", "aborted"
 
 
 def stylus_to_body_velocity(
@@ -199,8 +193,8 @@ class Engine:
         return self.state[kernel.ES_START] >= 0
 
     @property
-    def outcome(self) -> str | None:
-        return OUTCOMES[int(self.state[kernel.ES_OUTCOME])]
+    def outcome(self) -> Outcome | None:
+        return OUTCOME_BY_CODE[int(self.state[kernel.ES_OUTCOME])]
 
     @property
     def done(self) -> bool:
@@ -233,28 +227,28 @@ class Engine:
         # fmt: on
         events = []
         if started_now:
-            events.append(Event(0.0, "trial_start"))
-        status = STATUS_NAMES[int(status_code)]
-        if status == INFEASIBLE:
-            events.append(Event(t, "filter_infeasible", {"h_min": h_min}))
+            events.append(Event(0.0, EventKind.TRIAL_START))
+        status = STATUS_BY_CODE[int(status_code)]
+        if status is FilterStatus.INFEASIBLE:
+            events.append(Event(t, EventKind.FILTER_INFEASIBLE, {"h_min": h_min}))
         if begin:
-            events.append(Event(t, "contact_begin"))
+            events.append(Event(t, EventKind.CONTACT_BEGIN))
         elif end:
-            events.append(Event(t, "contact_end"))
+            events.append(Event(t, EventKind.CONTACT_END))
         if wall_begin:
-            events.append(Event(t, "wall_contact_begin"))
+            events.append(Event(t, EventKind.WALL_CONTACT_BEGIN))
         elif wall_end:
-            events.append(Event(t, "wall_contact_end"))
+            events.append(Event(t, EventKind.WALL_CONTACT_END))
         if inspected_now >= 0:
             self._inspected = (*self._inspected, int(inspected_now))
             events.append(
-                Event(t, "inspect", inspect_event_data(int(inspected_now), sample.buttons))
+                Event(t, EventKind.INSPECT, inspect_event_data(int(inspected_now), sample.buttons))
             )
         if crash >= 0:
-            events.append(Event(t, "crash", {"normal_speed_mps": crash}))
-        outcome = OUTCOMES[int(outcome_code)]
+            events.append(Event(t, EventKind.CRASH, {"normal_speed_mps": crash}))
+        outcome = OUTCOME_BY_CODE[int(outcome_code)]
         if outcome is not None:
-            events.append(Event(t, "trial_end", {"outcome": outcome}))
+            events.append(Event(t, EventKind.TRIAL_END, {"outcome": outcome}))
         tick = Tick(
             t, (x, y, z), sample.buttons, (x2d0, x2d1), (p0, p1), (v0, v1), yaw, (ur0, ur1),
             (uc0, uc1), (ua0, ua1), (f0, f1, f2), h_min, int(active), contact != 0.0, status,
@@ -269,15 +263,11 @@ class Engine:
     def abort(self, reason: str) -> Event:
         """End the trial as aborted (input ended, device lost too long, operator stop)."""
         self.state[kernel.ES_OUTCOME] = kernel.ABORTED
-        return Event(self.t_s, "trial_end", {"outcome": ABORTED, "reason": reason})
+        return Event(self.t_s, EventKind.TRIAL_END, {"outcome": Outcome.ABORTED, "reason": reason})
 
     def _advance_plant(self, u) -> None:
         """Integrate the plant exactly over dt with the input u (m/s², world) held."""
         kernel._advance_plant(self.state, self.params, float(u[0]), float(u[1]))
-
-
-OUTCOMES = (None, SUCCESS, CRASH, TIMEOUT, ABORTED)  # indexed by the kernel's outcome codes
-STATUS_NAMES = (SOLVED, INFEASIBLE)  # indexed by the kernel's filter status codes
 
 
 def make_engine(
@@ -346,7 +336,7 @@ def fly(
     source: InputSource,
     sinks: Iterable[TickSink] = (),
     abort_after_s: float = 30.0,
-) -> str:
+) -> Outcome:
     """Run the engine against an input source until the trial ends; returns the outcome.
 
     Every tick and event goes to every sink, in order. A source may answer `Pause` (device
@@ -373,7 +363,7 @@ def fly(
                 if paused_at is None:
                     paused_at = sample.wall_s
                     engine.hover()
-                    emit(Event(engine.t_s, "device_lost", {"wall_s": sample.wall_s}))
+                    emit(Event(engine.t_s, EventKind.DEVICE_LOST, {"wall_s": sample.wall_s}))
                 elif sample.wall_s - paused_at > abort_after_s:
                     emit(engine.abort(sample.reason))
                     break
@@ -381,7 +371,7 @@ def fly(
             if paused_at is not None:
                 paused_at = None
                 now = source.tick_extra() or {}
-                emit(Event(engine.t_s, "device_regained", {"wall_s": now.get("wall_s")}))
+                emit(Event(engine.t_s, EventKind.DEVICE_REGAINED, {"wall_s": now.get("wall_s")}))
             tick, events = engine.step(sample)
             source.feel(tick.force_n)
             extra = source.tick_extra()
@@ -393,4 +383,4 @@ def fly(
         if not engine.done:
             emit(engine.abort("interrupted"))
         raise
-    return engine.outcome or ABORTED
+    return engine.outcome or Outcome.ABORTED

@@ -20,9 +20,10 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.logs.topics import TopicEncoder, topic_schemas
 from hsastudy.netaddr import listen_ip
 from hsastudy.records import Event, Tick
+from hsastudy.vocab import Topic
 
 BACKLOG = 4096  # messages buffered per client (about 3 s of a 1 kHz trial) before the oldest go
-LATCHED = ("/hsa/trial", "/scene")  # sent once per trial: sent again to a late subscriber
+LATCHED = (Topic.TRIAL, Topic.SCENE)  # sent once per trial: sent again to a late subscriber
 
 
 def parse_address(address: str, allow_remote: bool = False) -> tuple[str, int]:

@@ -27,6 +27,7 @@ from mcap.writer import CompressionType, Writer
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.topics import HSA_SCHEMAS, TOPICS, TopicEncoder, encode_tick, topic_schemas
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick
+from hsastudy.vocab import EventKind, Topic
 
 __all__ = ["HSA_SCHEMAS", "TICK_ARRAYS", "TOPICS", "TrialLog", "TrialLogWriter", "encode_tick"]
 __all__ += ["raw_messages", "read_trial"]
@@ -132,7 +133,7 @@ class TrialLog:
 
     @property
     def outcome(self) -> str | None:
-        ends = [e for e in self.events if e["kind"] == "trial_end"]
+        ends = [e for e in self.events if e["kind"] == EventKind.TRIAL_END]
         return ends[-1].get("outcome") if ends else None
 
     @property
@@ -208,12 +209,12 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
             except StopIteration as stop:
                 complete, problem, corrupt = stop.value
                 break
-            if topic == "/hsa/tick":
+            if topic == Topic.TICK:
                 if with_ticks:
                     ticks.append(msg.data)
-            elif topic == "/hsa/event":
+            elif topic == Topic.EVENT:
                 events.append(json.loads(msg.data))
-            elif topic == "/hsa/trial":
+            elif topic == Topic.TRIAL:
                 trial = json.loads(msg.data)
     if trial is None:
         raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")

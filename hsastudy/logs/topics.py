@@ -27,6 +27,7 @@ from importlib import resources
 import orjson
 
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField
+from hsastudy.vocab import EventKind, Outcome, Topic
 
 VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
 
@@ -57,9 +58,9 @@ HSA_SCHEMAS = {
         "title": "hsa.Event",
         "properties": {
             "t_s": {"type": "number"},
-            "kind": {"type": "string"},
+            "kind": {"type": "string", "enum": list(EventKind)},
             "target": {"type": "integer"},
-            "outcome": {"type": "string"},
+            "outcome": {"type": "string", "enum": list(Outcome)},
         },
         "required": ["t_s", "kind"],
     },
@@ -75,6 +76,8 @@ def _field_schema(f: TickField) -> dict:
         out |= {"minItems": f.width, "maxItems": f.width}
     else:
         out = {"type": [_JSON_TYPES[f.kind], "null"] if f.nullable else _JSON_TYPES[f.kind]}
+    if f.choices:
+        out["enum"] = list(f.choices)
     return {**out, "description": f.description}
 
 
@@ -85,16 +88,16 @@ HSA_SCHEMAS["hsa.Tick"] = {
     "properties": {f.name: _field_schema(f) for f in (*TICK_FIELDS, *TICK_EXTRAS)},
     "required": [f.name for f in TICK_FIELDS if f.since is None],
 }
-TOPICS = {
-    "/hsa/trial": "hsa.Trial",
-    "/hsa/tick": "hsa.Tick",
-    "/hsa/event": "hsa.Event",
-    "/scene": "foxglove.SceneUpdate",
-    "/tf": "foxglove.FrameTransform",
-    "/uav/pose": "foxglove.PoseInFrame",
-    "/plot/u_ref": "foxglove.Vector3",
-    "/plot/u_cbf": "foxglove.Vector3",
-    "/plot/force": "foxglove.Vector3",
+TOPICS = {  # every topic and the name of its schema, in `vocab.Topic` order
+    Topic.TRIAL: "hsa.Trial",
+    Topic.TICK: "hsa.Tick",
+    Topic.EVENT: "hsa.Event",
+    Topic.SCENE: "foxglove.SceneUpdate",
+    Topic.TF: "foxglove.FrameTransform",
+    Topic.UAV_POSE: "foxglove.PoseInFrame",
+    Topic.PLOT_U_REF: "foxglove.Vector3",
+    Topic.PLOT_U_CBF: "foxglove.Vector3",
+    Topic.PLOT_FORCE: "foxglove.Vector3",
 }
 
 
@@ -102,7 +105,7 @@ def _foxglove_schema(name: str) -> bytes:
     return resources.files("hsastudy").joinpath(f"schemas/foxglove/{name}.json").read_bytes()
 
 
-def topic_schemas() -> Iterator[tuple[str, str, bytes]]:
+def topic_schemas() -> Iterator[tuple[Topic, str, bytes]]:
     """(topic, schema name, JSON Schema bytes) of every topic, in `TOPICS` order."""
     for topic, name in TOPICS.items():
         if name.startswith("foxglove."):
@@ -202,7 +205,7 @@ def encode_tick(tick: Tick, extra: dict | None = None) -> bytes:
     return data
 
 
-Put = Callable[[str, int, bytes], None]  # (topic, log time in ns since the epoch, JSON bytes)
+Put = Callable[[Topic, int, bytes], None]  # (topic, log time in ns since the epoch, JSON bytes)
 
 
 class TopicEncoder:
@@ -227,16 +230,16 @@ class TopicEncoder:
 
     def header(self) -> None:
         """/hsa/trial and /scene, at the start."""
-        self._put("/hsa/trial", self.start_ns, orjson.dumps(self.trial, option=_NUMPY))
+        self._put(Topic.TRIAL, self.start_ns, orjson.dumps(self.trial, option=_NUMPY))
         scene = scene_update(self.trial["layout"], self.start_ns)
-        self._put("/scene", self.start_ns, orjson.dumps(scene, option=_NUMPY))
+        self._put(Topic.SCENE, self.start_ns, orjson.dumps(scene, option=_NUMPY))
 
     def tick(self, tick: Tick, extra: dict | None = None, ns: int | None = None) -> None:
         """/hsa/tick (and every viz_every-th tick the Foxglove topics); ns: the log time
         (default `now_ns()`). extra: more fields (`records.TICK_EXTRAS`)."""
         if ns is None:
             ns = self.now_ns()
-        self._put("/hsa/tick", ns, encode_tick(tick, extra))
+        self._put(Topic.TICK, ns, encode_tick(tick, extra))
         if self.ticks % self.viz_every == 0:
             self._viz(tick, ns)
         self.ticks += 1
@@ -258,16 +261,16 @@ class TopicEncoder:
             "pose": {"position": pos, "orientation": q},
         }
         put = self._put
-        put("/tf", ns, orjson.dumps(tf, option=_NUMPY))
-        put("/uav/pose", ns, orjson.dumps(pose, option=_NUMPY))
-        for topic, v in (("/plot/u_ref", t.u_ref), ("/plot/u_cbf", t.u_cbf)):
+        put(Topic.TF, ns, orjson.dumps(tf, option=_NUMPY))
+        put(Topic.UAV_POSE, ns, orjson.dumps(pose, option=_NUMPY))
+        for topic, v in ((Topic.PLOT_U_REF, t.u_ref), (Topic.PLOT_U_CBF, t.u_cbf)):
             put(topic, ns, orjson.dumps({"x": v[0], "y": v[1], "z": 0.0}, option=_NUMPY))
         f = t.force_n
-        put("/plot/force", ns, orjson.dumps({"x": f[0], "y": f[1], "z": f[2]}, option=_NUMPY))
+        put(Topic.PLOT_FORCE, ns, orjson.dumps({"x": f[0], "y": f[1], "z": f[2]}, option=_NUMPY))
 
     def event(self, event: Event, ns: int | None = None) -> None:
         if ns is None:
             ns = self.now_ns()
         data = {k: _finite_or_none(v) for k, v in event.data.items()}
         msg = {"t_s": event.t_s, "kind": event.kind, **data}
-        self._put("/hsa/event", ns, orjson.dumps(msg, option=_NUMPY))
+        self._put(Topic.EVENT, ns, orjson.dumps(msg, option=_NUMPY))

@@ -21,10 +21,9 @@ from __future__ import annotations
 
 import re
 
-FINAL_OUTCOMES = ("success", "crash", "timeout")
-COMPLETE, ABORTED, INCOMPLETE = "complete", "aborted", "incomplete"
-CORRUPT, MISMATCHED, UNREADABLE = "corrupt", "mismatched", "unreadable"
-STATUSES = (COMPLETE, ABORTED, INCOMPLETE, CORRUPT, MISMATCHED, UNREADABLE)
+from hsastudy.vocab import AttemptStatus, Outcome
+
+FINAL_OUTCOMES = frozenset(o for o in Outcome if o.final)
 TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
 
 
@@ -82,17 +81,17 @@ def attempt_status(
     *,
     corrupt: bool = False,
     mismatch: list[str] | None = None,
-) -> tuple[str, str]:
+) -> tuple[AttemptStatus, str]:
     """(status, reason) of a readable attempt; see the module's table."""
     if corrupt:
-        return CORRUPT, problem or "changed after it was written"
+        return AttemptStatus.CORRUPT, problem or "changed after it was written"
     if mismatch:
-        return MISMATCHED, "; ".join(mismatch)
+        return AttemptStatus.MISMATCHED, "; ".join(mismatch)
     if not complete:
-        return INCOMPLETE, f"truncated: {problem or 'no footer'}"
+        return AttemptStatus.INCOMPLETE, f"truncated: {problem or 'no footer'}"
     if outcome in FINAL_OUTCOMES:
-        return COMPLETE, ""
-    return ABORTED, "aborted" if outcome else "no trial_end event"
+        return AttemptStatus.COMPLETE, ""
+    return AttemptStatus.ABORTED, str(Outcome.ABORTED) if outcome else "no trial_end event"
 
 
 def assess(
@@ -107,7 +106,7 @@ def assess(
     schedule: dict | None,
     manifest: dict[str, dict] | None,
     sha256: str,
-) -> tuple[str, str]:
+) -> tuple[AttemptStatus, str]:
     """(status, reason) of a readable attempt, from everything that can be checked about it.
 
     manifest: the participant's manifest (None: the participant has none, written before

@@ -13,9 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hsastudy.runner import scan_attempts
-from hsastudy.study.attempts import ABORTED, COMPLETE, INCOMPLETE, parse_trial_file_name
+from hsastudy.study.attempts import parse_trial_file_name
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import Workspace
+from hsastudy.vocab import AttemptStatus
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,9 @@ def verify_study(ws: Workspace, protocol: Protocol) -> list[Finding]:
             if f.name.startswith(".") or parse_trial_file_name(f.name) is None:
                 found.append(Finding(pid, f.name, "not a trial log in a trials folder", True))
         for a in scan_attempts(ws, pid):
-            if a.status == COMPLETE:
+            if a.status == AttemptStatus.COMPLETE:
                 continue
-            note = a.status in (INCOMPLETE, ABORTED)
+            note = a.status in (AttemptStatus.INCOMPLETE, AttemptStatus.ABORTED)
             found.append(Finding(pid, a.path.name, f"{a.status}: {a.problem}", not note))
         for name in sorted(manifest or {}):
             if not (trials / name).exists():

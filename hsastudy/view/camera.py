@@ -25,6 +25,7 @@ from numba import njit
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.protocol_rules import TREE_HEIGHT_M
+from hsastudy.vocab import EventKind
 
 WALL_HEIGHT_M = 2.0  # the arena's walls (ours)
 POST_HEIGHT_M = 2.0  # a target's post (ours)
@@ -112,7 +113,9 @@ class LoggedFlight:
         self.t_s = np.asarray(ticks["t_s"], float)
         self.pos = np.asarray(ticks["pos_m"], float).reshape(-1, 2)
         self.yaw = np.asarray(ticks["yaw_rad"], float)
-        self.inspections = [(e["t_s"], e["target"]) for e in events if e["kind"] == "inspect"]
+        self.inspections = [
+            (e["t_s"], e["target"]) for e in events if e["kind"] == EventKind.INSPECT
+        ]
 
     def frame(self, t: float) -> tuple[int, tuple[float, float, float], list[int]]:
         """(tick index, (x m, y m, yaw rad), inspected targets) at trial time t."""

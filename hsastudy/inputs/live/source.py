@@ -29,6 +29,7 @@ from hsastudy.inputs.live.wire import (
     parse_url,
 )
 from hsastudy.records import Pause, Sample
+from hsastudy.vocab import EventKind
 
 SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
 RT_PRIORITY = 10  # SCHED_FIFO priority of the live loop, where permitted
@@ -234,7 +235,7 @@ class LiveInput(SourceBase):
                 self.stats.pauses += 1
             self.paused = True
             self.sample_age_s = float("nan") if self.last is None else now - self.last.rx_s
-            return Pause("device_lost", self.wall_s)
+            return Pause(EventKind.DEVICE_LOST, self.wall_s)
         self.paused = False
         self.sample_age_s = now - self.last.rx_s
         return self.last.sample

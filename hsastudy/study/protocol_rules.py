@@ -8,12 +8,8 @@ every value that would make a run hang or exhaust memory.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
-from hsastudy.study.protocol import COMMANDS, FILTERS, PLANTS, SQUARES
-
-if TYPE_CHECKING:
-    from hsastudy.study.protocol import Protocol
+from hsastudy.study.protocol_model import COMMANDS, FILTERS, PLANTS, SQUARES, Protocol
 
 MAX_CONDITIONS = 10  # the rankings template names its places first .. tenth
 MIN_DT_S = 1e-4  # 10 kHz

@@ -45,7 +45,7 @@ BORDER = (250, 250, 250)
 
 @dataclass(frozen=True)
 class Camera:
-    """The view's cameras (`protocol.View`), sizes in pixels, angles in degrees, metres."""
+    """The view's cameras (`protocol_model.View`), sizes in pixels, angles in degrees, metres."""
 
     width_px: int
     height_px: int

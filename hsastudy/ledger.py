@@ -25,15 +25,7 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.study import integrity
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import (
-    ABORTED,
-    COMPLETE,
-    INCOMPLETE,
-    UNREADABLE,
-    Attempt,
-    assess,
-    parse_trial_file_name,
-)
+from hsastudy.study.attempts import Attempt, assess, parse_trial_file_name
 from hsastudy.study.manifest import (
     CLOSED,
     FOUND,
@@ -45,9 +37,14 @@ from hsastudy.study.manifest import (
     write_manifest,
 )
 from hsastudy.study.workspace import Workspace, participant_lock
+from hsastudy.vocab import AttemptStatus
 
 HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
 PARALLEL_FROM = 8  # files to read before a pool of processes pays for itself
+
+
+# statuses a file keeps in the manifest: a whole attempt, or one a killed process left behind
+KEPT = (AttemptStatus.COMPLETE, AttemptStatus.ABORTED, AttemptStatus.INCOMPLETE)
 
 
 @dataclass(frozen=True)
@@ -189,7 +186,7 @@ class AttemptIndex:
         entry = self.manifest.get(path.name)
         f = state.facts
         if not f.get("readable"):
-            return Attempt(path, trial, condition, attempt, UNREADABLE, None,
+            return Attempt(path, trial, condition, attempt, AttemptStatus.UNREADABLE, None,
                            str(f.get("reason")), entry is not None, state.sha256)  # fmt: skip
         elsewhere = [
             e.name for e in self.manifest.entries.values() if e.sha256 == state.sha256
@@ -227,8 +224,14 @@ class AttemptIndex:
         new, admitted = [], []
         for a, s in self.judged(fresh):
             entry = self.manifest.get(a.path.name)
-            if entry is None and a.status in (COMPLETE, ABORTED, INCOMPLETE):
-                new.append(_entry(a, s, FOUND if a.status == INCOMPLETE else READMITTED))
+            if entry is None and a.status in (
+                AttemptStatus.COMPLETE,
+                AttemptStatus.ABORTED,
+                AttemptStatus.INCOMPLETE,
+            ):
+                new.append(
+                    _entry(a, s, FOUND if a.status == AttemptStatus.INCOMPLETE else READMITTED)
+                )
                 admitted.append(a)
             elif entry is not None and entry.facts is None and entry.sha256 == a.sha256:
                 new.append(Entry(entry.name, entry.sha256, entry.bytes, entry.status,

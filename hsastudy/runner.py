@@ -33,10 +33,11 @@ from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.ledger import Attempt, AttemptIndex
 from hsastudy.logs.mcaplog import TrialLogWriter
-from hsastudy.study.attempts import COMPLETE, trial_file_name
+from hsastudy.study.attempts import trial_file_name
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import Workspace, fsync_dir, participant_lock
+from hsastudy.vocab import AttemptStatus
 
 SourceFactory = Callable[[Layout, dict], InputSource]  # (layout, schedule row) -> a new source
 
@@ -191,7 +192,7 @@ class ParticipantRun:
         p = self.protocol
         _check_free_space(self.ws.participant_dir(self.participant), p)
         attempts = [a for a in self.attempts() if a.trial == index]
-        if any(a.status == COMPLETE for a in attempts) and not again:
+        if any(a.status == AttemptStatus.COMPLETE for a in attempts) and not again:
             raise HsaStudyError(
                 f"{self.participant} trial {index} is already complete; it runs again only on "
                 "request, as a new attempt (the earlier one is kept)",
@@ -270,7 +271,7 @@ def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
     rows = []
     for t in schedule["trials"]:
         mine = [a for a in attempts if a.trial == t["index"]]
-        done = [a for a in mine if a.status == COMPLETE]
+        done = [a for a in mine if a.status == AttemptStatus.COMPLETE]
         rows.append(
             {
                 **t,

@@ -23,16 +23,15 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-FINAL_OUTCOMES = ("success", "crash", "timeout")
-COMPLETE, ABORTED, INCOMPLETE = "complete", "aborted", "incomplete"
-CORRUPT, MISMATCHED, UNREADABLE = "corrupt", "mismatched", "unreadable"
-STATUSES = (COMPLETE, ABORTED, INCOMPLETE, CORRUPT, MISMATCHED, UNREADABLE)
+from hsastudy.vocab import AttemptStatus, Outcome
+
+FINAL_OUTCOMES = frozenset(o for o in Outcome if o.final)
 TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
 
 
 @dataclass(frozen=True)
 class Attempt:
-    """One trial attempt on disk, judged: its status (STATUSES), outcome, why it does not count
+    """One trial attempt on disk, judged: its `AttemptStatus`, outcome, why it does not count
     (problem; empty for a complete attempt), whether the participant's manifest records it, and
     its sha256."""
 
@@ -40,7 +39,7 @@ class Attempt:
     trial: int
     condition: str
     attempt: int
-    status: str
+    status: AttemptStatus
     outcome: str | None
     problem: str | None = None
     recorded: bool = True
@@ -101,17 +100,17 @@ def attempt_status(
     *,
     corrupt: bool = False,
     mismatch: list[str] | None = None,
-) -> tuple[str, str]:
+) -> tuple[AttemptStatus, str]:
     """(status, reason) of a readable attempt; see the module's table."""
     if corrupt:
-        return CORRUPT, problem or "changed after it was written"
+        return AttemptStatus.CORRUPT, problem or "changed after it was written"
     if mismatch:
-        return MISMATCHED, "; ".join(mismatch)
+        return AttemptStatus.MISMATCHED, "; ".join(mismatch)
     if not complete:
-        return INCOMPLETE, f"truncated: {problem or 'no footer'}"
+        return AttemptStatus.INCOMPLETE, f"truncated: {problem or 'no footer'}"
     if outcome in FINAL_OUTCOMES:
-        return COMPLETE, ""
-    return ABORTED, "aborted" if outcome else "no trial_end event"
+        return AttemptStatus.COMPLETE, ""
+    return AttemptStatus.ABORTED, str(Outcome.ABORTED) if outcome else "no trial_end event"
 
 
 def assess(

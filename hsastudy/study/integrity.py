@@ -13,8 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from hsastudy.study.attempts import ABORTED, COMPLETE, INCOMPLETE, Attempt, parse_trial_file_name
+from hsastudy.study.attempts import Attempt, parse_trial_file_name
 from hsastudy.study.manifest import Manifest
+from hsastudy.vocab import AttemptStatus
 
 REPAIR = "`hsastudy verify --repair` re-admits it"
 
@@ -75,10 +76,10 @@ def participant_findings(
         name = a.path.name
         if name in readmitted:
             add(name, f"{a.status}: re-admitted into the manifest by the repair", False)
-        elif a.status == COMPLETE and not a.recorded:
+        elif a.status == AttemptStatus.COMPLETE and not a.recorded:
             add(name, f"complete, but not in the manifest; {REPAIR}")
-        elif a.status != COMPLETE:
-            note = a.status in (INCOMPLETE, ABORTED)
+        elif a.status != AttemptStatus.COMPLETE:
+            note = a.status in (AttemptStatus.INCOMPLETE, AttemptStatus.ABORTED)
             unrecorded = "" if a.recorded or not note else " (not in the manifest)"
             add(name, f"{a.status}: {a.problem}{unrecorded}", not note)
     on_disk = {a.path.name for a in attempts} | {name for name, _ in folder}

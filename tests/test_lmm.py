@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy.analysis import lmm, stats
+from hsastudy.analysis import formatting, lmm, stats
 from tests.conftest import ROOT, run_cli
 
 DATA = ROOT / "tests" / "data" / "lmm"
@@ -78,5 +78,5 @@ def test_the_mixed_model_uses_every_participant_with_a_successful_trial(protocol
         assert mixed[m]["lmm"]["n_subjects"] == 12 and mixed[m]["lmm"]["n_obs"] == len(table)
         assert ranova[m]["anova"]["n_subjects"] == 10  # P03 and P08 lack NA
     _close(mixed["v_avg_mps"]["lmm"]["F"], REFERENCE["unbalanced_four"]["lmm"]["F"], "F")
-    md = stats.lmm_markdown(mixed) + stats.side_by_side(ranova, mixed)
+    md = formatting.lmm_markdown(mixed) + formatting.side_by_side(ranova, mixed)
     assert "12, 131 trials" in md and "dropped: P03, P08" in md

@@ -65,10 +65,20 @@ def test_failure_pattern():
     assert not failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 0})
 
 
-def _result(p, pairs=()):
-    """An rANOVA result where each (lo, hi) in pairs is significant with lo < hi."""
+def _result(p, pairs=(), p_omnibus=None):
+    """An rANOVA result where each (lo, hi) in pairs is significant with lo < hi (p_omnibus:
+    the corrected omnibus p, p itself unless given)."""
     posthoc = [{"a": lo, "b": hi, "diff": -1.0, "significant": True} for lo, hi in pairs]
-    return {"anova": {"F": 9.0, "df1": 3, "df2": 27, "p": p}, "posthoc": posthoc}
+    p_omnibus = p if p_omnibus is None else p_omnibus
+    anova = {
+        "F": 9.0,
+        "df1": 3,
+        "df2": 27,
+        "p": p,
+        "p_omnibus": p_omnibus,
+        "correction": "Greenhouse-Geisser",
+    }
+    return {"anova": anova, "posthoc": posthoc}
 
 
 def _summary(**measures):
@@ -92,10 +102,10 @@ def _summary(**measures):
 def test_a_study_like_the_paper_reproduces_every_task_finding():
     table = replication_table(_summary(), modelled_surveys=True).set_index("finding")
     for f in ("failures", "t_collision", "disagreement", "v_avg"):
-        assert table.loc[f, "reproduced"] and table.loc[f, "evidence"] == "data", f
+        assert table.loc[f, "reproduced"] == "yes" and table.loc[f, "evidence"] == "data", f
     assert "NA 26/48" in table.loc["failures", "ours"]
     # no questionnaires in this summary: those rows say so, and a synthetic study's are modelled
-    assert not table.loc["tlx_mental", "reproduced"]
+    assert table.loc["tlx_mental", "reproduced"] == "no data"
     assert table.loc["tlx_mental", "note"] == "no answers or logs for this measure"
     assert set(table.loc[["tlx_mental", "q1", "q6", "ranking_first"], "evidence"]) == {"modelled"}
     assert (
@@ -116,9 +126,9 @@ def test_what_is_not_reproduced_says_why():
         ),
         modelled_surveys=True,
     ).set_index("finding")
-    assert not table.loc["v_avg", "reproduced"]
+    assert table.loc["v_avg", "reproduced"] == "no"
     assert table.loc["v_avg", "note"] == "significant here, not in the paper"
-    assert not table.loc["t_collision", "reproduced"]
+    assert table.loc["t_collision", "reproduced"] == "no"
     assert table.loc["t_collision", "note"] == "not found here: HSA < HSC, SA < NA"
-    assert not table.loc["disagreement", "reproduced"]
+    assert table.loc["disagreement", "reproduced"] == "not testable"
     assert table.loc["disagreement", "ours"] == "not testable: zero variance"

@@ -186,3 +186,38 @@ def test_sphericity_and_corrections_equal_the_textbook_formulas(n, k, seed):
     assert a["p_gg"] == pytest.approx(sps.f.sf(a["F"], df1 * gg, df2 * gg), rel=1e-10)
     assert a["p_hf"] == pytest.approx(sps.f.sf(a["F"], df1 * hf, df2 * hf), rel=1e-10)
     assert a["p_lb"] == pytest.approx(sps.f.sf(a["F"], 1, df2 / df1), rel=1e-10)
+
+
+# 8 subjects x 4 conditions, D's spread about 15 times the others': sphericity badly violated.
+SPHERICITY_VIOLATED = [
+    [-1.46, -1.13, -1.0, -0.47],
+    [-0.38, -0.08, -0.64, 3.15],
+    [-0.05, 0.7, 0.36, -0.43],
+    [1.17, 1.97, 1.85, 5.18],
+    [0.33, 0.97, 0.74, 6.3],
+    [1.14, 1.51, 1.58, 9.91],
+    [-0.82, -0.35, -0.26, 5.06],
+    [1.14, 1.57, 2.47, -1.38],
+]
+
+
+def test_no_pair_is_significant_after_a_non_significant_corrected_omnibus():
+    """Issue #30: Tukey pairs were called significant from the uncorrected p (0.005) while the
+    Greenhouse-Geisser-corrected omnibus p was 0.067. Here the uncorrected p is .0099 and the
+    corrected .062 (ε = .34, by the textbook formula): the omnibus decides "no", every pair is
+    exploratory, and A - B (Tukey p = .0006 on its own) is not called significant."""
+    wide = np.array(SPHERICITY_VIOLATED)
+    long = pd.DataFrame(
+        [{"s": i, "c": c, "y": wide[i, j]} for i in range(8) for j, c in enumerate("ABCD")]
+    )
+    r = stats.analyse_measure(long, "y", "c", "s")
+    a = r["anova"]
+    gg = _textbook_sphericity(wide)[0]
+    assert a["p_omnibus"] == pytest.approx(sps.f.sf(a["F"], 3 * gg, 21 * gg), rel=1e-10)
+    assert a["p"] < 0.01 < 0.05 < a["p_omnibus"] and a["correction"] == "Greenhouse-Geisser"
+    assert not r["significant"] and r["exploratory"]
+    assert len(r["posthoc"]) == 6 and not any(t["significant"] for t in r["posthoc"])
+    ab = next(t for t in r["posthoc"] if (t["a"], t["b"]) == ("A", "B"))
+    assert ab["p"] < 0.001
+    # the same data with the omnibus significant: that pair is called significant
+    assert stats.tukey_rm(pd.DataFrame(wide, columns=list("ABCD")))[0]["significant"]

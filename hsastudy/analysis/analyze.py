@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hsastudy.analysis import stats
+from hsastudy.analysis import formatting, stats
 from hsastudy.analysis.metrics import trial_metrics
 from hsastudy.analysis.replication import replication_table
 from hsastudy.errors import HsaStudyError
@@ -471,10 +471,11 @@ def analyse(
         **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
         **{k.upper(): v for k, v in surveys["post"].items()},
     }
-    md = stats.markdown(every)
+    md = formatting.markdown(every, TASK_MEASURES)
     md += "\nThe listwise rANOVA beside the trial-level mixed model (successful trials):\n\n"
-    md += stats.side_by_side(results, mixed, TASK_MEASURES)
-    md += "\n" + stats.lmm_markdown(mixed)
+    md += formatting.side_by_side(results, mixed, TASK_MEASURES)
+    md += "\n" + formatting.lmm_markdown(mixed, TASK_MEASURES)
     atomic_write_text(out / "stats.md", md)
-    atomic_write_text(out / "stats.tex", stats.latex(every) + "\n" + stats.lmm_latex(mixed))
+    tex = formatting.latex(every, TASK_MEASURES) + "\n" + formatting.lmm_latex(mixed, TASK_MEASURES)
+    atomic_write_text(out / "stats.tex", tex)
     return summary

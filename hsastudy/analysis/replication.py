@@ -4,9 +4,11 @@ How a finding is judged reproduced:
 
 - failures: the pattern — NA fails more often than HSC, HSC at least once, SA and HSA never
   (the paper: 26, 8, 0, 0 of 48); the counts are shown, not required to match.
-- a repeated-measures ANOVA: the same verdict at p < 0.05 (significant or not), and every pair the
-  paper calls significant significant here too, in the paper's direction; pairs the paper does not
-  mention are not judged. F, df and p are shown beside the paper's.
+- a repeated-measures ANOVA: the same verdict at p < .05 (significant or not; ours is the
+  corrected omnibus, `stats.OMNIBUS_CORRECTION`), and every pair the paper calls significant
+  significant here too, in the paper's direction; pairs the paper does not mention are not judged.
+  F, df and p are shown beside the paper's. A measure that cannot be tested here is "not
+  testable", and one without answers or logs "no data": neither is "no".
 - Q6 (described, not tested): the mean answer is higher in each condition the paper says the
   feedback helped in than in each of the others (where "did not feel any" is no answer).
 - rankings: the condition the paper names holds that place of the mean scores.
@@ -23,7 +25,8 @@ from importlib import resources
 
 import pandas as pd
 
-from hsastudy.analysis.stats import ALPHA, fmt_p
+from hsastudy.analysis.formatting import f_text, p_text
+from hsastudy.analysis.stats import ALPHA
 
 COLUMNS = ["finding", "paper", "ours", "reproduced", "evidence", "note"]
 
@@ -48,13 +51,13 @@ def _ours_anova(result: dict, conditions: list[str]) -> tuple[str, bool | None, 
     if "anova" not in result:
         return result.get("error", "not testable"), None, result.get("error", "")
     a = result["anova"]
-    text = f"F({a['df1']},{a['df2']}) = {a['F']:.4g}, p = {fmt_p(a['p'])}"
+    text = f"{f_text(a)}, {p_text(a['p'])}; GG {p_text(a['p_omnibus'])}"
     sig = [t for t in result["posthoc"] if t["significant"]]
     if sig:
         text += "; " + ", ".join(
             f"{t['a']} < {t['b']}" if t["diff"] < 0 else f"{t['b']} < {t['a']}" for t in sig
         )
-    return text, a["p"] < ALPHA, ""
+    return text, a["p_omnibus"] < ALPHA, ""
 
 
 def _pair_found(result: dict, lo: str, hi: str) -> bool:
@@ -68,7 +71,7 @@ def _pair_found(result: dict, lo: str, hi: str) -> bool:
 def _judge_anova(f: dict, result: dict, conditions: list[str]):
     ours, significant, why = _ours_anova(result, conditions)
     if significant is None:
-        return ours, False, why
+        return ours, None, why
     missing = [f"{a} < {b}" for a, b in f["pairs"] if not _pair_found(result, a, b)]
     ok = significant == f["significant"] and not missing
     note = f.get("note", "")
@@ -97,7 +100,7 @@ def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions
             out[f["id"]] = failure_pattern_holds(failures)
         elif f["kind"] == "anova" and f["group"] == "task":
             result = results.get(f["measure"])
-            out[f["id"]] = result is not None and _judge_anova(f, result, conditions)[1]
+            out[f["id"]] = result is not None and _judge_anova(f, result, conditions)[1] is True
     return out
 
 
@@ -122,7 +125,7 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
             result = groups[f["group"]].get(f["measure"])
             paper = _paper_anova(f)
             if result is None:
-                ours, ok, note = "no data", False, "no answers or logs for this measure"
+                ours, ok, note = "no data", None, "no answers or logs for this measure"
             else:
                 ours, ok, note = _judge_anova(f, result, conditions)
         elif f["kind"] == "q6":
@@ -156,6 +159,8 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
             note = f"place {place} of the mean scores" + (
                 f"; differs: {', '.join(misses)}" if misses else ""
             )
-        rows.append({"finding": f["id"], "paper": paper, "ours": ours, "reproduced": bool(ok),
+        verdict = ("yes" if ok else "no") if ok is not None else (
+            "no data" if ours == "no data" else "not testable")  # fmt: skip
+        rows.append({"finding": f["id"], "paper": paper, "ours": ours, "reproduced": verdict,
                      "evidence": evidence, "note": note})  # fmt: skip
     return pd.DataFrame(rows, columns=COLUMNS)

@@ -16,6 +16,14 @@ interval d ± q_{0.95; k, n−1}/√2 · SE. Each pair gets its own error term f
 differences. This is *not* pingouin's `pairwise_tukey`, a between-subjects Tukey HSD whose pooled
 error ignores the pairing (invalid for repeated measures), nor a pooled-error Tukey on the rANOVA's
 MSE (which assumes sphericity); the three give very different p-values.
+
+The omnibus decision (ours; the paper reports the uncorrected p): a measure's conditions differ
+when the Greenhouse-Geisser-corrected p is below alpha (`p_omnibus`; for two conditions it is the
+uncorrected p, ε = 1). It is used always, not only when Mauchly's test rejects sphericity: with
+12 participants that test has little power, and the correction costs little when sphericity
+holds. Tukey pairs are computed for every testable measure, but a pair is `significant` only
+when the corrected omnibus is (else the pairs are `exploratory`): a pair must never be called
+significant after a non-significant omnibus.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from scipy import stats as sps
 from hsastudy.errors import HsaStudyError
 
 ALPHA = 0.05
+OMNIBUS_CORRECTION = "Greenhouse-Geisser"  # ours: which corrected p decides the omnibus
 MAX_ABS_VALUE = 1e150  # a sum of squares of larger values overflows a float
 
 
@@ -131,6 +140,8 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
         "df2": df2,
         "p": p,
         "p_gg": p_gg,
+        "p_omnibus": p_gg,
+        "correction": OMNIBUS_CORRECTION,
         "eps_gg": eps_gg,
         "p_hf": corrected(eps_hf),
         "eps_hf": eps_hf,
@@ -145,8 +156,10 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
     }
 
 
-def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA) -> list[dict]:
-    """All pairs, MATLAB repeated-measures multcompare (Tukey-Kramer); see module docstring."""
+def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA, omnibus: bool = True) -> list[dict]:
+    """All pairs, MATLAB repeated-measures multcompare (Tukey-Kramer); see module docstring.
+
+    A pair is `significant` when its p < alpha and the omnibus (`omnibus`) was significant."""
     n, k = wide.shape
     q_crit = float(sps.studentized_range.ppf(1 - alpha, k, n - 1))
     out = []
@@ -169,7 +182,7 @@ def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA) -> list[dict]:
                 "p": min(p, 1.0),
                 "ci_low": d - half,
                 "ci_high": d + half,
-                "significant": p < alpha,
+                "significant": omnibus and p < alpha,
             }
         )
     return out
@@ -183,11 +196,19 @@ def analyse_measure(
     levels: list[str] | None = None,
     alpha: float = ALPHA,
 ) -> dict:
-    """rANOVA, and Tukey pairs when p < alpha: {"anova": {...}, "posthoc": [...]}."""
+    """rANOVA and Tukey pairs: {"anova": {...}, "significant": bool, "posthoc": [...],
+    "exploratory": bool}. `significant` is the corrected omnibus (`p_omnibus` < alpha); when it
+    is not, the pairs are exploratory and none is significant."""
     wide, dropped = to_wide(data, dv, within, subject, levels)
     anova = rm_anova(wide, dropped)
-    posthoc = tukey_rm(wide, alpha) if anova["p"] < alpha else []
-    return {"anova": anova, "posthoc": posthoc}
+    significant = anova["p_omnibus"] < alpha
+    posthoc = tukey_rm(wide, alpha, omnibus=significant)
+    return {
+        "anova": anova,
+        "significant": significant,
+        "posthoc": posthoc,
+        "exploratory": not significant,
+    }
 
 
 def friedman_kendall(wide: pd.DataFrame) -> dict:
@@ -201,150 +222,3 @@ def friedman_kendall(wide: pd.DataFrame) -> dict:
         "kendall_w": float(chi2 / (n * (k - 1))),
         "n_subjects": n,
     }
-
-
-# ---- reports ------------------------------------------------------------------------------
-def fmt_p(p: float) -> str:
-    return f"{p:.4g}" if p >= 1e-4 else f"{p:.3e}"
-
-
-def markdown(results: dict[str, dict]) -> str:
-    """The rANOVA and Tukey tables; a measure that could not be tested gets its reason."""
-    lines = [
-        "| measure | F(df1, df2) | p | p (GG) | ε GG | ε HF | Mauchly W (p) | partial η² | "
-        "n | dropped |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, r in results.items():
-        if "anova" not in r:
-            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | | | | |")
-            continue
-        a = r["anova"]
-        lines.append(
-            f"| {name} | F({a['df1']},{a['df2']}) = {a['F']:.5g} | {fmt_p(a['p'])} | "
-            f"{fmt_p(a['p_gg'])} | {a['eps_gg']:.4f} | {a['eps_hf']:.4f} | "
-            f"{a['W']:.4f} ({fmt_p(a['p_spher'])}) | {a['np2']:.3f} | "
-            f"{a['n_subjects']} | {len(a['dropped'])} |"
-        )
-    lines += [
-        "",
-        "Tukey (repeated-measures, as MATLAB multcompare), pairs of measures with p < 0.05:",
-        "",
-        "| measure | pair | diff | SE | df | p | 95 % CI |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, r in results.items():
-        for t in r.get("posthoc", []):
-            mark = " *" if t["significant"] else ""
-            lines.append(
-                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
-                f"{t['df']} | {fmt_p(t['p'])}{mark} | [{t['ci_low']:.4g}, "
-                f"{t['ci_high']:.4g}] |"
-            )
-    return "\n".join(lines) + "\n"
-
-
-def latex(results: dict[str, dict]) -> str:
-    rows = []
-    for name, r in results.items():
-        if "anova" not in r:
-            reason = _tex(r.get("error", "not testable"))
-            rows.append(f"{_tex(name)} & \\multicolumn{{6}}{{l}}{{{reason}}} \\\\")
-            continue
-        a = r["anova"]
-        rows.append(
-            f"{_tex(name)} & $F({a['df1']},{a['df2']}) = {a['F']:.4g}$ & "
-            f"{fmt_p(a['p'])} & {fmt_p(a['p_gg'])} & {a['eps_gg']:.3f} & "
-            f"{a['np2']:.3f} & {a['n_subjects']} \\\\"
-        )
-    body = "\n".join(rows)
-    return (
-        "\\begin{tabular}{lllllll}\n\\toprule\nMeasure & $F$ & $p$ & $p_{GG}$ & "
-        "$\\varepsilon_{GG}$ & $\\eta^2_p$ & $n$ \\\\\n\\midrule\n"
-        + body
-        + "\n\\bottomrule\n\\end{tabular}\n"
-    )
-
-
-def _tex(s: str) -> str:
-    return s.replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
-
-
-def lmm_markdown(results: dict[str, dict]) -> str:
-    """The mixed models (`lmm.fit`): F with Satterthwaite df, variance components, who was
-    used; then the Tukey-adjusted pairs."""
-    lines = [
-        "| measure | F(df1, df2) | p | var participant | var residual | participants | trials |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, r in results.items():
-        if "lmm" not in r:
-            lines.append(f"| {name} | {r.get('error', 'not testable')} | | | | | |")
-            continue
-        m = r["lmm"]
-        lines.append(
-            f"| {name} | F({m['df1']},{m['df2']:.2f}) = {m['F']:.5g} | {fmt_p(m['p'])} | "
-            f"{m['var_subject']:.4g} | {m['var_residual']:.4g} | {m['n_subjects']} | "
-            f"{m['n_obs']} |"
-        )
-    lines += [
-        "",
-        "Mixed model, pairwise contrasts (Satterthwaite df, Tukey-adjusted p):",
-        "",
-        "| measure | pair | estimate | SE | df | t | p |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, r in results.items():
-        for t in r.get("posthoc", []):
-            mark = " *" if t["p"] < ALPHA else ""
-            lines.append(
-                f"| {name} | {t['a']} − {t['b']} | {t['diff']:.4g} | {t['se']:.4g} | "
-                f"{t['df']:.2f} | {t['t']:.3f} | {fmt_p(t['p'])}{mark} |"
-            )
-    return "\n".join(lines) + "\n"
-
-
-def lmm_latex(results: dict[str, dict]) -> str:
-    rows = []
-    for name, r in results.items():
-        if "lmm" not in r:
-            reason = _tex(r.get("error", "not testable"))
-            rows.append(f"{_tex(name)} & \\multicolumn{{4}}{{l}}{{{reason}}} \\\\")
-            continue
-        m = r["lmm"]
-        rows.append(
-            f"{_tex(name)} & $F({m['df1']},{m['df2']:.1f}) = {m['F']:.4g}$ & {fmt_p(m['p'])} & "
-            f"{m['n_subjects']} & {m['n_obs']} \\\\"
-        )
-    return (
-        "\\begin{tabular}{lllll}\n\\toprule\nMeasure & $F$ (Satterthwaite) & $p$ & "
-        "participants & trials \\\\\n\\midrule\n" + "\n".join(rows) + "\n\\bottomrule\n"
-        "\\end{tabular}\n"
-    )
-
-
-def side_by_side(ranova: dict[str, dict], lmm_results: dict[str, dict], labels=None) -> str:
-    """The listwise rANOVA beside the trial-level mixed model, with whom each one used."""
-    lines = [
-        "| measure | rANOVA (listwise) | participants used | mixed model (every trial) | "
-        "participants, trials used |",
-        "|---|---|---|---|---|",
-    ]
-    for key, r in ranova.items():
-        name = (labels or {}).get(key, key)
-        if "anova" in r:
-            a = r["anova"]
-            left = f"F({a['df1']},{a['df2']}) = {a['F']:.4g}, p = {fmt_p(a['p'])}"
-            dropped = ", ".join(d["subject"] for d in a["dropped"])
-            used = f"{a['n_subjects']}" + (f" (dropped: {dropped})" if dropped else "")
-        else:
-            left, used = r.get("error", "not testable"), "–"
-        m = lmm_results.get(key, {})
-        if "lmm" in m:
-            x = m["lmm"]
-            right = f"F({x['df1']},{x['df2']:.1f}) = {x['F']:.4g}, p = {fmt_p(x['p'])}"
-            used_m = f"{x['n_subjects']}, {x['n_obs']} trials"
-        else:
-            right, used_m = m.get("error", "not fitted"), "–"
-        lines.append(f"| {name} | {left} | {used} | {right} | {used_m} |")
-    return "\n".join(lines) + "\n"

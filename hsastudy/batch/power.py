@@ -49,7 +49,7 @@ def study_findings(protocol: Protocol, n_participants: int, seed: int, alpha: fl
         if "anova" not in r:
             out[measure] = {"effects": dict.fromkeys(effects(conditions)), "why": r["error"]}
             continue
-        found = {"rANOVA": r["anova"]["p"] < alpha}
+        found = {"rANOVA": r["anova"]["p_omnibus"] < alpha}  # the corrected omnibus
         pairs = {f"{t['a']}-{t['b']}": t["significant"] for t in r["posthoc"]}
         for name in effects(conditions)[1:]:
             found[name] = bool(found["rANOVA"] and pairs.get(name, False))

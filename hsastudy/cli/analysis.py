@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -59,7 +60,7 @@ def analyze(
 def print_summary(summary: dict) -> None:
     """Failures, the task measures' rANOVA and the questionnaires', as rich tables."""
     from hsastudy.analysis.analyze import TASK_MEASURES
-    from hsastudy.analysis.stats import fmt_p
+    from hsastudy.analysis.formatting import f_text, p_value, stars
 
     fails = Table("condition", "trials", "failures", title="failures (crashes)")
     for r in summary["failures"]:
@@ -82,15 +83,21 @@ def print_summary(summary: dict) -> None:
         pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
         table.add_row(
             TASK_MEASURES.get(key, key),
-            f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
-            fmt_p(a["p"]),
-            fmt_p(a["p_gg"]),
+            f_text(a),
+            p_value(a["p"]),
+            f"{p_value(a['p_omnibus'])} {stars(a['p_omnibus'])}",
             str(a["n_subjects"]),
             pairs or "–",
         )
     out.print(table)
     surveys = Table(
-        "questionnaire", "F", "p", "n", "significant pairs (Tukey)", title="questionnaires (rANOVA)"
+        "questionnaire",
+        "F",
+        "p",
+        "p (GG)",
+        "n",
+        "significant pairs (Tukey)",
+        title="questionnaires (rANOVA)",
     )
     for group, label in (("tlx", "TLX "), ("post", "")):
         for key, r in summary.get(group, {}).items():
@@ -100,8 +107,9 @@ def print_summary(summary: dict) -> None:
             pairs = ", ".join(f"{t['a']}–{t['b']}" for t in r["posthoc"] if t["significant"])
             surveys.add_row(
                 f"{label}{key}",
-                f"F({a['df1']},{a['df2']}) = {a['F']:.4g}",
-                fmt_p(a["p"]),
+                f_text(a),
+                p_value(a["p"]),
+                f"{p_value(a['p_omnibus'])} {stars(a['p_omnibus'])}",
                 str(a["n_subjects"]),
                 pairs or "–",
             )
@@ -136,7 +144,7 @@ def stats_command(
     long table."""
     import pandas as pd
 
-    from hsastudy.analysis import stats
+    from hsastudy.analysis import formatting, stats
 
     try:  # "NA" is a condition name, not a missing value: only empty cells are missing
         data = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=str)
@@ -148,10 +156,11 @@ def stats_command(
         from hsastudy.analysis import lmm
 
         result = {"model": "lmm", **lmm.fit(data, dv, within, subject)}
-        md, tex = stats.lmm_markdown, stats.lmm_latex
+        md, tex = formatting.lmm_markdown, formatting.lmm_latex
     else:
         result = {"model": "ranova", **stats.analyse_measure(data, dv, within, subject)}
-        md, tex = stats.markdown, stats.latex
+        md = functools.partial(formatting.markdown, exploratory=True)
+        tex = formatting.latex
     if fmt is TableFormat.json:
         print(json_text(result))
     else:

@@ -10,7 +10,7 @@ install: $(VENV_OK)
 $(VENV_OK): pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[dev,export]'
 	touch $@
 
 # The README's test command, and what CI runs (.ci/run sets CI=1: hypothesis derandomised):

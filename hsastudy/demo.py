@@ -172,7 +172,8 @@ def run_demo(
     out_dir/figures/ and the report to out_dir/report.html. Returns {"flown", "summary"}.
     """
     from hsastudy.analysis.analyze import analyse, collect_trials
-    from hsastudy.analysis.paper import draw_paper_figures, write_report
+    from hsastudy.analysis.paper import draw_paper_figures
+    from hsastudy.analysis.report import write_report
 
     root = out_dir / "participants"
     _claim_demo_folder(out_dir, protocol, participants, seed)
@@ -180,6 +181,6 @@ def run_demo(
     trials, _ = collect_trials(root, out_dir / ".cache" / "metrics.json")
     answer_synthetic_surveys(protocol, root, trials, seed)
     summary = analyse(root, out_dir, list(protocol.condition_names))
-    draw_paper_figures(out_dir, out_dir / "figures", synthetic=True)
-    write_report(out_dir, out_dir / "figures", out_dir / "report.html", synthetic=True)
+    draw_paper_figures(out_dir, out_dir / "figures", "synthetic")
+    write_report(summary, out_dir / "figures", out_dir / "report.html", "synthetic")
     return {"flown": flown, "summary": summary}

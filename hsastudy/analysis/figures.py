@@ -1,27 +1,33 @@
-"""Every picture hsastudy draws; the only module that imports matplotlib.
+"""The results figures: failures, box panels with significance brackets, rankings, power, sweeps.
 
 Importing it changes nothing global: figures are `matplotlib.figure.Figure` objects (no pyplot,
 no backend, no open windows), and the house style is applied inside each drawing function with
 `matplotlib.rc_context`, never by editing `rcParams`. Each function writes its file(s) and returns
-the Figure, so a test can look at what was drawn.
+the Figure, so a test can look at what was drawn. Together with `maps` (the top-down pictures),
+the only modules that import matplotlib.
+
+Camera-ready: fonts embedded as TrueType (Type 42, never Type 3: submission systems such as
+IEEE PDF eXpress reject Type 3), one colour per condition everywhere (Okabe-Ito, colour-blind
+safe), rating axes fixed to their scale, significance marks at the APA thresholds (`brackets`),
+and a line saying which participants the data come from, in a strip of its own below every label.
+Artists carry a gid ("bracket", "mark", "kind") and each box panel's axes the key of its measure,
+so tests and the report can find them.
 """
 
 from __future__ import annotations
 
 import functools
-import math
 from pathlib import Path
 
 import matplotlib
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Rectangle
 
-from hsastudy.study.layout import Layout
-from hsastudy.vocab import EventKind
+from hsastudy.analysis.brackets import Bracket, levels, panel_brackets
 
 # Fixed metadata so the same data always gives byte-identical files.
 PNG_METADATA = {"Software": None}
 PDF_METADATA = {"Creator": None, "Producer": None, "CreationDate": None}
+PNG_DPI = 300
 STYLE = {
     "font.size": 8,
     "axes.titlesize": 8,
@@ -31,10 +37,32 @@ STYLE = {
     "legend.fontsize": 7,
     "svg.hashsalt": "hsastudy",
     "pdf.compression": 6,
+    "pdf.fonttype": 42,  # TrueType, not Type 3
+    "ps.fonttype": 42,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
 }
 
+# One colour per condition everywhere (Okabe-Ito, colour-blind safe); unknown names get grey.
+CONDITION_COLORS = {"NA": "#999999", "HSC": "#0072B2", "SA": "#E69F00", "HSA": "#009E73"}
+COLUMN_WIDTH_IN = 3.5  # an IEEE column
+# Who the data come from: every figure says it (`kind_of` in paper.py reads the analysis).
+KIND_TEXT = {
+    "synthetic": ("synthetic data (simulated participants)", "#b00020"),
+    "real": ("real participants", "#555555"),
+    "mixed": ("real and synthetic participants pooled", "#b00020"),
+}
+KIND_STRIP_PT = 12  # the strip below every label that holds the kind line
 
-def _styled(draw):
+# Brackets, in points (independent of the panel's data range).
+MARK_PT = 7  # font size of a mark
+LEVEL_PT = 12.5  # one bracket level: taller than a mark plus a bracket's legs
+LEG_PT = 2.5  # a bracket's legs
+GAP_PT = 4.0  # between the highest value and the lowest bracket
+BOX_AREA_IN = 1.35  # a box panel's data area, without brackets
+
+
+def styled(draw):
     """Run a drawing function (creation, drawing and saving) inside the house style."""
 
     @functools.wraps(draw)
@@ -45,131 +73,241 @@ def _styled(draw):
     return wrapper
 
 
-def _figure(nrows: int = 1, ncols: int = 1, **kwargs):
+def new_figure(nrows: int = 1, ncols: int = 1, **kwargs):
     """(Figure, axes) like pyplot.subplots, without pyplot's global figure registry."""
     fig = Figure(figsize=kwargs.pop("figsize", None))
     return fig, fig.subplots(nrows, ncols, **kwargs)
-
-
-def save(fig: Figure, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    meta = PDF_METADATA if path.suffix == ".pdf" else PNG_METADATA
-    fig.savefig(path, dpi=150, bbox_inches="tight", metadata=meta)
-
-
-def draw_layout(ax, layout: Layout, *, inspect_radius_m: float | None = None) -> None:
-    """Arena, trunks, targets and the start pose, top-down, in metres."""
-    w, h = layout.arena_m
-    ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=1.2, color="black"))
-    for x, y in layout.trees:
-        ax.add_patch(Circle((x, y), layout.tree_radius_m, color="#2e7d32", alpha=0.85, lw=0))
-    for i, (x, y) in enumerate(layout.targets):
-        if inspect_radius_m:
-            ax.add_patch(Circle((x, y), inspect_radius_m, fill=False, color="#c62828", ls="--"))
-        ax.plot(x, y, marker="X", color="#c62828", ms=9)
-        ax.annotate(f"T{i + 1}", (x, y), xytext=(6, 6), textcoords="offset points", fontsize=8)
-    sx, sy, yaw = layout.start
-    ax.add_patch(Circle((sx, sy), layout.uav_radius_m, color="#1565c0"))
-    heading = (sx + 1.2 * math.cos(yaw), sy + 1.2 * math.sin(yaw))
-    ax.annotate(
-        "", xy=heading, xytext=(sx, sy), arrowprops={"arrowstyle": "->", "color": "#1565c0"}
-    )
-    ax.set_xlim(-0.5, w + 0.5)
-    ax.set_ylim(-0.5, h + 0.5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-
-
-@_styled
-def layout_figure(
-    layout: Layout, path: Path, title: str, inspect_radius_m: float | None = None
-) -> Figure:
-    fig, ax = _figure(figsize=(8, 5.2))
-    draw_layout(ax, layout, inspect_radius_m=inspect_radius_m)
-    ax.set_title(title)
-    save(fig, path)
-    return fig
-
-
-# ---- the paper's results figures ------------------------------------------------------------
-# One colour per condition everywhere (Okabe-Ito, colour-blind safe); unknown names get grey.
-CONDITION_COLORS = {"NA": "#999999", "HSC": "#0072B2", "SA": "#E69F00", "HSA": "#009E73"}
-COLUMN_WIDTH_IN = 3.5  # an IEEE column
 
 
 def color(condition: str) -> str:
     return CONDITION_COLORS.get(condition, "#555555")
 
 
-def _mark_synthetic(fig, synthetic: bool) -> None:
-    if synthetic:
+def save(fig: Figure, path: Path, tight: bool = True) -> None:
+    """One file, its format from the suffix (PDF, PNG at PNG_DPI, SVG)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = PDF_METADATA if path.suffix == ".pdf" else PNG_METADATA
+    if path.suffix == ".svg":
+        meta = {"Date": None}
+    fig.savefig(path, dpi=PNG_DPI, bbox_inches="tight" if tight else None, metadata=meta)
+
+
+def save_both(fig: Figure, path_stem: Path, panels_dir: Path | None = None) -> None:
+    """PDF and PNG of a figure laid out by `lay_out` (no second layout pass on saving); with
+    panels_dir also one PNG per axes that has a gid (STEM_GID.png), cut from the same picture."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.image import imsave
+
+    save(fig, path_stem.with_suffix(".pdf"), tight=False)
+    canvas = FigureCanvasAgg(fig)
+    fig.set_dpi(PNG_DPI)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    imsave(path_stem.with_suffix(".png"), rgba, format="png", dpi=PNG_DPI, metadata=PNG_METADATA)
+    if panels_dir is None:
+        return
+    panels_dir.mkdir(parents=True, exist_ok=True)
+    height = rgba.shape[0]
+    pad = 4 * PNG_DPI / 72
+    for ax in fig.axes:
+        if ax.get_gid() and ax.get_visible():
+            box = ax.get_tightbbox(canvas.get_renderer()).padded(pad)
+            x0, x1 = max(0, int(box.x0)), min(rgba.shape[1], int(box.x1) + 1)
+            y0, y1 = max(0, int(height - box.y1)), min(height, int(height - box.y0) + 1)
+            imsave(
+                panels_dir / f"{path_stem.name}_{ax.get_gid()}.png",
+                rgba[y0:y1, x0:x1],
+                format="png",
+                dpi=PNG_DPI,
+                metadata=PNG_METADATA,
+            )
+
+
+def lay_out(fig: Figure, kind: str | None) -> None:
+    """Tight layout above a strip of its own for the kind line, then the line in it: clear of
+    every tick label, axis label, title and legend by construction."""
+    strip = KIND_STRIP_PT / (fig.get_figheight() * 72) if kind else 0.0
+    fig.tight_layout(pad=0.4, rect=(0, strip, 1, 1))
+    if kind:
+        text, colour = KIND_TEXT[kind]
         fig.text(
-            0.99,
-            0.01,
-            "synthetic data",
-            ha="right",
-            va="bottom",
-            fontsize=7,
-            color="#b00020",
-            style="italic",
+            0.995, strip / 2, text, ha="right", va="center", fontsize=6.5, color=colour, gid="kind"
         )
 
 
-def significant_pairs(result: dict) -> list[tuple[str, str]]:
-    """The Tukey pairs a figure brackets: exactly those stats marked significant."""
-    return [(t["a"], t["b"]) for t in result.get("posthoc", []) if t["significant"]]
+# ---- box panels and their brackets -----------------------------------------------------------
+def _y_axis(ax, scale: tuple[float, float] | None) -> tuple[float, float]:
+    """Fix the y axis: to the scale (e.g. 0-100, its ticks and spine ending there), or to the
+    data's own limits. Returns (the axes' bottom, the scale's top)."""
+    if scale is not None:
+        lo, hi = scale
+        step = (hi - lo) / 5 if hi - lo > 10 else 1
+        ax.set_yticks([lo + step * k for k in range(round((hi - lo) / step) + 1)])
+        bottom, top = lo - 0.04 * (hi - lo), hi
+        ax.spines["left"].set_bounds(lo, hi)
+    else:
+        bottom, top = ax.get_ylim()
+        ax.set_yticks([t for t in ax.get_yticks() if bottom <= t <= top])
+        ax.spines["left"].set_bounds(bottom, top)
+    ax.set_ylim(bottom, top)
+    return bottom, top
 
 
-def _brackets(ax, pairs, conditions, top: float, step: float) -> None:
-    """Draw black significance brackets above the boxes (one 4-point line per pair)."""
-    pairs = sorted(pairs, key=lambda ab: abs(conditions.index(ab[0]) - conditions.index(ab[1])))
-    for level, (a, b) in enumerate(pairs):
-        i, j = sorted((conditions.index(a), conditions.index(b)))
-        y = top + step * (level + 0.6)
+def _height_pt(ax) -> float:
+    return ax.get_position().height * ax.get_figure().get_figheight() * 72
+
+
+def _top_for(ax, n_levels: int, base: float, scale_top: float) -> float:
+    """The axes' top that holds n_levels of brackets above base (a data value), at least the
+    scale's top. Needs the layout (the axes' height in points)."""
+    bottom, height = ax.get_ylim()[0], _height_pt(ax)
+    need = GAP_PT + n_levels * LEVEL_PT if n_levels else 0.0
+    if height <= need:
+        raise ValueError(f"a panel of {height:.0f} pt cannot hold {n_levels} bracket levels")
+    return max(scale_top, base + need * (base - bottom) / (height - need))
+
+
+def _draw_brackets(ax, brackets: list[Bracket], base: float, top: float) -> None:
+    """Set the axes' top, then draw the brackets above base, LEVEL_PT apart, each mark above
+    the middle of its bracket."""
+    bottom = ax.get_ylim()[0]
+    ax.set_ylim(bottom, top)
+    per_pt = (top - bottom) / _height_pt(ax)  # data units per point
+    for b in brackets:
+        y = base + (GAP_PT + b.level * LEVEL_PT) * per_pt
+        leg = LEG_PT * per_pt
         ax.plot(
-            [i + 1, i + 1, j + 1, j + 1],
-            [y - step * 0.25, y, y, y - step * 0.25],
+            [b.i + 1, b.i + 1, b.j + 1, b.j + 1],
+            [y - leg, y, y, y - leg],
             color="black",
-            lw=0.8,
+            lw=0.7,
+            gid="bracket",
+            solid_capstyle="butt",
         )
-        ax.text((i + j) / 2 + 1, y, "*", ha="center", va="bottom", fontsize=8)
-    if pairs:
-        ax.set_ylim(top=top + step * (len(pairs) + 1))
+        ax.annotate(
+            b.mark,
+            ((b.i + b.j) / 2 + 1, y),
+            xytext=(0, 0.6),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+            fontsize=MARK_PT,
+            gid="mark",
+        )
+    lo, hi = ax.spines["left"].get_bounds()  # the label in the middle of the scale's spine
+    ax.yaxis.label.set_y(((lo + hi) / 2 - bottom) / (top - bottom))
 
 
 def box_panel(
-    ax, values: dict[str, list[float]], conditions: list[str], result: dict, ylabel: str, title: str
-) -> None:
-    """One box per condition (in order), brackets over stats' significant pairs."""
+    ax, values: dict[str, list[float]], conditions: list[str], ylabel: str, title: str
+) -> float:
+    """One box per condition, in order (a condition without values keeps its place, marked "no
+    answers"). Returns the highest value drawn."""
     data = [values.get(c, []) for c in conditions]
+    drawn = [k for k, d in enumerate(data) if d]
     bp = ax.boxplot(
-        data,
+        [data[k] for k in drawn],
+        positions=[k + 1 for k in drawn],
         patch_artist=True,
         widths=0.6,
         medianprops={"color": "black"},
-        flierprops={"markersize": 3},
+        flierprops={"markersize": 2.5, "markeredgewidth": 0.6},
     )
-    for patch, c in zip(bp["boxes"], conditions, strict=True):
-        patch.set_facecolor(color(c))
+    for patch, k in zip(bp["boxes"], drawn, strict=True):
+        patch.set_facecolor(color(conditions[k]))
         patch.set_alpha(0.85)
+    for k in set(range(len(conditions))) - set(drawn):
+        ax.text(
+            k + 1,
+            0.04,
+            "no answers",
+            transform=ax.get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            rotation=90,
+            fontsize=6,
+            color="#555555",
+        )
     ax.set_xticks(range(1, len(conditions) + 1), conditions)
+    ax.set_xlim(0.4, len(conditions) + 0.6)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     flat = [v for d in data for v in d]
-    if not flat:
-        return
-    lo, hi = min(flat), max(flat)
-    step = (hi - lo) * 0.12 or 1.0
-    _brackets(ax, significant_pairs(result), conditions, hi, step)
+    return max(flat) if flat else 0.0
 
 
-@_styled
+def _panel_height_in(n_levels: int) -> float:
+    return BOX_AREA_IN + 0.55 + (GAP_PT + n_levels * LEVEL_PT) / 72 * (n_levels > 0)
+
+
+def box_figure(
+    panels: list[dict],
+    conditions: list[str],
+    path_stem: Path,
+    kind: str | None,
+    panels_dir: Path | None = None,
+    ncols: int = 3,
+) -> Figure:
+    """Box panels with brackets. Each panel: key, title, ylabel, values {condition: [...]},
+    result (`stats.analyse_measure`; {} when the measure is not tested), scale (or None) and
+    an optional note. Brackets sit above the highest value, or above the scale where there is
+    one; the panels of a row that share a scale share its height too."""
+    brackets = [panel_brackets(p["result"], conditions) for p in panels]
+    ncols = min(ncols, len(panels))
+    nrows = -(-len(panels) // ncols)
+    rows = [range(r * ncols, min(len(panels), (r + 1) * ncols)) for r in range(nrows)]
+    heights = [_panel_height_in(max(levels(brackets[k]) for k in row)) for row in rows]
+    fig, axes = new_figure(
+        nrows,
+        ncols,
+        figsize=(2 * COLUMN_WIDTH_IN, sum(heights)),
+        squeeze=False,
+        gridspec_kw={"height_ratios": heights},
+    )
+    axes = list(axes.flat)
+    bases, scale_tops = [], []
+    for ax, p in zip(axes, panels, strict=False):
+        highest = box_panel(ax, p["values"], conditions, p["ylabel"], p["title"])
+        _, scale_top = _y_axis(ax, p.get("scale"))
+        bases.append(scale_top if p.get("scale") else highest)
+        scale_tops.append(scale_top)
+        ax.set_gid(p["key"])
+        note = "not testable" if "error" in p["result"] else p.get("note")
+        if note:
+            ax.text(
+                0.5,
+                0.98,
+                note,
+                transform=ax.transAxes,
+                ha="center",
+                va="top",
+                fontsize=MARK_PT,
+                color="#555555",
+                gid="mark",
+            )
+    for ax in axes[len(panels) :]:
+        ax.set_visible(False)
+    lay_out(fig, kind)
+    for row in rows:
+        tops = [_top_for(axes[k], levels(brackets[k]), bases[k], scale_tops[k]) for k in row]
+        shared = max(
+            (t for k, t in zip(row, tops, strict=True) if panels[k].get("scale")), default=None
+        )
+        for k, top in zip(row, tops, strict=True):
+            scaled = panels[k].get("scale") and shared is not None
+            _draw_brackets(axes[k], brackets[k], bases[k], shared if scaled else top)
+    save_both(fig, path_stem, panels_dir)
+    return fig
+
+
+# ---- the paper's figures -----------------------------------------------------------------------
+@styled
 def failures_figure(
-    fails: list[dict], conditions: list[str], path_stem: Path, synthetic: bool
+    fails: list[dict], conditions: list[str], path_stem: Path, kind: str | None
 ) -> Figure:
     by = {r["condition"]: r for r in fails}
-    fig, ax = _figure(figsize=(COLUMN_WIDTH_IN, 2.2))
+    fig, ax = new_figure(figsize=(COLUMN_WIDTH_IN, 2.2))
     counts = [by.get(c, {}).get("failures", 0) for c in conditions]
     bars = ax.bar(conditions, counts, color=[color(c) for c in conditions])
     for bar, c in zip(bars, conditions, strict=True):
@@ -177,6 +315,8 @@ def failures_figure(
         ax.annotate(
             f"{bar.get_height():.0f}/{n}",
             (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+            xytext=(0, 1.5),
+            textcoords="offset points",
             ha="center",
             va="bottom",
             fontsize=7,
@@ -184,143 +324,65 @@ def failures_figure(
     ax.set_ylabel("failed trials (crashes)")
     ax.set_ylim(0, max(counts + [1]) * 1.2)
     ax.set_title("Number of failures")
-    _mark_synthetic(fig, synthetic)
-    _save_both(fig, path_stem)
+    lay_out(fig, kind)
+    save_both(fig, path_stem)
     return fig
 
 
-@_styled
-def metrics_figure(
-    means, stats_measures: dict, conditions: list[str], path_stem: Path, synthetic: bool
-) -> Figure:
-    panels = [
-        ("v_avg_mps", "V_avg (m/s)", "Average speed"),
-        ("t_collision_s", "T_collision (s)", "Time in contact"),
-        ("disagreement", "Disagreement (m/s²)", "Disagreement"),
-    ]
-    fig, axes = _figure(1, 3, figsize=(2 * COLUMN_WIDTH_IN, 2.4))
-    for ax, (key, ylabel, title) in zip(axes, panels, strict=True):
-        sub = means[means["measure"] == key]
-        values = {c: sub.loc[sub["condition"] == c, "value"].tolist() for c in conditions}
-        box_panel(ax, values, conditions, stats_measures.get(key, {}), ylabel, title)
-    fig.tight_layout()
-    _mark_synthetic(fig, synthetic)
-    _save_both(fig, path_stem)
-    return fig
-
-
-@_styled
-def survey_figure(
-    table,
-    column: str,
-    items: list[tuple[str, str]],
-    results: dict,
-    conditions: list[str],
-    path_stem: Path,
-    synthetic: bool,
-    ncols: int = 3,
-    ylabel: str = "rating (0–100)",
-) -> Figure:
-    nrows = -(-len(items) // ncols)
-    fig, axes = _figure(nrows, ncols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * nrows), squeeze=False)
-    for ax, (key, title) in zip(axes.flat, items, strict=False):
-        sub = table[table[column] == key].dropna(subset=["value"])
-        present = [c for c in conditions if (sub["condition"] == c).any()]
-        values = {
-            c: sub.loc[sub["condition"] == c, "value"].astype(float).tolist() for c in present
-        }
-        box_panel(ax, values, present, results.get(key, {}), ylabel, title)
-        ax.set_ylim(bottom=-5)
-    for ax in list(axes.flat)[len(items) :]:
-        ax.axis("off")
-    fig.tight_layout()
-    _mark_synthetic(fig, synthetic)
-    _save_both(fig, path_stem)
-    return fig
-
-
-@_styled
+@styled
 def rankings_figure(
-    ranks, criteria: list[str], conditions: list[str], path_stem: Path, synthetic: bool
+    ranks, criteria: list[str], conditions: list[str], path_stem: Path, kind: str | None
 ) -> Figure:
-    fig, ax = _figure(figsize=(COLUMN_WIDTH_IN * 1.4, 2.4))
-    width = 0.8 / max(1, len(conditions))
-    for k, c in enumerate(conditions):
+    """Mean rank score per criterion and condition, on the scale itself: 1 (always ranked last)
+    to k (always first); bars rise from 1, and the dashed line is no preference ((k + 1)/2)."""
+    k = len(conditions)
+    fig, ax = new_figure(figsize=(COLUMN_WIDTH_IN * 1.6, 2.3))
+    width = 0.8 / max(1, k)
+    for n, c in enumerate(conditions):
         means = [
             ranks[(ranks["criterion"] == crit) & (ranks["condition"] == c)]["score"].mean()
             for crit in criteria
         ]
-        xs = [i + (k - (len(conditions) - 1) / 2) * width for i in range(len(criteria))]
-        ax.bar(xs, means, width, color=color(c), label=c)
+        xs = [i + (n - (k - 1) / 2) * width for i in range(len(criteria))]
+        ax.bar(xs, [m - 1 for m in means], width, bottom=1, color=color(c), label=c)
+    ax.axhline((k + 1) / 2, color="#555555", lw=0.7, ls="--", label="no preference")
     ax.set_xticks(range(len(criteria)), criteria)
-    ax.set_ylabel(f"mean score (best = {len(conditions)})")
-    ax.set_ylim(0, len(conditions) + 0.5)
-    ax.legend(ncols=len(conditions), loc="upper center", frameon=False)
+    ax.set_ylabel(f"mean rank score ({k} = best)")
+    ax.set_yticks(range(1, k + 1))
+    ax.set_ylim(1, k)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.set_title("Post-experiment rankings")
-    _mark_synthetic(fig, synthetic)
-    _save_both(fig, path_stem)
+    lay_out(fig, kind)
+    save_both(fig, path_stem)
     return fig
 
 
-def _save_both(fig, path_stem: Path) -> None:
-    path_stem.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path_stem.with_suffix(".pdf"), bbox_inches="tight", metadata=PDF_METADATA)
-    save(fig, path_stem.with_suffix(".png"))
-
-
-@_styled
-def trajectory_figure(
-    layout: Layout, ticks: dict, title: str, path: Path, events: list[dict]
+@styled
+def metrics_figure(
+    panels: list[dict],
+    conditions: list[str],
+    path_stem: Path,
+    kind: str | None,
+    panels_dir: Path | None = None,
 ) -> Figure:
-    """One trial top-down: trees, targets, the path coloured by speed, contacts and crash."""
-    import numpy as np
-
-    fig, ax = _figure(figsize=(8, 5.2))
-    draw_layout(ax, layout)
-    pos, vel = ticks["pos_m"], ticks["vel_mps"]
-    speed = np.linalg.norm(vel, axis=1)
-    sc = ax.scatter(pos[:, 0], pos[:, 1], c=speed, s=2, cmap="viridis", vmin=0)
-    fig.colorbar(sc, ax=ax, label="speed (m/s)", shrink=0.8)
-    contact = ticks["contact"].astype(bool)
-    ax.plot(pos[contact, 0], pos[contact, 1], "o", ms=4, mfc="none", mec="#d62728", label="contact")
-    if any(e["kind"] == EventKind.CRASH for e in events):
-        ax.plot(pos[-1, 0], pos[-1, 1], "X", ms=12, color="black", label=EventKind.CRASH)
-    ax.legend(loc="upper right", fontsize=7)
-    ax.set_title(title)
-    save(fig, path)
-    return fig
+    """The task metrics of the successful trials, one panel per measure (`box_figure`)."""
+    return box_figure(panels, conditions, path_stem, kind, panels_dir)
 
 
-@_styled
-def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, synthetic: bool) -> Figure:
-    """Every trial's path per condition, one panel each, from the common start pose.
-
-    paths: condition -> [(positions (n, 2), crashed: bool), ...]. Trees differ per trial and are
-    not drawn; crashes end in a cross.
-    """
-    conds = list(paths)
-    fig, axes = _figure(1, len(conds), figsize=(2.2 * len(conds), 2.0), squeeze=False, sharey=True)
-    w, h = arena_m
-    for ax, c in zip(axes[0], conds, strict=True):
-        for pos, crashed in paths[c]:
-            ax.plot(pos[:, 0], pos[:, 1], color=color(c), lw=0.6, alpha=0.6)
-            if crashed:
-                ax.plot(pos[-1, 0], pos[-1, 1], "x", color="black", ms=4)
-        ax.plot(start[0], start[1], "o", color="#1565c0", ms=4)
-        ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=0.8, color="black"))
-        ax.set_xlim(-0.5, w + 0.5)
-        ax.set_ylim(-0.5, h + 0.5)
-        ax.set_aspect("equal")
-        ax.set_title(f"{c} ({len(paths[c])} trials)")
-        ax.set_xlabel("x (m)")
-    axes[0][0].set_ylabel("y (m)")
-    fig.tight_layout()
-    _mark_synthetic(fig, synthetic)
-    save(fig, path)
-    return fig
+@styled
+def survey_figure(
+    panels: list[dict],
+    conditions: list[str],
+    path_stem: Path,
+    kind: str | None,
+    panels_dir: Path | None = None,
+) -> Figure:
+    """A questionnaire, one panel per item on the item's scale (`box_figure`)."""
+    return box_figure(panels, conditions, path_stem, kind, panels_dir)
 
 
-@_styled
+# ---- simulation studies ------------------------------------------------------------------------
+@styled
 def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -> Figure:
     """Power against the number of participants: one panel per measure, one line per effect
     (with its Wilson 95 % interval, nudged sideways so that the bars do not hide each other),
@@ -328,7 +390,7 @@ def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -
     measures = list(dict.fromkeys(table["measure"]))
     sizes = sorted(table["n_participants"].unique())
     nudge = 0.012 * (max(sizes) - min(sizes) or 1)
-    fig, axes = _figure(1, len(measures), figsize=(2 * COLUMN_WIDTH_IN, 2.6), squeeze=False)
+    fig, axes = new_figure(1, len(measures), figsize=(2 * COLUMN_WIDTH_IN, 2.8), squeeze=False)
     for ax, measure in zip(axes[0], measures, strict=True):
         sub = table[table["measure"] == measure]
         groups = list(sub.groupby("effect", sort=False))
@@ -345,20 +407,13 @@ def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -
         ax.set_xlabel("participants")
         ax.set_title((titles or {}).get(measure, measure))
     axes[0][0].set_ylabel("power")
-    fig.legend(
-        *axes[0][0].get_legend_handles_labels(),
-        loc="lower center",
-        ncols=7,
-        fontsize=6,
-        frameon=False,
-    )
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    _mark_synthetic(fig, True)
-    _save_both(fig, path_stem)
+    axes[0][-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=6, frameon=False)
+    lay_out(fig, "synthetic")
+    save_both(fig, path_stem)
     return fig
 
 
-@_styled
+@styled
 def sweep_figure(table, key: str, path_stem: Path) -> Figure:
     """One swept protocol key: each measure's condition means against the key's values
     (averaged over the other swept keys, bars ± 1 sd over the study seeds)."""
@@ -368,7 +423,7 @@ def sweep_figure(table, key: str, path_stem: Path) -> Figure:
     values = list(dict.fromkeys(table[key]))
     cols = min(len(measures), 3)
     rows = -(-len(measures) // cols)
-    fig, axes = _figure(rows, cols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * rows), squeeze=False)
+    fig, axes = new_figure(rows, cols, figsize=(2 * COLUMN_WIDTH_IN, 2.2 * rows), squeeze=False)
     for ax in axes.flat[len(measures) :]:
         ax.set_visible(False)
     for ax, m in zip(axes.flat, measures, strict=False):
@@ -383,7 +438,6 @@ def sweep_figure(table, key: str, path_stem: Path) -> Figure:
         ax.set_xlabel(key)
         ax.set_title(m)
     axes[0][0].legend(fontsize=6, frameon=False)
-    fig.tight_layout()
-    _mark_synthetic(fig, True)
-    _save_both(fig, path_stem)
+    lay_out(fig, "synthetic")
+    save_both(fig, path_stem)
     return fig

@@ -1,142 +1,210 @@
-"""The paper's results figures from the analysis tables (never from the MCAP files)."""
+"""The paper's results figures from the analysis outputs (never from the MCAP files, never by
+analysing again): results/stats.json, means.csv, tlx.csv, post.csv, rankings.csv, trials.csv.
+
+`draw_paper_figures` writes the five groups (failures, metrics, tlx, post, rankings) as PDF and
+PNG, and beside them one PNG per panel (figures/panels/GROUP_KEY.png) that the report shows under
+its measure. The groups are independent: they are drawn in parallel processes where that pays.
+"""
 
 from __future__ import annotations
 
 import json
-import os
-from html import escape
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 
 from hsastudy.analysis import figures
+from hsastudy.analysis.analyze import TASK_MEASURES
 from hsastudy.errors import HsaStudyError
-from hsastudy.study.surveys import POST_QUESTIONS, RANK_CRITERIA, TLX_SCALES, TLX_TEXT
+from hsastudy.study.surveys import (
+    POST_QUESTIONS,
+    POST_SHORT,
+    RANK_CRITERIA,
+    RATING_SCALE,
+    TLX_SCALES,
+    TLX_TEXT,
+)
 
-FIGURES = ("failures", "metrics", "tlx", "post", "rankings")
+GROUPS = ("failures", "metrics", "tlx", "post", "rankings")
+ANALYSIS_FILES = ("stats.json", "trials.csv", "means.csv", "tlx.csv", "post.csv", "rankings.csv")
+TASK_TITLES = {
+    "v_avg_mps": "Average speed",
+    "t_collision_s": "Time in contact",
+    "disagreement": "Disagreement",
+}
+UNTESTED = {"q6": "described, not tested"}  # the paper tests Q1-Q5 and describes Q6
 
 
-def _read(tables: Path, name: str) -> pd.DataFrame:
+def read_table(tables: Path, name: str) -> pd.DataFrame:
     path = tables / name
     if not path.exists():
         raise HsaStudyError(f"{path} is missing: run `hsastudy analyze` first")
     return pd.read_csv(path, keep_default_na=False, na_values=[""])  # "NA" is a condition
 
 
-def draw_paper_figures(tables: Path, out: Path, synthetic: bool) -> dict:
-    """Write the five figure groups (PDF + PNG). Returns each group's matplotlib Figure."""
-    summary = json.loads((tables / "stats.json").read_text())
-    conditions = summary["conditions"]
-    drawn = {
-        "failures": figures.failures_figure(
-            summary["failures"], conditions, out / "failures", synthetic
-        ),
-        "metrics": figures.metrics_figure(
-            _read(tables, "means.csv"), summary["measures"], conditions, out / "metrics", synthetic
-        ),
-    }
-    tlx_items = [(k, TLX_TEXT[k][0]) for k in TLX_SCALES]
-    drawn["tlx"] = figures.survey_figure(
-        _read(tables, "tlx.csv"),
-        "scale",
-        tlx_items,
-        summary.get("tlx", {}),
-        conditions,
-        out / "tlx",
-        synthetic,
-    )
-    post_items = [(k, k.upper()) for k in POST_QUESTIONS]
-    drawn["post"] = figures.survey_figure(
-        _read(tables, "post.csv"),
-        "question",
-        post_items,
-        summary.get("post", {}),
-        conditions,
-        out / "post",
-        synthetic,
-    )
-    drawn["rankings"] = figures.rankings_figure(
-        _read(tables, "rankings.csv"), list(RANK_CRITERIA), conditions, out / "rankings", synthetic
-    )
-    return drawn
-
-
-def _md_table_to_html(md: str) -> str:
-    """The pipe tables of stats.md as HTML (other lines become paragraphs)."""
-    out, rows = [], []
-
-    def flush():
-        if rows:
-            head, *body = rows
-            out.append(
-                "<table><thead><tr>"
-                + "".join(f"<th>{escape(c)}</th>" for c in head)
-                + "</tr></thead><tbody>"
-                + "".join(
-                    "<tr>" + "".join(f"<td>{escape(c)}</td>" for c in r) + "</tr>" for r in body
-                )
-                + "</tbody></table>"
-            )
-            rows.clear()
-
-    for line in md.splitlines():
-        if line.startswith("|"):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            if not all(set(c) <= set("-: ") for c in cells):
-                rows.append(cells)
-        else:
-            flush()
-            if line.strip():
-                out.append(f"<p>{escape(line)}</p>")
-    flush()
-    return "\n".join(out)
-
-
-def _replication_html(path: Path) -> str:
-    """The replication table (finding, paper, ours, reproduced), if the analysis wrote one."""
+def read_summary(tables: Path) -> dict:
+    path = tables / "stats.json"
     if not path.exists():
-        return ""
-    table = _read(path.parent, path.name)
-    rows = []
-    for r in table.itertuples():
-        yes = str(r.reproduced).lower() == "true"
-        mark = f"<td class='{'yes' if yes else 'no'}'>{'yes' if yes else 'no'}</td>"
-        cls = " class='modelled'" if r.evidence == "modelled" else ""
-        rows.append(
-            f"<tr{cls}><td>{escape(str(r.finding))}</td><td>{escape(str(r.paper))}</td>"
-            f"<td>{escape(str(r.ours))}</td>{mark}<td>{escape(str(r.evidence))}</td>"
-            f"<td>{escape(str(r.note or ''))}</td></tr>"
+        raise HsaStudyError(f"{path} is missing: run `hsastudy analyze` first")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError):
+        raise HsaStudyError(f"{path} is damaged: run `hsastudy analyze` again") from None
+
+
+def kind_of(tables: Path, summary: dict | None = None) -> str:
+    """Which participants the analysis holds: "synthetic", "real" or "mixed". From the
+    summary's `participant_kind` when the analysis records it, else from the ids of the trials
+    it used (S.. synthetic, the others real)."""
+    summary = summary if summary is not None else read_summary(tables)
+    if summary.get("participant_kind") in figures.KIND_TEXT:
+        return summary["participant_kind"]
+    trials = read_table(tables, "trials.csv")
+    ids = trials.loc[trials["used"].astype(str) == "True", "participant"].astype(str)
+    synthetic = ids.str.startswith("S")
+    return "synthetic" if synthetic.all() else "real" if not synthetic.any() else "mixed"
+
+
+def _box_panels(
+    table: pd.DataFrame, column: str, items, results: dict, conditions, ylabel: str, scale
+) -> list[dict]:
+    panels = []
+    for key, title in items:
+        sub = table[table[column] == key].dropna(subset=["value"])
+        values = {
+            c: sub.loc[sub["condition"] == c, "value"].astype(float).tolist() for c in conditions
+        }
+        panels.append(
+            {
+                "key": key,
+                "title": title,
+                "ylabel": ylabel,
+                "values": values,
+                "result": results.get(key, {}),
+                "scale": scale,
+            }
         )
-    head = "".join(f"<th>{c}</th>" for c in ("finding", "paper", "ours", "reproduced",
-                                             "evidence", "note"))  # fmt: skip
-    return (
-        "<h2>Replication of the paper's findings</h2><p>Rows marked <i>modelled</i> come from "
-        "the synthetic pilot's questionnaire model: agreement there is built in, not evidence."
-        f"</p><table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
-    )
+    return panels
 
 
-def write_report(tables: Path, figures_dir: Path, path: Path, synthetic: bool) -> Path:
-    """results/report.html: the statistics tables and the figures, for co-authors."""
-    md = (tables / "stats.md").read_text()
-    replication = _replication_html(tables / "replication.csv")
-    rel = Path(os.path.relpath(figures_dir, path.parent))
-    imgs = "\n".join(
-        f'<h2>{name}</h2><img src="{rel / (name + ".png")}" alt="{name}">' for name in FIGURES
-    )
-    note = "<p class='synthetic'>Synthetic data (hsastudy demo study).</p>" if synthetic else ""
-    html = f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>hsastudy report</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
-table{{border-collapse:collapse;font-size:13px;margin:1em 0}}
-td,th{{border:1px solid #ccc;padding:3px 6px}}img{{max-width:100%}}
-.synthetic{{color:#b00020;font-style:italic}}.yes{{color:#1b7f3b}}.no{{color:#b00020}}
-.modelled{{color:#777}}</style></head><body>
-<h1>hsastudy — results</h1>{note}
-{replication}
-{_md_table_to_html(md)}
-{imgs}
-</body></html>
-"""
-    path.write_text(html, encoding="utf-8")
-    return path
+def group_args(tables: Path, group: str, summary: dict) -> tuple:
+    """The arguments of one group's drawing function, read from the analysis outputs."""
+    conditions = summary["conditions"]
+    if group == "failures":
+        return (summary["failures"], conditions)
+    if group == "metrics":
+        items = [(k, TASK_TITLES.get(k, k)) for k in TASK_MEASURES]
+        panels = _box_panels(
+            read_table(tables, "means.csv"),
+            "measure",
+            items,
+            summary["measures"],
+            conditions,
+            "",
+            None,
+        )
+        for p in panels:
+            p["ylabel"] = TASK_MEASURES[p["key"]]
+        return (panels, conditions)
+    if group == "tlx":
+        items = [(k, TLX_TEXT[k][0]) for k in TLX_SCALES]
+        return (
+            _box_panels(
+                read_table(tables, "tlx.csv"),
+                "scale",
+                items,
+                summary.get("tlx", {}),
+                conditions,
+                "rating",
+                RATING_SCALE,
+            ),
+            conditions,
+        )
+    if group == "post":
+        items = [(k, f"{k.upper()}: {POST_SHORT[k]}") for k in POST_QUESTIONS]
+        panels = _box_panels(
+            read_table(tables, "post.csv"),
+            "question",
+            items,
+            summary.get("post", {}),
+            conditions,
+            "rating",
+            RATING_SCALE,
+        )
+        for p in panels:
+            p["note"] = UNTESTED.get(p["key"])
+        return (panels, conditions)
+    if group == "rankings":
+        return (read_table(tables, "rankings.csv"), list(RANK_CRITERIA), conditions)
+    raise HsaStudyError(f"no figure group {group!r} (groups: {', '.join(GROUPS)})")
+
+
+DRAW = {
+    "failures": figures.failures_figure,
+    "metrics": figures.metrics_figure,
+    "tlx": figures.survey_figure,
+    "post": figures.survey_figure,
+    "rankings": figures.rankings_figure,
+}
+
+
+PANELLED = ("metrics", "tlx", "post")  # one PNG per measure for the report
+
+
+def draw_group(tables: Path, out: Path, group: str, kind: str, summary: dict | None = None):
+    """Draw one group (PDF, PNG and its panels' PNGs); returns the Figure."""
+    summary = summary if summary is not None else read_summary(tables)
+    args = (*group_args(tables, group, summary), out / group, kind)
+    if group in PANELLED:
+        return DRAW[group](*args, panels_dir=out / "panels")
+    return DRAW[group](*args)
+
+
+def _draw_task(args) -> str:
+    tables, out, group, kind = args
+    draw_group(tables, out, group, kind)
+    return group
+
+
+def draw_paper_figures(
+    tables: Path,
+    out: Path,
+    kind: str | None = None,
+    workers: int = 2,
+    progress: Callable[[str], None] | None = None,
+) -> list[str]:
+    """Write every group from the analysis in `tables` into `out` (the kind line from the
+    analysis unless given); `workers` processes (1: in this one). Returns the groups drawn."""
+    summary = read_summary(tables)
+    kind = kind or kind_of(tables, summary)
+    jobs = [(tables, out, g, kind) for g in GROUPS]
+    if workers <= 1:
+        for job in jobs:
+            _draw_task(job)
+            if progress:
+                progress(job[2])
+        return list(GROUPS)
+    from concurrent.futures import as_completed
+
+    from hsastudy.workers import worker_pool
+
+    with worker_pool(min(workers, len(jobs))) as pool:
+        for fut in as_completed([pool.submit(_draw_task, job) for job in jobs]):
+            group = fut.result()
+            if progress:
+                progress(group)
+    return list(GROUPS)
+
+
+def analysis_is_current(root: Path, tables: Path) -> bool:
+    """Whether the analysis in `tables` is newer than every trial log and questionnaire under
+    root (participants/): a figure must never show an analysis older than the data."""
+    stamp = tables / "stats.json"
+    if not all((tables / name).exists() for name in ANALYSIS_FILES):
+        return False
+    made = stamp.stat().st_mtime
+    for pattern in ("*/trials/*.mcap", "*/surveys/*.json", "*/schedule.json"):
+        if any(p.stat().st_mtime > made for p in root.glob(pattern)):
+            return False
+    return True

@@ -21,35 +21,60 @@ def figures_main(
     out_dir: OutDirOpt = None,
     protocol: ProtocolOpt = None,
     study: StudyOpt = None,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="Processes (default: every core, at most 5).")
+    ] = None,
 ):
-    """Every figure of the paper's results section, as PDF and PNG, in <out>/figures/.
+    """Every figure of the paper's results section (PDF + PNG) in <out>/figures/, and the
+    report (<out>/report.html and .md), drawn from the analysis outputs.
 
-    The data are the lab's participants/ when it holds trials; otherwise the synthetic demo
-    study (flown first if absent), and then every figure says "synthetic data".
+    The data are the lab's participants/ when it holds trials (analysed first only if the
+    analysis is missing or older than a log or questionnaire); otherwise the synthetic demo
+    study (flown first if absent). Every figure and the report say which participants they
+    hold.
     """
     if ctx.invoked_subcommand is not None:
         return
-    from hsastudy.analysis.analyze import analyse
-    from hsastudy.analysis.paper import draw_paper_figures, write_report
-    from hsastudy.demo import run_demo
+    import os
+
+    from rich.progress import Progress
+
+    from hsastudy.analysis.paper import (
+        GROUPS,
+        analysis_is_current,
+        draw_paper_figures,
+        kind_of,
+        read_summary,
+    )
+    from hsastudy.analysis.report import write_report
 
     c = context(study, protocol, root, out_dir)
-    p, ws, out_dir = c.protocol, c.ws, c.results
-    real = any(ws.has_flown(pid) for pid in ws.participants())
-    if real:
-        tables = out_dir
-        analyse(ws.root, tables, list(p.condition_names))
+    p, ws, results = c.protocol, c.ws, c.results
+    if any(ws.has_flown(pid) for pid in ws.participants()):
+        tables = results
+        if not analysis_is_current(ws.root, tables):
+            from hsastudy.analysis.analyze import analyse
+
+            out.print("the analysis is missing or older than the data: analysing first")
+            analyse(ws.root, tables, list(p.condition_names))
     else:
-        tables = out_dir / "demo"
+        tables = results / "demo"
         if not (tables / "stats.json").exists():
+            from hsastudy.demo import run_demo
+
             out.print("no trials in participants/: running the synthetic demo study first")
             run_demo(p, tables)
-    draw_paper_figures(tables, out_dir / "figures", synthetic=not real)
-    write_report(tables, out_dir / "figures", out_dir / "report.html", synthetic=not real)
+    summary = read_summary(tables)
+    kind = kind_of(tables, summary)
+    figures_dir = results / "figures"
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("drawing figures", total=len(GROUPS))
+        draw_paper_figures(tables, figures_dir, kind, workers or min(5, os.cpu_count() or 1),
+                           progress=lambda group: bar.advance(task))  # fmt: skip
+    report = write_report(summary, figures_dir, results / "report.html", kind)
     out.print(
-        f"figures ({'lab data' if real else 'synthetic data'}) in "
-        f"{escape(str(out_dir / 'figures'))}/: failures, metrics, tlx, post, rankings "
-        f"(.pdf, .png); report {escape(str(out_dir / 'report.html'))}"
+        f"figures ({kind} data) in {escape(str(figures_dir))}/: {', '.join(GROUPS)} (.pdf, "
+        f".png; one .png per measure in panels/); report {escape(str(report))} (and .md)"
     )
 
 
@@ -64,7 +89,7 @@ def figures_trials(
     study: StudyOpt = None,
 ):
     """Each of a participant's trials top-down: path coloured by speed, contacts, crash."""
-    from hsastudy.analysis.figures import trajectory_figure
+    from hsastudy.analysis.maps import trajectory_figure
     from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import scan_attempts
     from hsastudy.study.layout import Layout
@@ -104,7 +129,7 @@ def figures_overlay(
     study: StudyOpt = None,
 ):
     """All paths per condition, overlaid on the common start pose."""
-    from hsastudy.analysis.figures import overlay_figure
+    from hsastudy.analysis.maps import overlay_figure
     from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import scan_attempts
     from hsastudy.vocab import AttemptStatus, Outcome
@@ -113,15 +138,18 @@ def figures_overlay(
     p, ws = c.protocol, c.ws
     output = output or c.results / "figures" / "overlay.png"
     paths: dict[str, list] = {name: [] for name in p.condition_names}
-    synthetic = True
+    synthetic = set()  # per log: flown by a synthetic participant or not
     for pid in ws.participants():
         for a in scan_attempts(ws, pid):
             if a.status != AttemptStatus.COMPLETE or a.condition not in paths:
                 continue
             log = read_trial(a.path)
-            synthetic &= log.trial["input"].get("kind") == "synthetic"
+            synthetic.add(log.trial["input"].get("kind") == "synthetic")
             paths[a.condition].append((log.ticks["pos_m"], log.outcome == Outcome.CRASH))
     if not any(paths.values()):
         raise HsaStudyError(f"no complete trial logs under {ws.root}/")
-    overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, synthetic)
+    kind = {frozenset([True]): "synthetic", frozenset([False]): "real"}.get(
+        frozenset(synthetic), "mixed"
+    )
+    overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, kind)
     out.print(f"wrote {escape(str(output))}")

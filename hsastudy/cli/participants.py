@@ -170,7 +170,7 @@ def layout_show(
     if as_json:
         out.print_json(json.dumps(layout.to_dict()))
     if output is not None or not as_json:
-        from hsastudy.analysis.figures import layout_figure
+        from hsastudy.analysis.maps import layout_figure
 
         output = output or Path(f"{participant}_trial{trial:02d}_layout.png")
         layout_figure(

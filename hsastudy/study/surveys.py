@@ -64,6 +64,15 @@ POST_QUESTIONS = {  # the paper's wording, each answered 0-100
     "q5": "How would you rate your overall experience with this condition?",
     "q6": "If you felt haptic feedback, how much did the feedback help you navigate the robot?",
 }
+POST_SHORT = {  # ours: each question in a few words, for figure panels and report headings
+    "q1": "ease of the task",
+    "q2": "ease of control",
+    "q3": "confidence",
+    "q4": "motion as intended",
+    "q5": "overall experience",
+    "q6": "haptic feedback helped",
+}
+RATING_SCALE = (0, 100)  # every TLX and post-condition rating (`parse_score`)
 RANK_CRITERIA = ("favourite", "awareness", "immersion", "quickest", "safest")
 RANK_TEXT = {
     "favourite": "Which method was your favourite?",

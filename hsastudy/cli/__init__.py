@@ -19,6 +19,7 @@ from hsastudy.cli import (
     analysis,
     demo,
     device,
+    export,
     figures,
     participants,
     protocol,
@@ -107,6 +108,7 @@ app.add_typer(surveys.app, name="survey")
 app.command()(analysis.analyze)
 app.command("stats")(analysis.stats_command)
 app.add_typer(figures.app, name="figures")
+app.command()(export.export)
 app.add_typer(device.app, name="device")
 app.add_typer(view.app, name="view")
 app.command()(demo.demo)

@@ -1,3 +1,3 @@
 """hsastudy: run, log and analyse a haptic shared-autonomy teleoperation study end to end."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -72,7 +72,7 @@ app = typer.Typer(
     help="Run, log and analyse a haptic shared-autonomy teleoperation study.",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # a traceback must never dump participant data
-    add_completion=False,
+    add_completion=True,  # --install-completion, --show-completion (bash, zsh, fish, PowerShell)
 )
 
 

@@ -6,8 +6,8 @@ Uses hsastudy's public API only (it is not part of the package). Rows: the safet
 ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
 logged 120 s trial, the whole synthetic study, analyze cold/cached, the live loop at 1 kHz
 against the fake device (alone, and with the status console, a Foxglove client, the
-participant's view), the view's frame rate, and layout generation. Non-finite values are
-written as null.
+participant's view), the view's frame rate, layout generation, and `hsastudy figures`.
+Non-finite values are written as null.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ TARGETS = {
     "live_1khz_overrun_pct": ("<", 0.1),
     "live_1khz_p99_ms": ("<=", 0.5),
     "view_fps_1280x720": (">=", 60.0),
+    "figures_s": ("<=", 5.0),
 }
 
 
@@ -382,6 +383,28 @@ def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
     }
 
 
+def bench_figures(p: Protocol, repeats: int) -> dict:
+    """`hsastudy figures` as a lab runs it (a fresh process: start-up, reading the analysis,
+    the five groups with their panels, the report) on a whole synthetic study analysed once."""
+    import subprocess
+
+    from hsastudy.demo import run_demo
+
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        run_demo(p, tmp, 12)
+        command = [str(Path(sys.executable).parent / "hsastudy"), "figures",
+                   "--root", str(tmp / "participants"), "--out", str(tmp)]  # fmt: skip
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True)
+            walls.append(time.perf_counter() - t0)
+    finally:
+        shutil.rmtree(tmp)
+    return {"figures_s": statistics.median(walls), "runs_s": walls}
+
+
 def _spin() -> None:
     while True:
         pass
@@ -607,6 +630,7 @@ def run(quick: bool = False) -> dict:
     results.update(bench_study_and_analyze(p, 1))
     results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
     results["view"] = bench_view(p, 50 if quick else 300)
+    results["figures"] = bench_figures(p, 1 if quick else 3)
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # (the live view's window, offscreen)
     results["live_operator"] = bench_live_operator(p, 5.0 if quick else 20.0, 1 if quick else 2)
     f = results["filter_dt_0.01"]
@@ -625,6 +649,7 @@ def run(quick: bool = False) -> dict:
         "layouts_192_s": results["layouts_192_s"],
     }
     headline["view_fps_1280x720"] = results["view"]["window_fps"]
+    headline["figures_s"] = results["figures"]["figures_s"]
     live = results["live_1khz"]
     if "overrun_pct" in live:
         headline["live_1khz_overrun_pct"] = live["overrun_pct"]

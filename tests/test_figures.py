@@ -398,3 +398,20 @@ def test_trial_maps_keep_the_legend_off_the_arena_and_markers_apart(tmp_path):
     inspected, missed = style["target:target inspected"], style["target:target missed"]
     assert len({crash, inspected, missed}) == 3 and crash[0] == "X" != inspected[0]
     assert inspected[0] == missed[0] == "D" and inspected[1] != missed[1]
+
+
+def test_drawing_needs_no_statistics_library_and_agrees_with_the_analysis():
+    """figures and the report start without pingouin or scipy (the analysis is read, not
+    redone); the labels and alpha they keep for that are the analysis' own."""
+    from hsastudy.analysis import formatting
+    from hsastudy.analysis.analyze import TASK_MEASURES
+    from hsastudy.analysis.paper import TASK_AXES
+
+    assert formatting.ALPHA == stats.ALPHA
+    assert {k: label for k, (_, label) in TASK_AXES.items()} == TASK_MEASURES
+    code = (
+        "import sys, hsastudy.analysis.paper, hsastudy.analysis.report; "
+        "print(sorted(m for m in ('pingouin', 'scipy', 'numba') if m in sys.modules))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip() == "[]", res.stderr

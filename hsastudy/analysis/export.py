@@ -214,7 +214,7 @@ def export_package(
     work = dest.with_name(dest.name + ".partial")
     shutil.rmtree(work, ignore_errors=True)
     (work / "data").mkdir(parents=True)
-    resources = []
+    resources: list[dict] = []
     for name, frame in frames.items():
         path = work / "data" / f"{name}.csv"
         atomic_write_text(path, frame.to_csv(index=False))
@@ -236,14 +236,14 @@ def export_package(
     atomic_write_text(work / "protocol" / "protocol.json", json_text(protocol.to_dict()))
     (work / "stats").mkdir()
     atomic_write_text(work / "stats" / "stats.json", json_text(summary))
-    for name, path, what in (
+    for name, rel, what in (
         ("protocol", "protocol/protocol.json", "the study's protocol"),
         ("stats", "stats/stats.json", "analyze's statistics"),
     ):
         resources.append(
             {
                 "name": name,
-                "path": path,
+                "path": rel,
                 "type": "file",
                 "format": "json",
                 "mediatype": "application/json",

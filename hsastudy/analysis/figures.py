@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 from matplotlib.figure import Figure
@@ -25,10 +26,10 @@ from matplotlib.figure import Figure
 from hsastudy.analysis.brackets import Bracket, levels, panel_brackets
 
 # Fixed metadata so the same data always gives byte-identical files.
-PNG_METADATA = {"Software": None}
-PDF_METADATA = {"Creator": None, "Producer": None, "CreationDate": None}
+PNG_METADATA: dict[str, Any] = {"Software": None}
+PDF_METADATA: dict[str, Any] = {"Creator": None, "Producer": None, "CreationDate": None}
 PNG_DPI = 300
-STYLE = {
+STYLE: dict[str, Any] = {
     "font.size": 8,
     "axes.titlesize": 8,
     "axes.labelsize": 8,
@@ -67,7 +68,7 @@ def styled(draw):
 
     @functools.wraps(draw)
     def wrapper(*args, **kwargs):
-        with matplotlib.rc_context(STYLE):
+        with matplotlib.rc_context(STYLE):  # type: ignore[arg-type]  # (its keys: Literals)
             return draw(*args, **kwargs)
 
     return wrapper
@@ -112,7 +113,10 @@ def save_both(fig: Figure, path_stem: Path, panels_dir: Path | None = None) -> N
     pad = 4 * PNG_DPI / 72
     for ax in fig.axes:
         if ax.get_gid() and ax.get_visible():
-            box = ax.get_tightbbox(canvas.get_renderer()).padded(pad)
+            tight = ax.get_tightbbox(canvas.get_renderer())
+            if tight is None:
+                continue
+            box = tight.padded(pad)
             x0, x1 = max(0, int(box.x0)), min(rgba.shape[1], int(box.x1) + 1)
             y0, y1 = max(0, int(height - box.y1)), min(height, int(height - box.y0) + 1)
             imsave(
@@ -241,6 +245,7 @@ def _panel_height_in(n_levels: int) -> float:
     return BOX_AREA_IN + 0.55 + (GAP_PT + n_levels * LEVEL_PT) / 72 * (n_levels > 0)
 
 
+@styled
 def box_figure(
     panels: list[dict],
     conditions: list[str],
@@ -291,12 +296,12 @@ def box_figure(
     lay_out(fig, kind)
     for row in rows:
         tops = [_top_for(axes[k], levels(brackets[k]), bases[k], scale_tops[k]) for k in row]
-        shared = max(
-            (t for k, t in zip(row, tops, strict=True) if panels[k].get("scale")), default=None
-        )
+        shared = max((t for k, t in zip(row, tops, strict=True) if panels[k].get("scale")),
+                     default=0.0)  # fmt: skip
         for k, top in zip(row, tops, strict=True):
-            scaled = panels[k].get("scale") and shared is not None
-            _draw_brackets(axes[k], brackets[k], bases[k], shared if scaled else top)
+            _draw_brackets(
+                axes[k], brackets[k], bases[k], shared if panels[k].get("scale") else top
+            )
     save_both(fig, path_stem, panels_dir)
     return fig
 
@@ -355,30 +360,6 @@ def rankings_figure(
     lay_out(fig, kind)
     save_both(fig, path_stem)
     return fig
-
-
-@styled
-def metrics_figure(
-    panels: list[dict],
-    conditions: list[str],
-    path_stem: Path,
-    kind: str | None,
-    panels_dir: Path | None = None,
-) -> Figure:
-    """The task metrics of the successful trials, one panel per measure (`box_figure`)."""
-    return box_figure(panels, conditions, path_stem, kind, panels_dir)
-
-
-@styled
-def survey_figure(
-    panels: list[dict],
-    conditions: list[str],
-    path_stem: Path,
-    kind: str | None,
-    panels_dir: Path | None = None,
-) -> Figure:
-    """A questionnaire, one panel per item on the item's scale (`box_figure`)."""
-    return box_figure(panels, conditions, path_stem, kind, panels_dir)
 
 
 # ---- simulation studies ------------------------------------------------------------------------

@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import math
 
-from hsastudy.analysis.stats import ALPHA
-
+ALPHA = 0.05  # stats.ALPHA (tested equal): kept here so that formatting needs no statistics library
 DASH = "–"
 MAX_DECIMALS = 6
 

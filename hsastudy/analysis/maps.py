@@ -27,6 +27,17 @@ CONTACT = "#CC79A7"
 TARGET_MS = 7
 
 
+def _target_marker(style: dict) -> dict:
+    return {
+        "ls": "none",
+        "marker": "D",
+        "ms": TARGET_MS,
+        "mew": 1.3,
+        "mfc": style["mfc"],
+        "mec": style["mec"],
+    }
+
+
 def draw_layout(
     ax, layout: Layout, *, inspect_radius_m: float | None = None, inspected: set[int] | None = None
 ) -> list:
@@ -52,34 +63,12 @@ def draw_layout(
             ax.add_patch(
                 Circle((x, y), inspect_radius_m, fill=False, color=MISSED, ls="--", lw=0.6)
             )
-        ax.plot(
-            x,
-            y,
-            ls="none",
-            marker="D",
-            ms=TARGET_MS,
-            mew=1.3,
-            mfc=style["mfc"],
-            mec=style["mec"],
-            gid=f"target:{style['label']}",
-        )
+        ax.plot(x, y, **_target_marker(style), gid=f"target:{style['label']}")
         ax.annotate(f"T{i + 1}", (x, y), xytext=(6, 5), textcoords="offset points", fontsize=7)
     for state in (None, True, False):
         if state in used:
             s = styles[state]
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    ls="none",
-                    marker="D",
-                    ms=TARGET_MS,
-                    mew=1.3,
-                    mfc=s["mfc"],
-                    mec=s["mec"],
-                    label=s["label"],
-                )
-            )
+            handles.append(Line2D([], [], **_target_marker(s), label=s["label"]))
     sx, sy, yaw = layout.start
     ax.add_patch(Circle((sx, sy), layout.uav_radius_m, color=START))
     heading = (sx + 1.2 * math.cos(yaw), sy + 1.2 * math.sin(yaw))

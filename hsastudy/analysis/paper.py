@@ -15,7 +15,6 @@ from pathlib import Path
 import pandas as pd
 
 from hsastudy.analysis import figures
-from hsastudy.analysis.analyze import TASK_MEASURES
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.surveys import (
     POST_QUESTIONS,
@@ -28,10 +27,12 @@ from hsastudy.study.surveys import (
 
 GROUPS = ("failures", "metrics", "tlx", "post", "rankings")
 ANALYSIS_FILES = ("stats.json", "trials.csv", "means.csv", "tlx.csv", "post.csv", "rankings.csv")
-TASK_TITLES = {
-    "v_avg_mps": "Average speed",
-    "t_collision_s": "Time in contact",
-    "disagreement": "Disagreement",
+# The task metrics' panel titles and axis labels (analyze.TASK_MEASURES' labels, tested equal:
+# here so that drawing needs no statistics library).
+TASK_AXES = {
+    "v_avg_mps": ("Average speed", "V_avg (m/s)"),
+    "t_collision_s": ("Time in contact", "T_collision (s)"),
+    "disagreement": ("Disagreement", "Disagreement (m/s²)"),
 }
 UNTESTED = {"q6": "described, not tested"}  # the paper tests Q1-Q5 and describes Q6
 
@@ -94,7 +95,7 @@ def group_args(tables: Path, group: str, summary: dict) -> tuple:
     if group == "failures":
         return (summary["failures"], conditions)
     if group == "metrics":
-        items = [(k, TASK_TITLES.get(k, k)) for k in TASK_MEASURES]
+        items = [(k, TASK_AXES[k][0]) for k in summary["measures"]]
         panels = _box_panels(
             read_table(tables, "means.csv"),
             "measure",
@@ -105,7 +106,7 @@ def group_args(tables: Path, group: str, summary: dict) -> tuple:
             None,
         )
         for p in panels:
-            p["ylabel"] = TASK_MEASURES[p["key"]]
+            p["ylabel"] = TASK_AXES[p["key"]][1]
         return (panels, conditions)
     if group == "tlx":
         items = [(k, TLX_TEXT[k][0]) for k in TLX_SCALES]
@@ -142,9 +143,9 @@ def group_args(tables: Path, group: str, summary: dict) -> tuple:
 
 DRAW = {
     "failures": figures.failures_figure,
-    "metrics": figures.metrics_figure,
-    "tlx": figures.survey_figure,
-    "post": figures.survey_figure,
+    "metrics": figures.box_figure,
+    "tlx": figures.box_figure,
+    "post": figures.box_figure,
     "rankings": figures.rankings_figure,
 }
 

@@ -15,9 +15,8 @@ from pathlib import Path
 
 from hsastudy import __version__
 from hsastudy.analysis import formatting as fm
-from hsastudy.analysis.analyze import TASK_MEASURES
 from hsastudy.analysis.figures import KIND_TEXT
-from hsastudy.analysis.paper import TASK_TITLES, UNTESTED
+from hsastudy.analysis.paper import TASK_AXES, UNTESTED
 from hsastudy.study.surveys import POST_QUESTIONS, POST_SHORT, RANK_TEXT, TLX_SCALES, TLX_TEXT
 
 CSS = """body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;
@@ -146,7 +145,7 @@ def report_markdown(summary: dict, figures_rel: Path, kind: str) -> str:
     lines += _image(figures_rel / "failures.png", "Number of failures", panel=False)
     lines += ["## Task metrics (successful trials)", ""]
     for key, r in summary["measures"].items():
-        title = f"{TASK_TITLES.get(key, key)}: {TASK_MEASURES.get(key, key)}"
+        title = ": ".join(TASK_AXES.get(key, (key, key)))
         lines += _measure(
             title,
             r,

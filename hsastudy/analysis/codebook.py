@@ -14,8 +14,10 @@ SURVEY = "hsastudy survey (the participant's answer)"
 LOG = "the trial's MCAP log"
 
 # column -> (unit, meaning, source); "" = no unit
+KIND = ("", "the participant's kind: real (a person) or synthetic (a simulated pilot)", "schedule")
 _ID = {
     "participant": ("", "pseudonymous participant id (P.. real, S.. synthetic)", "schedule"),
+    "kind": KIND,
     "condition": ("", "teleoperation condition (NA, HSC, SA, HSA: paper, Table I)", "schedule"),
 }
 TABLES: dict[str, dict[str, tuple[str, str, str]]] = {
@@ -50,6 +52,7 @@ TABLES: dict[str, dict[str, tuple[str, str, str]]] = {
     },
     "failures": {
         "participant": ("", "pseudonymous participant id, or 'all'", ANALYZE),
+        "kind": ("", "the participant's kind (real, synthetic), or what 'all' pools", ANALYZE),
         "condition": _ID["condition"],
         "trials": ("", "trials used", ANALYZE),
         "failures": ("", "trials that ended in a crash", ANALYZE),
@@ -67,12 +70,14 @@ TABLES: dict[str, dict[str, tuple[str, str, str]]] = {
     },
     "rankings": {
         "participant": _ID["participant"],
+        "kind": KIND,
         "criterion": ("", "ranking criterion (favourite, awareness, ...)", SURVEY),
         "condition": _ID["condition"],
         "score": ("points", "4 = ranked best ... 1 = worst", SURVEY),
     },
     "demographics": {
         "participant": _ID["participant"],
+        "kind": KIND,
         "age": ("years", "age as given at `participant add`", "participant.json"),
         "sex": ("", "sex as given at `participant add`", "participant.json"),
         "handedness": ("", "handedness as given at `participant add`", "participant.json"),

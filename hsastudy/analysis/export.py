@@ -39,9 +39,11 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.study.schedule import check_participant_id
 from hsastudy.study.surveys import POST_QUESTIONS, RANK_TEXT, TLX_TEXT
 from hsastudy.study.workspace import Workspace, atomic_write_text, file_sha256, json_text
+from hsastudy.vocab import AttemptStatus
 
 TABLES = ("trials", "means", "failures", "tlx", "post", "rankings")
 DEMOGRAPHICS = ("participant", "age", "sex", "handedness")
+NOT_PERSONAL = ("kind",)  # participant.json may also say whether the participant is synthetic
 IDENTIFYING_NAME = re.compile(
     r"(^|_)(first|last|full|given|family|sur)?_?name|e_?mail|phone|mobile|address|street|"
     r"postcode|zip|birth|dob|initials|ssn|passport|ip_?addr|signature|consent_by",
@@ -79,7 +81,7 @@ def demographics(ws: Workspace, participants: list[str]) -> pd.DataFrame:
     rows = []
     for pid in participants:
         info = ws.participant_info(pid)
-        extra = sorted(set(info) - set(DEMOGRAPHICS))
+        extra = sorted(set(info) - set(DEMOGRAPHICS) - set(NOT_PERSONAL))
         if extra:
             raise HsaStudyError(
                 f"{pid}'s participant.json has the field(s) {', '.join(extra)}: only "
@@ -148,7 +150,7 @@ def tick_table(root: Path, trials: pd.DataFrame, workers: int | None = None):
 
     from hsastudy.workers import worker_pool
 
-    readable = trials[trials["status"] != "unreadable"]
+    readable = trials[trials["status"] != AttemptStatus.UNREADABLE]
     jobs = [(root / r.file, {"participant": str(r.participant), "condition": str(r.condition),
                              "block": int(r.block), "trial": int(r.trial),
                              "attempt": int(r.attempt), "used": bool(r.used)})

@@ -24,6 +24,7 @@ import matplotlib
 from matplotlib.figure import Figure
 
 from hsastudy.analysis.brackets import Bracket, levels, panel_brackets
+from hsastudy.vocab import ParticipantKind
 
 # Fixed metadata so the same data always gives byte-identical files.
 PNG_METADATA: dict[str, Any] = {"Software": None}
@@ -48,10 +49,11 @@ STYLE: dict[str, Any] = {
 CONDITION_COLORS = {"NA": "#999999", "HSC": "#0072B2", "SA": "#E69F00", "HSA": "#009E73"}
 COLUMN_WIDTH_IN = 3.5  # an IEEE column
 # Who the data come from: every figure says it (`kind_of` in paper.py reads the analysis).
+MIXED = "mixed"  # an analysis that pools both kinds (on request only)
 KIND_TEXT = {
-    "synthetic": ("synthetic data (simulated participants)", "#b00020"),
-    "real": ("real participants", "#555555"),
-    "mixed": ("real and synthetic participants pooled", "#b00020"),
+    ParticipantKind.SYNTHETIC: ("synthetic data (simulated participants)", "#b00020"),
+    ParticipantKind.REAL: ("real participants", "#555555"),
+    MIXED: ("real and synthetic participants pooled", "#b00020"),
 }
 KIND_STRIP_PT = 12  # the strip below every label that holds the kind line
 
@@ -389,7 +391,7 @@ def power_figure(table, path_stem: Path, titles: dict[str, str] | None = None) -
         ax.set_title((titles or {}).get(measure, measure))
     axes[0][0].set_ylabel("power")
     axes[0][-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=6, frameon=False)
-    lay_out(fig, "synthetic")
+    lay_out(fig, ParticipantKind.SYNTHETIC)
     save_both(fig, path_stem)
     return fig
 
@@ -419,6 +421,6 @@ def sweep_figure(table, key: str, path_stem: Path) -> Figure:
         ax.set_xlabel(key)
         ax.set_title(m)
     axes[0][0].legend(fontsize=6, frameon=False)
-    lay_out(fig, "synthetic")
+    lay_out(fig, ParticipantKind.SYNTHETIC)
     save_both(fig, path_stem)
     return fig

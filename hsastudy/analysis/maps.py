@@ -148,10 +148,12 @@ def trajectory_figure(
             mfc="black",
             mec="white",
             mew=0.8,
-            gid="crash",
+            gid=EventKind.CRASH,
         )
         handles.append(
-            Line2D([], [], ls="none", marker="X", ms=9, mfc="black", mec="white", label="crash")
+            Line2D(
+                [], [], ls="none", marker="X", ms=9, mfc="black", mec="white", label=EventKind.CRASH
+            )
         )
     _legend_outside(ax, handles)
     ax.set_title(title)
@@ -175,7 +177,7 @@ def overlay_figure(paths: dict[str, list], start, arena_m, path: Path, kind: str
         for pos, crashed in paths[c]:
             ax.plot(pos[:, 0], pos[:, 1], color=color(c), lw=0.6, alpha=0.6)
             if crashed:
-                ax.plot(pos[-1, 0], pos[-1, 1], "X", color="black", ms=4, gid="crash")
+                ax.plot(pos[-1, 0], pos[-1, 1], "X", color="black", ms=4, gid=EventKind.CRASH)
         ax.plot(start[0], start[1], "o", color=START, ms=4)
         ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=0.8, color="black"))
         ax.set_xlim(-0.5, w + 0.5)

@@ -24,6 +24,7 @@ from hsastudy.study.surveys import (
     TLX_SCALES,
     TLX_TEXT,
 )
+from hsastudy.vocab import ParticipantKind
 
 GROUPS = ("failures", "metrics", "tlx", "post", "rankings")
 ANALYSIS_FILES = ("stats.json", "trials.csv", "means.csv", "tlx.csv", "post.csv", "rankings.csv")
@@ -55,16 +56,19 @@ def read_summary(tables: Path) -> dict:
 
 
 def kind_of(tables: Path, summary: dict | None = None) -> str:
-    """Which participants the analysis holds: "synthetic", "real" or "mixed". From the
-    summary's `participant_kind` when the analysis records it, else from the ids of the trials
-    it used (S.. synthetic, the others real)."""
+    """Which participants the analysis holds: real, synthetic or mixed (`figures.KIND_TEXT`).
+    From the summary's "participants" record where the analysis writes one (its kind "all" is
+    a pooled analysis: mixed), else from the ids of the trials it used (S.. synthetic)."""
     summary = summary if summary is not None else read_summary(tables)
-    if summary.get("participant_kind") in figures.KIND_TEXT:
-        return summary["participant_kind"]
+    held = (summary.get("participants") or {}).get("kind")
+    if held in figures.KIND_TEXT or held == "all":
+        return figures.MIXED if held == "all" else str(held)
     trials = read_table(tables, "trials.csv")
     ids = trials.loc[trials["used"].astype(str) == "True", "participant"].astype(str)
     synthetic = ids.str.startswith("S")
-    return "synthetic" if synthetic.all() else "real" if not synthetic.any() else "mixed"
+    if synthetic.all():
+        return ParticipantKind.SYNTHETIC
+    return ParticipantKind.REAL if not synthetic.any() else figures.MIXED
 
 
 def _box_panels(

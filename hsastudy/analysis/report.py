@@ -18,6 +18,7 @@ from hsastudy.analysis import formatting as fm
 from hsastudy.analysis.figures import KIND_TEXT
 from hsastudy.analysis.paper import TASK_AXES, UNTESTED
 from hsastudy.study.surveys import POST_QUESTIONS, POST_SHORT, RANK_TEXT, TLX_SCALES, TLX_TEXT
+from hsastudy.vocab import ParticipantKind
 
 CSS = """body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;
 line-height:1.45;color:#222}table{border-collapse:collapse;font-size:13px;margin:.6em 0}
@@ -110,7 +111,7 @@ def report_markdown(summary: dict, figures_rel: Path, kind: str) -> str:
         "significant omnibus. Marks: \\*\\*\\* p < .001, \\*\\* p < .01, \\* p < .05.",
         "",
     ]
-    if kind != "real":
+    if kind != ParticipantKind.REAL:
         lines += [
             "Questionnaire and ranking answers of synthetic participants come from a "
             "model of their own trials: agreement with the paper there is built in, not "

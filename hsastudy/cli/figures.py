@@ -129,10 +129,11 @@ def figures_overlay(
     study: StudyOpt = None,
 ):
     """All paths per condition, overlaid on the common start pose."""
+    from hsastudy.analysis.figures import MIXED
     from hsastudy.analysis.maps import overlay_figure
     from hsastudy.logs.mcaplog import read_trial
     from hsastudy.runner import scan_attempts
-    from hsastudy.vocab import AttemptStatus, Outcome
+    from hsastudy.vocab import AttemptStatus, Outcome, ParticipantKind
 
     c = context(study, protocol, root)
     p, ws = c.protocol, c.ws
@@ -144,12 +145,11 @@ def figures_overlay(
             if a.status != AttemptStatus.COMPLETE or a.condition not in paths:
                 continue
             log = read_trial(a.path)
-            synthetic.add(log.trial["input"].get("kind") == "synthetic")
+            synthetic.add(log.trial["input"].get("kind") == ParticipantKind.SYNTHETIC)
             paths[a.condition].append((log.ticks["pos_m"], log.outcome == Outcome.CRASH))
     if not any(paths.values()):
         raise HsaStudyError(f"no complete trial logs under {ws.root}/")
-    kind = {frozenset([True]): "synthetic", frozenset([False]): "real"}.get(
-        frozenset(synthetic), "mixed"
-    )
+    kinds = {frozenset([True]): ParticipantKind.SYNTHETIC, frozenset([False]): ParticipantKind.REAL}
+    kind = kinds.get(frozenset(synthetic), MIXED)
     overlay_figure(paths, p.uav.start_xy_m, (p.arena.width_m, p.arena.height_m), output, kind)
     out.print(f"wrote {escape(str(output))}")

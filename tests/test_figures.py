@@ -415,3 +415,20 @@ def test_drawing_needs_no_statistics_library_and_agrees_with_the_analysis():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stderr
+
+
+def test_figures_redo_nothing_unless_the_data_are_newer_than_the_analysis(tables, tmp_path):
+    import os
+
+    from hsastudy.analysis.paper import analysis_is_current
+
+    root = tmp_path / "participants"
+    log = root / "P01" / "trials" / "t01_NA_a1.mcap"
+    log.parent.mkdir(parents=True)
+    log.write_bytes(b"")
+    made = (tables / "stats.json").stat().st_mtime
+    os.utime(log, (made - 10, made - 10))
+    assert analysis_is_current(root, tables)
+    os.utime(log, (made + 10, made + 10))  # a trial flown after the analysis
+    assert not analysis_is_current(root, tables)
+    assert not analysis_is_current(root, tmp_path)  # no analysis at all

@@ -4,10 +4,18 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.layout import Layout, all_reachable, check_layout, generate_layout
+from hsastudy.study.layout import (
+    Layout,
+    _all_connected,
+    all_reachable,
+    check_layout,
+    generate_layout,
+)
 from hsastudy.study.schedule import layout_seed
 
 
@@ -78,3 +86,48 @@ def test_crowded_protocol_fails_fast_with_the_rule(protocol):
     with pytest.raises(HsaStudyError, match="tree_spacing"):
         generate_layout(1, crowded)
     assert time.perf_counter() - t0 < 10
+
+
+# sha256 over trees.tobytes() + targets.tobytes() of seeds 0..99 (the shipped protocol) and 0..19
+# (51 trees: most draws fail and are redrawn), written by the first sampler (one batch of darts
+# drawn per point, reachability by scipy.ndimage.label) before the sampler was compiled.
+FIRST_SAMPLER_DIGESTS = {
+    45: (100, "1e3779947e29ad1dc0bb71e942d4df43036dbcace1601363864d91f888a9eaba"),
+    51: (20, "f688aaa5e937000bd9e092ff626d7ddef293b0511e043e9e76abf1fffaef5b30"),
+}
+
+
+@pytest.mark.parametrize("trees", sorted(FIRST_SAMPLER_DIGESTS))
+def test_layouts_are_the_bytes_the_first_sampler_drew(protocol, trees):
+    import hashlib
+
+    data = protocol.to_dict()
+    data["trees"]["count"] = trees
+    p = protocol_mod.from_dict(data)
+    seeds, expected = FIRST_SAMPLER_DIGESTS[trees]
+    digest = hashlib.sha256()
+    for seed in range(seeds):
+        layout = generate_layout(seed, p)
+        digest.update(layout.trees.tobytes() + layout.targets.tobytes())
+    assert digest.hexdigest() == expected
+
+
+@given(
+    st.integers(2, 30).flatmap(
+        lambda nx: st.tuples(
+            st.lists(st.lists(st.booleans(), min_size=12, max_size=12), min_size=nx, max_size=nx),
+            st.lists(st.tuples(st.integers(0, nx - 1), st.integers(0, 11)), min_size=1,
+                     max_size=5),
+        )
+    )
+)  # fmt: skip
+def test_connectivity_is_scipy_labels(grid_and_cells):
+    """_all_connected answers as 4-connected labelling (scipy.ndimage.label) would."""
+    from scipy import ndimage
+
+    grid, cells = grid_and_cells
+    free = np.array(grid, dtype=bool)
+    labels, _ = ndimage.label(free)
+    home = labels[cells[0]]
+    expected = home != 0 and all(labels[c] == home for c in cells[1:])
+    assert _all_connected(free, np.array(cells, dtype=np.int64)) == expected

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import ndimage
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.protocol import Protocol
@@ -144,95 +143,168 @@ def free_space_grid(layout: Layout, cell_m: float) -> tuple[np.ndarray, np.ndarr
     free = np.ones((len(xs), len(ys)), dtype=bool)
     free[(xs < r_uav) | (xs > w - r_uav), :] = False
     free[:, (ys < r_uav) | (ys > h - r_uav)] = False
-    r = layout.tree_radius_m + r_uav
-    for cx, cy in layout.trees:  # mark each inflated trunk inside its bounding box only
-        i0, i1 = np.searchsorted(xs, [cx - r, cx + r])
-        j0, j1 = np.searchsorted(ys, [cy - r, cy + r])
-        dx = xs[i0:i1, None] - cx
-        dy = ys[None, j0:j1] - cy
-        free[i0:i1, j0:j1] &= dx * dx + dy * dy >= r * r
+    block_discs(free, xs, ys, np.ascontiguousarray(layout.trees, dtype=float),
+                 layout.tree_radius_m + r_uav)  # fmt: skip
     return free, xs, ys
+
+
+@njit(cache=True)
+def block_discs(free, xs, ys, centres, r) -> None:
+    """Mark every cell centre strictly within r of a centre as blocked, each disc inside its
+    bounding box only (xs, ys ascending)."""
+    for q in range(centres.shape[0]):
+        cx, cy = centres[q, 0], centres[q, 1]
+        i0, i1 = np.searchsorted(xs, cx - r), np.searchsorted(xs, cx + r)
+        j0, j1 = np.searchsorted(ys, cy - r), np.searchsorted(ys, cy + r)
+        for i in range(i0, i1):
+            dx = xs[i] - cx
+            for j in range(j0, j1):
+                dy = ys[j] - cy
+                if not dx * dx + dy * dy >= r * r:
+                    free[i, j] = False
 
 
 def all_reachable(layout: Layout, cell_m: float) -> bool:
     """Whether every target lies in the start's 4-connected free component (a conservative test)."""
     free, xs, ys = free_space_grid(layout, cell_m)
-    labels, _ = ndimage.label(free)
 
-    def label_at(x, y):
-        return labels[min(int(x / cell_m), len(xs) - 1), min(int(y / cell_m), len(ys) - 1)]
+    def cell(x, y):
+        return min(int(x / cell_m), len(xs) - 1), min(int(y / cell_m), len(ys) - 1)
 
-    home = label_at(*layout.start[:2])
-    return home != 0 and all(label_at(x, y) == home for x, y in layout.targets)
+    cells = np.array([cell(*layout.start[:2]), *(cell(x, y) for x, y in layout.targets)])
+    return bool(_all_connected(free, cells.reshape(-1, 2).astype(np.int64)))
+
+
+@njit(cache=True)
+def _all_connected(free, cells) -> bool:
+    """Whether cells[1:] (rows of (i, j)) all lie in the 4-connected component of free cells
+    that holds cells[0] (False if cells[0] is blocked).
+
+    The free cells of each row i are cut into runs of consecutive j; runs of neighbouring rows
+    that share a column are joined (union-find), so the grid is read once."""
+    nx, ny = free.shape
+    parent = np.empty(nx * (ny // 2 + 1), dtype=np.int64)
+    lo = np.empty_like(parent)
+    hi = np.empty_like(parent)
+    first = np.empty(nx + 1, dtype=np.int64)  # the runs of row i: first[i]:first[i + 1]
+    n_runs = 0
+    for i in range(nx):
+        first[i] = n_runs
+        j = 0
+        while j < ny:
+            if free[i, j]:
+                k = j + 1
+                while k < ny and free[i, k]:
+                    k += 1
+                parent[n_runs], lo[n_runs], hi[n_runs] = n_runs, j, k
+                n_runs += 1
+                j = k + 1
+            else:
+                j += 1
+        if i:  # join each run with the runs of the row before that share a column with it
+            p = first[i - 1]
+            for r in range(first[i], n_runs):
+                while p < first[i] and hi[p] <= lo[r]:
+                    p += 1
+                q = p
+                while q < first[i] and lo[q] < hi[r]:
+                    a, b = _root(parent, q), _root(parent, r)
+                    if a != b:
+                        parent[max(a, b)] = min(a, b)
+                    q += 1
+    first[nx] = n_runs
+    home = -1
+    for k in range(cells.shape[0]):
+        i, j = cells[k, 0] % nx, cells[k, 1] % ny  # (negative indices as numpy reads them)
+        r = first[i]
+        while r < first[i + 1] and hi[r] <= j:
+            r += 1
+        if r == first[i + 1] or lo[r] > j:  # a blocked cell
+            return False
+        if k == 0:
+            home = _root(parent, r)
+        elif _root(parent, r) != home:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _root(parent, r) -> int:
+    while parent[r] != r:
+        parent[r] = parent[parent[r]]
+        r = parent[r]
+    return r
 
 
 # ---- sampling -----------------------------------------------------------------------------
-def _place(rng: np.random.Generator, n: int, low, high, rules) -> np.ndarray | None:
-    """Place n points one at a time, each the first of a batch of uniform darts that keeps every
-    rule: rules(placed (m, 2)) -> [(points (k, 2), distance), ...], a dart being kept only at
-    `distance` or more from each of the `points`. None if a point cannot be placed."""
-    placed = np.zeros((0, 2))
-    for _ in range(n):
-        darts = rng.uniform(low, high, size=(CANDIDATES_PER_OBJECT, 2))
-        groups = rules(placed)
-        groups += [(np.zeros((0, 2)), 0.0)] * (3 - len(groups))
-        (a, da), (b, db), (c, dc) = groups
-        k = _first_far(darts, a, da, b, db, c, dc)
-        if k < 0:
-            return None
-        placed = np.vstack([placed, darts[k]])
+def _place(
+    rng: np.random.Generator, n: int, low, high, self_min: float, fixed: np.ndarray, fixed_min
+) -> np.ndarray | None:
+    """Place n points one at a time, each the first of its batch of CANDIDATES_PER_OBJECT
+    uniform darts that lies at least self_min from every point placed before it and at least
+    fixed_min[q] from each fixed[q]. None if a point cannot be placed.
+
+    The batches are drawn at once, (n, CANDIDATES_PER_OBJECT, 2): the same numbers, in the
+    same order, as one batch per point; when point m fails, the generator is left where one
+    batch per point would have left it (after m + 1 batches), so the next draw is unchanged."""
+    before = rng.bit_generator.state
+    darts = rng.uniform(low, high, size=(n, CANDIDATES_PER_OBJECT, 2))
+    placed = np.empty((n, 2))
+    m = _place_darts(darts, self_min, fixed, np.asarray(fixed_min, dtype=float), placed)
+    if m < n:
+        rng.bit_generator.state = before
+        rng.bit_generator.advance((m + 1) * CANDIDATES_PER_OBJECT * 2)  # one double per draw
+        return None
     return placed
 
 
 @njit(cache=True)
-def _first_far(darts, a, da, b, db, c, dc) -> int:
-    """The index of the first dart at least da from every point of a, db from b and dc from c
-    (squared distances against squared limits, as numpy would); -1 if none is."""
-    for i in range(darts.shape[0]):
-        x, y = darts[i, 0], darts[i, 1]
-        ok = True
-        for pts, d in ((a, da), (b, db), (c, dc)):
-            for j in range(pts.shape[0]):
-                dx, dy = x - pts[j, 0], y - pts[j, 1]
-                if not dx * dx + dy * dy >= d * d:
+def _place_darts(darts, self_min, fixed, fixed_min, placed) -> int:
+    """Fill placed[k] with the first dart of darts[k] that keeps the distances (squared
+    distances against squared limits, as numpy would); returns how many points were placed."""
+    for k in range(darts.shape[0]):
+        found = -1
+        for i in range(darts.shape[1]):
+            x, y = darts[k, i, 0], darts[k, i, 1]
+            ok = True
+            for j in range(k):
+                dx, dy = x - placed[j, 0], y - placed[j, 1]
+                if not dx * dx + dy * dy >= self_min * self_min:
                     ok = False
                     break
-            if not ok:
+            for q in range(fixed.shape[0]):
+                if not ok:
+                    break
+                dx, dy = x - fixed[q, 0], y - fixed[q, 1]
+                if not dx * dx + dy * dy >= fixed_min[q] * fixed_min[q]:
+                    ok = False
+            if ok:
+                found = i
                 break
-        if ok:
-            return i
-    return -1
+        if found < 0:
+            return k
+        placed[k, 0], placed[k, 1] = darts[k, found, 0], darts[k, found, 1]
+    return darts.shape[0]
 
 
 def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
     """One draw: (layout, "") if it meets every rule, else (None, the first rule it broke)."""
     w, h = p.arena.width_m, p.arena.height_m
-    start = np.asarray(p.uav.start_xy_m)
+    start = np.asarray(p.uav.start_xy_m, dtype=float)[None]
     clear = p.uav.start_clear_radius_m
     spacing = 2 * p.trees.radius_m + p.trees.min_gap_m
     inset = p.trees.radius_m + p.trees.edge_margin_m
-    trees = _place(
-        rng,
-        p.trees.count,
-        [inset, inset],
-        [w - inset, h - inset],
-        lambda placed: [(placed, spacing), (start[None], clear)],
-    )
+    trees = _place(rng, p.trees.count, [inset, inset], [w - inset, h - inset], spacing, start,
+                   [clear])  # fmt: skip
     if trees is None:
         return None, "tree_spacing"
     e = p.targets.edge_clearance_m
     target_tree_dist = p.trees.radius_m + p.targets.tree_clearance_m
+    near = max(clear, p.targets.min_start_distance_m)
     targets = _place(
-        rng,
-        p.targets.count,
-        [e, e],
-        [w - e, h - e],
-        lambda placed: [
-            (placed, p.targets.min_separation_m),
-            (trees, target_tree_dist),
-            (start[None], max(clear, p.targets.min_start_distance_m)),
-        ],
-    )
+        rng, p.targets.count, [e, e], [w - e, h - e], p.targets.min_separation_m,
+        np.vstack([trees, start]), [target_tree_dist] * len(trees) + [near],
+    )  # fmt: skip
     if targets is None:
         return None, "target_trees"
     layout = Layout(
@@ -241,7 +313,7 @@ def _draw(rng: np.random.Generator, p: Protocol) -> tuple[Layout | None, str]:
         tree_radius_m=p.trees.radius_m,
         uav_radius_m=p.uav.radius_m,
         targets=targets,
-        start=(float(start[0]), float(start[1]), p.uav.start_yaw_rad),
+        start=(float(start[0, 0]), float(start[0, 1]), p.uav.start_yaw_rad),
     )
     broken = check_layout(layout, p)
     return (layout, "") if not broken else (None, broken[0])

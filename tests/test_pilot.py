@@ -5,10 +5,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from hsastudy.engine import kernel_pilot, sim
 from hsastudy.engine.reference import ReferenceEngine
-from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill, plan_route
+from hsastudy.inputs.pilot import Skill, SyntheticPilot, _grid_path, draw_skill, plan_route
 from hsastudy.inputs.pilot_reference import ReferencePilot
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
@@ -27,6 +29,43 @@ def test_route_keeps_the_planned_clearance(protocol):
                 q = a + t * (b - a)
                 # the leg's ends are the start and targets, placed >= 1.5 m from trunk centres
                 assert np.hypot(*(layout.trees - q).T).min() >= clear - 0.15
+
+
+@given(
+    st.lists(st.lists(st.booleans(), min_size=9, max_size=9), min_size=2, max_size=14),
+    st.data(),
+)
+def test_grid_path_is_a_shortest_path(grid, data):
+    """The compiled A* finds a path as short as scipy's Dijkstra on the same 8-connected grid
+    (steps of 1 and sqrt 2), made of steps between free neighbours; [dst] when unreachable."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    free = np.array(grid, dtype=bool)
+    nx, ny = free.shape
+    cells = np.flatnonzero(free)
+    if len(cells) == 0:
+        return
+    src = data.draw(st.sampled_from(cells.tolist()))
+    dst = data.draw(st.sampled_from(cells.tolist()))
+    rows, cols, weights = [], [], []
+    for c in cells:
+        i, j = divmod(int(c), ny)
+        for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            a, b = i + di, j + dj
+            if 0 <= a < nx and 0 <= b < ny and free[a, b]:
+                rows.append(c), cols.append(a * ny + b), weights.append(math.hypot(di, dj))
+    graph = coo_matrix((weights, (rows, cols)), shape=(nx * ny, nx * ny)).tocsr()
+    shortest = dijkstra(graph, directed=False, indices=src)[dst]
+    path = _grid_path(free, src, dst)
+    if not np.isfinite(shortest):
+        assert path.tolist() == [dst]
+        return
+    assert path[0] == src and path[-1] == dst and free.ravel()[path].all()
+    i, j = np.divmod(path, ny)
+    steps = np.abs(np.diff(i)), np.abs(np.diff(j))
+    assert (np.maximum(*steps) == 1).all()
+    assert np.hypot(*steps).sum() == pytest.approx(shortest, rel=1e-12)
 
 
 def test_arm_settles_at_force_over_stiffness(protocol):

@@ -1,8 +1,9 @@
 """A synthetic participant: plans a route, flies it with a hand that has delay, noise and a
 finite stiffness, and feels the force. Clearly synthetic (ids S01…); a model, not data.
 
-- Route: targets in nearest-neighbour order; each leg planned on an 8-connected grid whose free
-  cells keep the UAV's disc `margin` clear of every trunk, then shortened by line of sight.
+- Route: targets in nearest-neighbour order; each leg a shortest path on an 8-connected grid
+  whose free cells keep the UAV's disc `margin` clear of every trunk (Dijkstra, compiled),
+  then shortened by line of sight.
 - Control: pure pursuit of a look-ahead point with a preferred speed, slowing down to hover over
   each target and pressing inspect there; the yaw buttons turn the camera toward the direction of
   travel. The hand acts on what it saw `reaction_s` ago and adds smooth motor noise.
@@ -18,13 +19,11 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from numba import njit
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from hsastudy.engine import kernel_pilot
 from hsastudy.inputs import SourceBase
 from hsastudy.records import Sample
-from hsastudy.study.layout import Layout
+from hsastudy.study.layout import Layout, block_discs
 from hsastudy.study.protocol import Protocol
 
 GRID_M = 0.2  # planning grid cell
@@ -89,48 +88,23 @@ def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
     """The legs in visiting order: (target index, polyline (k, 2) in m) from the start to the
     first target, then from each target to the next."""
     w, h = layout.arena_m
-    trees = layout.trees
+    trees = np.ascontiguousarray(layout.trees, dtype=float)
     clear = layout.tree_radius_m + layout.uav_radius_m + margin_m
+    edge = layout.uav_radius_m + margin_m
     xs, ys = np.arange(GRID_M / 2, w, GRID_M), np.arange(GRID_M / 2, h, GRID_M)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    free = (X > layout.uav_radius_m + margin_m) & (X < w - layout.uav_radius_m - margin_m)
-    free &= (Y > layout.uav_radius_m + margin_m) & (Y < h - layout.uav_radius_m - margin_m)
-    for cx, cy in trees:  # each inflated trunk within its bounding box (outside it: free anyway)
-        i0, i1 = np.searchsorted(xs, [cx - clear, cx + clear])
-        j0, j1 = np.searchsorted(ys, [cy - clear, cy + clear])
-        box = (X[i0:i1, j0:j1] - cx) ** 2 + (Y[i0:i1, j0:j1] - cy) ** 2 >= clear * clear
-        free[i0:i1, j0:j1] &= box
+    x_ok = (xs > edge) & (xs < w - layout.uav_radius_m - margin_m)
+    free = x_ok[:, None] & ((ys > edge) & (ys < h - layout.uav_radius_m - margin_m))[None, :]
+    block_discs(free, xs, ys, trees, clear)
     nx, ny = free.shape
-    ids = np.arange(nx * ny).reshape(nx, ny)
-    rows, cols, wts = [], [], []
-    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        a = free[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)]
-        b = (
-            free[max(0, di) :, max(0, dj) :][: a.shape[0], : a.shape[1]]
-            if dj >= 0
-            else free[di:, : ny + dj][: a.shape[0], : a.shape[1]]
-        )
-        ia = ids[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)]
-        ib = (
-            ids[max(0, di) :, max(0, dj) :][: a.shape[0], : a.shape[1]]
-            if dj >= 0
-            else ids[di:, : ny + dj][: a.shape[0], : a.shape[1]]
-        )
-        ok = a & b
-        rows.append(ia[ok])
-        cols.append(ib[ok])
-        wts.append(np.full(int(ok.sum()), GRID_M * math.hypot(di, dj)))
-    r, c, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-    graph = coo_matrix((wt, (r, c)), shape=(nx * ny, nx * ny)).tocsr()
 
     def cell(p):
-        i = int(np.clip(round((p[0] - GRID_M / 2) / GRID_M), 0, nx - 1))
-        j = int(np.clip(round((p[1] - GRID_M / 2) / GRID_M), 0, ny - 1))
+        i = min(max(round((p[0] - GRID_M / 2) / GRID_M), 0), nx - 1)
+        j = min(max(round((p[1] - GRID_M / 2) / GRID_M), 0), ny - 1)
         if not free[i, j]:  # nearest free cell
             fi, fj = np.nonzero(free)
             k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
             i, j = int(fi[k]), int(fj[k])
-        return int(ids[i, j])
+        return i * ny + j
 
     # Nearest-neighbour order of targets, by straight-line distance.
     pos = np.asarray(layout.start[:2], dtype=float)
@@ -145,24 +119,129 @@ def plan_route(layout: Layout, margin_m: float) -> list[tuple[int, np.ndarray]]:
     here = np.asarray(layout.start[:2], dtype=float)
     for k in order:
         goal = np.asarray(layout.targets[k], dtype=float)
-        src, dst = cell(here), cell(goal)
-        _, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
-        path = [dst]
-        while path[-1] != src and pred[path[-1]] >= 0:
-            path.append(int(pred[path[-1]]))
-        pts = [here] + [np.array([xs[n // ny], ys[n % ny]]) for n in reversed(path)] + [goal]
-        # Shortcut by line of sight (keeps the planned clearance).
-        short = [pts[0]]
-        i = 0
-        while i < len(pts) - 1:
-            j = len(pts) - 1
-            while j > i + 1 and not _segment_clear(pts[i], pts[j], trees, clear):
-                j -= 1
-            short.append(pts[j])
-            i = j
-        legs.append((k, np.array(short)))
+        path = _grid_path(free, cell(here), cell(goal))
+        legs.append((k, _leg(here, goal, path, xs, ys, trees, clear)))
         here = goal
     return legs
+
+
+STEPS = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)])
+STEP_CELLS = np.hypot(STEPS[:, 0], STEPS[:, 1])  # each step's length in cells
+DIAGONAL = math.sqrt(2.0)
+
+
+@njit(cache=True)
+def _grid_path(free, src: int, dst: int) -> np.ndarray:
+    """The cells (flat indices i * ny + j) of a shortest 8-connected path of free cells from
+    src to dst, both included (steps of 1 and sqrt(2) cells; a diagonal step needs only its two
+    ends free); [dst] when dst cannot be reached.
+
+    A* with the octile distance to dst (a consistent heuristic: the path is a shortest one) on
+    a binary heap, stopped when dst is settled. Of equally short paths, the one found first:
+    cells settled in order of distance + heuristic, then of index; neighbours in the order of
+    STEPS; a cell's predecessor changes only on a strictly shorter distance."""
+    nx, ny = free.shape
+    dist = np.full(nx * ny, np.inf)
+    pred = np.full(nx * ny, -1, dtype=np.int64)
+    done = np.zeros(nx * ny, dtype=np.bool_)
+    cap = 8 * nx * ny + 1  # every relaxation pushes once at most
+    heap_d = np.empty(cap)
+    heap_c = np.empty(cap, dtype=np.int64)
+    di, dj = dst // ny, dst % ny
+    dist[src] = 0.0
+    heap_d[0], heap_c[0], size = 0.0, src, 1
+    while size:
+        c = heap_c[0]
+        size -= 1
+        _sift_down(heap_d, heap_c, size, heap_d[size], heap_c[size])
+        if done[c]:
+            continue
+        done[c] = True
+        if c == dst:
+            break
+        i, j = c // ny, c % ny
+        for s in range(STEPS.shape[0]):
+            a, b = i + STEPS[s, 0], j + STEPS[s, 1]
+            if 0 <= a < nx and 0 <= b < ny and free[a, b]:
+                n = a * ny + b
+                nd = dist[c] + STEP_CELLS[s]
+                if not done[n] and nd < dist[n]:
+                    dist[n], pred[n] = nd, c
+                    da, db = abs(a - di), abs(b - dj)
+                    h = abs(da - db) + DIAGONAL * min(da, db)  # octile distance to dst
+                    _sift_up(heap_d, heap_c, size, nd + h, n)
+                    size += 1
+    length = 1
+    c = dst
+    while c != src and pred[c] >= 0:
+        c = pred[c]
+        length += 1
+    path = np.empty(length, dtype=np.int64)
+    c = dst
+    for k in range(length - 1, -1, -1):
+        path[k] = c
+        c = pred[c]
+    return path
+
+
+@njit(cache=True, inline="always")
+def _before(d1, c1, d2, c2) -> bool:
+    return d1 < d2 or (d1 == d2 and c1 < c2)
+
+
+@njit(cache=True, inline="always")
+def _sift_up(heap_d, heap_c, k, d, c) -> None:
+    """Insert (d, c) into the heap of size k (it grows to k + 1)."""
+    while k:
+        parent = (k - 1) // 2
+        if not _before(d, c, heap_d[parent], heap_c[parent]):
+            break
+        heap_d[k], heap_c[k] = heap_d[parent], heap_c[parent]
+        k = parent
+    heap_d[k], heap_c[k] = d, c
+
+
+@njit(cache=True, inline="always")
+def _sift_down(heap_d, heap_c, size, d, c) -> None:
+    """Put (d, c) (the former last item) at the root of the heap of `size` items and restore
+    the heap order."""
+    k = 0
+    while True:
+        child = 2 * k + 1
+        if child >= size:
+            break
+        if child + 1 < size and _before(heap_d[child + 1], heap_c[child + 1], heap_d[child],
+                                        heap_c[child]):  # fmt: skip
+            child += 1
+        if not _before(heap_d[child], heap_c[child], d, c):
+            break
+        heap_d[k], heap_c[k] = heap_d[child], heap_c[child]
+        k = child
+    if size:
+        heap_d[k], heap_c[k] = d, c
+
+
+@njit(cache=True)
+def _leg(here, goal, path, xs, ys, trees, clear) -> np.ndarray:
+    """here, the centres of the path's cells, goal: shortened by line of sight (a point is
+    skipped when the segment past it keeps the planned clearance), (k, 2) in m."""
+    ny = ys.shape[0]
+    pts = np.empty((path.shape[0] + 2, 2))
+    pts[0] = here
+    for k in range(path.shape[0]):
+        pts[k + 1, 0], pts[k + 1, 1] = xs[path[k] // ny], ys[path[k] % ny]
+    pts[-1] = goal
+    keep = np.empty(pts.shape[0], dtype=np.int64)
+    keep[0], n = 0, 1
+    i = 0
+    while i < pts.shape[0] - 1:
+        j = pts.shape[0] - 1
+        while j > i + 1 and not _segment_clear(pts[i], pts[j], trees, clear):
+            j -= 1
+        keep[n] = j
+        n += 1
+        i = j
+    return pts[keep[:n]].copy()
 
 
 # ---- the hand -----------------------------------------------------------------------------

@@ -13,8 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy.analysis.analyze import collect_trials
-from hsastudy.batch.power import run_power, study_findings, wilson
+from hsastudy.analysis.analyze import collect_trials, participant_means, task_statistics
+from hsastudy.batch.power import batch_findings, effects, run_power, wilson
 from hsastudy.batch.simulate import fly_study
 from hsastudy.demo import run_synthetic_study
 from tests.conftest import free_port
@@ -47,18 +47,48 @@ def _power(protocol, out, **kw):
     return run_power(protocol, SIZES, 2, out, seed=3, **kw)
 
 
+def _findings_one_study_at_a_time(protocol, n, seed, alpha=0.05) -> dict:
+    """A study analysed as `analyze` analyses one: its trials table, participant means and
+    stats (pingouin) per measure, Tukey pairs where the rANOVA is significant."""
+    trials = fly_study(protocol, n, seed)
+    conditions = list(protocol.condition_names)
+    results = task_statistics(participant_means(trials), trials, conditions, alpha)
+    found, n_subjects = {}, {}
+    for measure, r in results.items():
+        n_subjects[measure] = r["anova"]["n_subjects"] if "anova" in r else None
+        if "anova" not in r:
+            found[measure] = None
+            continue
+        omnibus = r["anova"]["p"] < alpha
+        pairs = {f"{t['a']}-{t['b']}": t["significant"] for t in r["posthoc"]}
+        hits = [omnibus] + [omnibus and pairs.get(e, False) for e in effects(conditions)[1:]]
+        found[measure] = "".join("1" if hit else "0" for hit in hits)
+    crashes = [int(((trials["condition"] == c) & (trials["outcome"] == "crash")).sum())
+               for c in conditions]  # fmt: skip
+    return {"found": found, "n_subjects": n_subjects, "crashes": crashes}
+
+
+def test_studies_in_bulk_find_what_each_study_analysed_alone_finds(protocol):
+    seeds = [11, 12, 13, 14]
+    bulk = batch_findings(protocol, 4, seeds, 0.05)
+    for seed, ours in zip(seeds, bulk, strict=True):
+        alone = _findings_one_study_at_a_time(protocol, 4, seed)
+        assert ours["found"] == alone["found"] and ours["crashes"] == alone["crashes"]
+        for m, n in alone["n_subjects"].items():
+            assert n is None or ours["n_subjects"][m] == n
+    assert any(f and "1" in f for r in bulk for f in r["found"].values())
+
+
 @pytest.fixture(scope="module")
 def reference_table(protocol, tmp_path_factory):
-    """The numbers, computed one study at a time in this process (no Dask)."""
-    from hsastudy.batch.power import _key, power_table
+    """The numbers, computed one study at a time in this process (no Dask, no bulk)."""
+    from hsastudy.batch.power import power_table
     from hsastudy.batch.simulate import study_seeds
 
     records = []
     for n in SIZES:
-        for k, s in enumerate(study_seeds(3, n, 2)):
-            f = study_findings(protocol, n, s, 0.05)
-            records.append({"key": _key(n, k, s, 0.05, protocol), "n_participants": n,
-                            "findings": f})  # fmt: skip
+        for s in study_seeds(3, n, 2):
+            records.append({"n_participants": n, **_findings_one_study_at_a_time(protocol, n, s)})
     return power_table(records, list(protocol.condition_names))
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import uuid
 from collections.abc import Callable, Iterable
@@ -24,11 +25,15 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.study.workspace import json_text
 
 RETRIES = 2  # a task that raises is tried this many times more before the run fails
+TASKS_PER_WORKER = 4
 
 
 @dataclass(frozen=True)
 class Task:
-    key: str  # stable across runs: what a rerun recognises as done
+    """fn(*args) computes one result per key, in the order of keys (a batch of studies is one
+    task: Dask's overhead is per task, and a task's arguments travel once)."""
+
+    keys: tuple[str, ...]  # each stable across runs: what a rerun recognises as done
     fn: Callable
     args: tuple
 
@@ -58,8 +63,9 @@ def run_tasks(
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
-    """Run every task, calling on_result(key, result) as each one finishes (in completion
-    order); returns how many ran. KeyboardInterrupt cancels what is left and is re-raised."""
+    """Run every task, calling on_result(key, result) for each of its keys as it finishes (in
+    completion order); returns how many results arrived. KeyboardInterrupt cancels what is left
+    and is re-raised."""
     from distributed import as_completed
 
     todo = list(tasks)
@@ -68,19 +74,24 @@ def run_tasks(
     client, cluster = _client(scheduler, workers)
     run = uuid.uuid4().hex[:8]  # task keys unique on a shared scheduler
     futures, keys = [], {}
+    total = sum(len(t.keys) for t in todo)
     try:
-        for t in todo:
-            fut = client.submit(
-                t.fn, *t.args, key=f"hsa-{run}-{t.key}", pure=False, retries=RETRIES
-            )
+        for i, t in enumerate(todo):
+            fut = client.submit(t.fn, *t.args, key=f"hsa-{run}-{i}-{t.keys[0]}", pure=False,
+                                retries=RETRIES)  # fmt: skip
             futures.append(fut)
-            keys[fut.key] = t.key
+            keys[fut.key] = t.keys
         done = 0
         for fut in as_completed(futures):
-            on_result(keys[fut.key], fut.result())
-            done += 1
+            results = fut.result()
+            if len(results) != len(keys[fut.key]):
+                raise HsaStudyError(f"a task gave {len(results)} results for "
+                                    f"{len(keys[fut.key])} keys")  # fmt: skip
+            for key, result in zip(keys[fut.key], results, strict=True):
+                on_result(key, result)
+            done += len(results)
             if progress:
-                progress(done, len(todo))
+                progress(done, total)
         return done
     except KeyboardInterrupt:
         client.cancel(futures)
@@ -106,8 +117,19 @@ def load_kept(path: Path, valid: Callable[[dict], bool] = lambda record: True) -
     return kept
 
 
+def batches(keys: list[str], workers: int | None, most: int) -> list[list[str]]:
+    """keys cut into consecutive batches: about TASKS_PER_WORKER tasks per worker (so a slow
+    task does not leave the others idle at the end), each of at most `most` keys."""
+    if not keys:
+        return []
+    n = max(1, workers or os.cpu_count() or 1) * TASKS_PER_WORKER
+    size = max(1, min(most, math.ceil(len(keys) / n)))
+    return [keys[i : i + size] for i in range(0, len(keys), size)]
+
+
 def run_kept(
-    tasks: list[Task],
+    wanted: list[str],
+    tasks: Callable[[list[str]], list[Task]],
     cache: Path,
     record: Callable[[str, object], dict],
     scheduler: str | None = None,
@@ -115,15 +137,16 @@ def run_kept(
     progress: Callable[[int, int], None] | None = None,
     valid: Callable[[dict], bool] = lambda record: True,
 ) -> dict[str, dict]:
-    """Run the tasks the cache (`load_kept`) does not hold yet, appending {"key": key,
-    **record(key, result)} to it as each finishes (flushed: a kill loses only what was
-    running); returns every kept record by key, old and new. progress(done, total) counts the
-    kept ones as done."""
+    """Compute the wanted keys the cache (`load_kept`) does not hold yet, with the tasks that
+    tasks(missing keys) makes, appending {"key": key, **record(key, result)} to the cache as
+    each result arrives (flushed: a kill loses only what was running); returns every kept
+    record by key, old and new. progress(done, total) counts the kept ones as done."""
     kept = load_kept(cache, valid)
-    todo = [t for t in tasks if t.key not in kept]
-    before = len(tasks) - len(todo)
+    missing = [key for key in wanted if key not in kept]
+    todo = tasks(missing) if missing else []
+    before = len(wanted) - len(missing)
     if progress:
-        progress(before, len(tasks))
+        progress(before, len(wanted))
     with open(cache, "a", encoding="utf-8") as f:
 
         def keep(key: str, result) -> None:
@@ -133,7 +156,7 @@ def run_kept(
 
         def tell(done: int, total: int) -> None:
             if progress:
-                progress(before + done, len(tasks))
+                progress(before + done, len(wanted))
 
         run_tasks(todo, keep, scheduler, workers, tell)
     return kept

@@ -8,9 +8,11 @@ the rANOVA, and Tukey's pairs where the rANOVA is significant. An effect's power
 of studies that found it significant at alpha (a study whose measure cannot be tested counts as
 not finding it), with a Wilson 95 % interval.
 
-Each finished study is kept as one line of `<out>/power_studies.jsonl` the moment it arrives, so
-Ctrl-C keeps what was done and the same command resumes from it; a study is re-flown and logged
-by `hsastudy demo --participants N --seed SEED` with the seed on its line.
+Studies of one size go to the workers in batches (`batch_findings`: a few tasks per worker,
+their statistics computed together by `bulkstats`). Each finished study is kept as one short
+line of `<out>/power_studies.jsonl` (its effects as a string of 0/1) the moment its batch
+arrives, so Ctrl-C keeps what was done and the same command resumes from it; a study is re-flown
+and logged by `hsastudy demo --participants N --seed SEED` with the seed on its line.
 """
 
 from __future__ import annotations
@@ -20,17 +22,19 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-from hsastudy.analysis.analyze import TASK_MEASURES, participant_means, task_statistics
-from hsastudy.batch.executor import Task, run_kept
-from hsastudy.batch.simulate import fly_study, study_seeds
+from hsastudy.analysis import bulkstats
+from hsastudy.analysis.analyze import TASK_MEASURES
+from hsastudy.batch.executor import Task, batches, run_kept
+from hsastudy.batch.simulate import study_seeds, study_values
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import atomic_write_text
-from hsastudy.vocab import Outcome
 
 Z95 = 1.959963984540054  # the 97.5 % point of the standard normal
 CACHE = "power_studies.jsonl"
+MAX_BATCH = 50  # studies per task at most
 
 
 def effects(conditions: list[str]) -> list[str]:
@@ -38,26 +42,33 @@ def effects(conditions: list[str]) -> list[str]:
     return ["rANOVA", *(f"{a}-{b}" for a, b in itertools.combinations(conditions, 2))]
 
 
-def study_findings(protocol: Protocol, n_participants: int, seed: int, alpha: float) -> dict:
-    """What one synthetic study finds: per task measure, each effect significant or not (None
-    where the measure could not be tested, with the reason). A dask task."""
-    trials = fly_study(protocol, n_participants, seed)
-    conditions = list(protocol.condition_names)
-    results = task_statistics(participant_means(trials), trials, conditions, alpha)
-    out: dict = {}
-    for measure, r in results.items():
-        if "anova" not in r:
-            out[measure] = {"effects": dict.fromkeys(effects(conditions)), "why": r["error"]}
-            continue
-        found = {"rANOVA": r["anova"]["p_omnibus"] < alpha}  # the corrected omnibus
-        pairs = {f"{t['a']}-{t['b']}": t["significant"] for t in r["posthoc"]}
-        for name in effects(conditions)[1:]:
-            found[name] = bool(found["rANOVA"] and pairs.get(name, False))
-        out[measure] = {"effects": found, "n_subjects": r["anova"]["n_subjects"]}
-    crashes = trials.groupby("condition")["outcome"].apply(
-        lambda o: int((o == Outcome.CRASH).sum())
-    )
-    return {"measures": out, "crashes": crashes.to_dict()}
+def batch_findings(
+    protocol: Protocol, n_participants: int, seeds: list[int], alpha: float
+) -> list[dict]:
+    """What each of these synthetic studies (one size) finds, analysed as `analyze` would:
+    per task measure, "found": one character per effect (`effects`, "1" significant), or None
+    where the measure could not be tested ("why" says why); "n_subjects": the complete
+    subjects per measure; "crashes" per condition. The statistics of all of them at once
+    (`bulkstats`). A dask task."""
+    measures = list(TASK_MEASURES)
+    flown = [study_values(protocol, n_participants, s, measures) for s in seeds]
+    values = np.stack([v for v, _ in flown])  # (studies, participants, conditions, measures)
+    out: list[dict] = [{"found": {}, "n_subjects": {}, "crashes": c.tolist()} for _, c in flown]
+    for i, m in enumerate(measures):
+        y = values[..., i]
+        anova = bulkstats.rm_anova(y)
+        pairs = bulkstats.tukey_rm(y, alpha).significant
+        for s, record in enumerate(out):
+            record["n_subjects"][m] = int(anova.n_subjects[s])
+            if anova.why[s]:
+                record["found"][m] = None
+                record.setdefault("why", {})[m] = anova.why[s]
+                continue
+            omnibus = bool(anova.p_gg[s] < alpha)  # the corrected omnibus, as stats decides
+            record["found"][m] = "".join(
+                "1" if hit else "0" for hit in (omnibus, *(omnibus and p for p in pairs[s]))
+            )
+    return out
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -74,13 +85,13 @@ def power_table(records: list[dict], conditions: list[str]) -> pd.DataFrame:
     """The long table: n_participants, measure, effect, power, ci_low, ci_high, studies."""
     rows = []
     sizes = sorted({r["n_participants"] for r in records})
+    names = effects(conditions)
     for n in sizes:
         mine = [r for r in records if r["n_participants"] == n]
         for measure in TASK_MEASURES:
-            for effect in effects(conditions):
-                hits = sum(
-                    bool(r["findings"]["measures"][measure]["effects"][effect]) for r in mine
-                )
+            found = [r["found"][measure] or "0" * len(names) for r in mine]
+            for e, effect in enumerate(names):
+                hits = sum(f[e] == "1" for f in found)
                 lo, hi = wilson(hits, len(mine))
                 rows.append(
                     {
@@ -114,21 +125,29 @@ def run_power(
     """Simulate, keep and tabulate; writes power.csv, power.md and the power-curve figure."""
     out.mkdir(parents=True, exist_ok=True)
     cache = out / CACHE
-    wanted = []
+    meta = {}
     for n in sizes:
         for k, s in enumerate(study_seeds(seed, n, studies)):
-            wanted.append((_key(n, k, s, alpha, protocol), n, k, s))
-    meta = {key: (n, k, s) for key, n, k, s in wanted}
+            meta[_key(n, k, s, alpha, protocol)] = (n, k, s)
 
-    def record(key: str, findings) -> dict:
+    def record(key: str, found) -> dict:
         n, k, s = meta[key]
-        row = {"n_participants": n, "study": k, "seed": s, "alpha": alpha}
-        return row | {"protocol_hash": protocol.hash, "pilot_hash": protocol.pilot_hash,
-                      "findings": findings}  # fmt: skip
+        return {"n_participants": n, "study": k, "seed": s, **found}
 
-    tasks = [Task(key, study_findings, (protocol, n, s, alpha)) for key, n, k, s in wanted]
-    kept = run_kept(tasks, cache, record, scheduler, workers, progress)
-    records = [kept[key] for key, *_ in wanted]
+    def tasks(missing: list[str]) -> list[Task]:
+        out = []
+        for n in sizes:
+            mine = [key for key in missing if meta[key][0] == n]
+            for keys in batches(mine, workers, MAX_BATCH):
+                seeds = [meta[key][2] for key in keys]
+                out.append(Task(tuple(keys), batch_findings, (protocol, n, seeds, alpha)))
+        return out
+
+    wanted = list(meta)
+    # (a record of an earlier version, without "found": flown again)
+    kept = run_kept(wanted, tasks, cache, record, scheduler, workers, progress,
+                    valid=lambda r: "found" in r)  # fmt: skip
+    records = [kept[key] for key in wanted]
     table = power_table(records, list(protocol.condition_names))
     atomic_write_text(out / "power.csv", table.to_csv(index=False))
     atomic_write_text(out / "power.md", power_markdown(table, alpha, seed))

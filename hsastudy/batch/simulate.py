@@ -101,6 +101,28 @@ def fly_study(protocol: Protocol, participants: int, study_seed: int) -> pd.Data
     return pd.DataFrame(rows)
 
 
+def study_values(
+    protocol: Protocol, participants: int, study_seed: int, measures: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """A synthetic study as the arrays its statistics need: values (participants, conditions,
+    measures), each participant's mean over their successful trials in each condition (NaN
+    where none succeeded), and crashes (conditions,), the crashed trials per condition.
+    Conditions in the protocol's order; the same trials as `fly_study`."""
+    conditions = list(protocol.condition_names)
+    sums = np.zeros((participants, len(conditions), len(measures)))
+    counts = np.zeros((participants, len(conditions), 1))
+    crashes = np.zeros(len(conditions), dtype=np.int64)
+    for position, pid in enumerate(participant_ids(participants, "S")):
+        for row in fly_participant(protocol, pid, position, study_seed):
+            c = conditions.index(row["condition"])
+            if row["outcome"] == "success":
+                sums[position, c] += [row[m] for m in measures]
+                counts[position, c] += 1
+            crashes[c] += row["outcome"] == "crash"
+    with np.errstate(invalid="ignore"):
+        return sums / counts, crashes
+
+
 def study_seeds(base_seed: int, n_participants: int, studies: int) -> list[int]:
     """The seeds of `studies` studies of a size: each study its own, from (base, size, index),
     so every study of a power analysis can be flown again on its own (and logged)."""

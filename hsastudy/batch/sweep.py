@@ -28,7 +28,7 @@ import pandas as pd
 
 from hsastudy.analysis.analyze import TASK_MEASURES, participant_means, task_statistics
 from hsastudy.analysis.replication import task_verdicts
-from hsastudy.batch.executor import Task, run_kept
+from hsastudy.batch.executor import Task, batches, run_kept
 from hsastudy.batch.simulate import fly_study, study_seeds
 from hsastudy.errors import HsaStudyError, ProtocolError
 from hsastudy.study import protocol as protocol_mod
@@ -37,6 +37,7 @@ from hsastudy.study.workspace import atomic_write_text
 from hsastudy.vocab import Outcome
 
 CACHE = "sweep_cells.jsonl"
+MAX_BATCH = 20  # studies per task at most
 MEASURES = (*TASK_MEASURES, "t_wall_contact_s")
 
 
@@ -133,6 +134,11 @@ def cell_summary(protocol: Protocol, participants: int, seed: int, alpha: float)
     return out
 
 
+def cell_summaries(protocol: Protocol, participants: int, seeds: list[int], alpha: float):
+    """`cell_summary` of each study seed of one cell (a dask task)."""
+    return [cell_summary(protocol, participants, s, alpha) for s in seeds]
+
+
 def run_sweep(
     base: Protocol,
     settings: list[tuple[str, list]],
@@ -174,10 +180,17 @@ def run_sweep(
         _, i, k, s, cell, _ = meta[key]
         return {"cell": i, "setting": cell, "seed_index": k, "seed": s, "summary": summary}
 
-    tasks = [Task(key, cell_summary, (p, participants, s, alpha))
-             for key, i, k, s, cell, p in wanted]  # fmt: skip
+    def tasks(missing: list[str]) -> list[Task]:
+        out = []
+        for i, p in enumerate(protocols):  # batches of one cell's studies
+            mine = [key for key in missing if meta[key][1] == i]
+            for keys in batches(mine, workers, MAX_BATCH):
+                seeds = [meta[key][3] for key in keys]
+                out.append(Task(tuple(keys), cell_summaries, (p, participants, seeds, alpha)))
+        return out
+
     # (a record of an older sweep, without the replication verdicts: flown again)
-    kept = run_kept(tasks, cache, record, scheduler, workers, progress,
+    kept = run_kept([w[0] for w in wanted], tasks, cache, record, scheduler, workers, progress,
                     valid=lambda r: "reproduced" in r["summary"])  # fmt: skip
     records = [kept[w[0]] for w in wanted]
     keys = [k for k, _ in settings]

@@ -302,12 +302,11 @@ def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
             for cond in p.condition_names:
                 engine = sim.Engine(p, layout, p.condition(cond))
                 pilot = SyntheticPilot(p, layout, skill, k)
-                noise = pilot.noise(int(p.trial.timeout_s / engine.dt) + 2)
                 t0 = time.perf_counter()
                 out = kernel_pilot.fly_synthetic(
                     engine.state, engine.params, engine.trees, engine.walls, engine.targets,
                     engine.insp, pilot.state, pilot.params, pilot.ring, pilot.leg_target,
-                    pilot.leg_start, pilot.leg_points, noise, float(layout.start[0]),
+                    pilot.leg_start, pilot.leg_points, pilot.rng, float(layout.start[0]),
                     float(layout.start[1]), 0.75,
                 )  # fmt: skip
                 t_all += time.perf_counter() - t0

@@ -43,11 +43,10 @@ def fly_trial(
     """One synthetic trial without a log: its metrics row, its outcome and its tick count."""
     engine = Engine(protocol, layout, condition)
     pilot = SyntheticPilot(protocol, layout, skill, seed)
-    max_ticks = int(np.ceil(protocol.trial.timeout_s / engine.dt)) + 2
     out = kernel_pilot.fly_synthetic(
         engine.state, engine.params, engine.trees, engine.walls, engine.targets, engine.insp,
         pilot.state, pilot.params, pilot.ring, pilot.leg_target, pilot.leg_start,
-        pilot.leg_points, pilot.noise(max_ticks), float(layout.start[0]), float(layout.start[1]),
+        pilot.leg_points, pilot.rng, float(layout.start[0]), float(layout.start[1]),
         layout.tree_radius_m + layout.uav_radius_m,
     )  # fmt: skip
     row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}

@@ -172,10 +172,11 @@ M_SIZE = 13
 
 @njit(cache=True)
 def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target, leg_start, pts,
-                  noise, start_x, start_y, r_clear):  # fmt: skip
+                  rng, start_x, start_y, r_clear):  # fmt: skip
     """A synthetic trial flown to its end in one loop (pilot step, engine step, the pilot feels
     the force: `sim.fly` with a SyntheticPilot), accumulating `metrics.trial_metrics` as it goes.
-    noise: (n, 2) standard normals, at least one row per tick the trial can last."""
+    rng: the pilot's numpy Generator; its motor noise is two standard normals per tick, drawn
+    as the trial goes (numba's Generator gives numpy's numbers and advances the same state)."""
     m = trees.shape[0] + walls.shape[0]
     ax, ay, b, h = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     o = np.empty(EO_SIZE)
@@ -187,8 +188,9 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
     prev_contact = False
     k = 0
     while s[ES_OUTCOME] == NO_OUTCOME:
-        x, z, buttons = pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp,
-                                   noise[k, 0], noise[k, 1])  # fmt: skip
+        n0 = rng.standard_normal()
+        n1 = rng.standard_normal()
+        x, z, buttons = pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp, n0, n1)
         engine_step(s, prm, trees, walls, targets, insp, x, 0.0, z, buttons, o, ax, ay, b, h)
         ps[PS_FORCE], ps[PS_FORCE + 1] = o[EO_FORCE], o[EO_FORCE + 2]
         k += 1

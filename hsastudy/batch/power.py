@@ -27,7 +27,7 @@ import pandas as pd
 
 from hsastudy.analysis import bulkstats
 from hsastudy.analysis.analyze import TASK_MEASURES
-from hsastudy.batch.executor import Task, batches, run_kept
+from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import study_seeds, study_values
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import atomic_write_text
@@ -121,8 +121,11 @@ def run_power(
     scheduler: str | None = None,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    security: Path | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> pd.DataFrame:
     """Simulate, keep and tabulate; writes power.csv, power.md and the power-curve figure."""
+    check_scheduler(scheduler, security)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / CACHE
     meta = {}
@@ -146,7 +149,7 @@ def run_power(
     wanted = list(meta)
     # (a record of an earlier version, without "found": flown again)
     kept = run_kept(wanted, tasks, cache, record, scheduler, workers, progress,
-                    valid=lambda r: "found" in r)  # fmt: skip
+                    security=security, warn=warn, valid=lambda r: "found" in r)  # fmt: skip
     records = [kept[key] for key in wanted]
     table = power_table(records, list(protocol.condition_names))
     atomic_write_text(out / "power.csv", table.to_csv(index=False))

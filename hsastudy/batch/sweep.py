@@ -28,7 +28,7 @@ import pandas as pd
 
 from hsastudy.analysis.analyze import TASK_MEASURES, participant_means, task_statistics
 from hsastudy.analysis.replication import task_verdicts
-from hsastudy.batch.executor import Task, batches, run_kept
+from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import fly_study, study_seeds
 from hsastudy.errors import HsaStudyError, ProtocolError
 from hsastudy.study import protocol as protocol_mod
@@ -150,6 +150,8 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    security: Path | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, list[tuple[dict, str]]]:
     """Fly and analyse every cell × seed; write sweep.csv, sweep_replication.csv and one figure
     per swept key.
@@ -157,6 +159,7 @@ def run_sweep(
     Returns (the table, the replication shares, the cells the protocol rules refuse, each with
     the reason): a grid may hold combinations no protocol file could (e.g. CBF gains with
     complex roots)."""
+    check_scheduler(scheduler, security)
     cells, protocols, refused = [], [], []
     for c in grid(settings):
         try:
@@ -191,7 +194,8 @@ def run_sweep(
 
     # (a record of an older sweep, without the replication verdicts: flown again)
     kept = run_kept([w[0] for w in wanted], tasks, cache, record, scheduler, workers, progress,
-                    valid=lambda r: "reproduced" in r["summary"])  # fmt: skip
+                    valid=lambda r: "reproduced" in r["summary"], security=security,
+                    warn=warn)  # fmt: skip
     records = [kept[w[0]] for w in wanted]
     keys = [k for k, _ in settings]
     table = sweep_table(records, keys)

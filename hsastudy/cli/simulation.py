@@ -15,11 +15,23 @@ from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, 
 
 SchedulerOpt = Annotated[
     str | None,
-    typer.Option(help="A dask scheduler (tcp://HOST:8786); default: a local cluster."),
+    typer.Option(
+        help="An external dask scheduler: tcp://HOST:8786, or tls://HOST:PORT with --security. "
+        "Default: a local cluster on loopback, over TLS with certificates made for the run."
+    ),
+]
+SecurityOpt = Annotated[
+    Path | None,
+    typer.Option(help="For a tls:// --scheduler: a TOML file with ca_file, cert_file, key_file."),
 ]
 WorkersOpt = Annotated[
-    int | None, typer.Option(min=1, help="Local worker processes (default: every core).")
+    int | None,
+    typer.Option(min=1, help="Local worker processes (default: every core; at most 4 per core)."),
 ]
+
+
+def _warn(message: str) -> None:
+    err.print(f"[yellow]{escape(message)}[/]")
 
 
 def sizes_option(text: str) -> list[int]:
@@ -52,15 +64,19 @@ def power(
     alpha: Annotated[float, typer.Option(min=1e-6, max=0.5, help="Significance level.")] = 0.05,
     seed: Annotated[int, typer.Option(min=0, help="Base seed of the studies.")] = 1,
     scheduler: SchedulerOpt = None,
+    security: SecurityOpt = None,
     workers: WorkersOpt = None,
     out_dir: OutDirOpt = None,
     protocol: ProtocolOpt = None,
     study: StudyOpt = None,
 ):
     """Power of every task-metric effect by sample size, from simulated studies (Dask)."""
+    from hsastudy.batch.executor import check_scheduler, check_workers
     from hsastudy.batch.power import run_power
 
     sizes = sizes_option(participants)
+    check_workers(workers)
+    check_scheduler(scheduler, security)
     ctx = context(study, protocol, None, out_dir)
     t0 = time.perf_counter()
     with progress_bar() as bar:
@@ -76,6 +92,8 @@ def power(
                 scheduler,
                 workers,
                 progress=lambda i, n: bar.update(task, completed=i, total=n),
+                security=security,
+                warn=_warn,
             )
         except KeyboardInterrupt:
             err.print(
@@ -103,6 +121,7 @@ def sweep(
     alpha: Annotated[float, typer.Option(min=1e-6, max=0.5, help="Significance level.")] = 0.05,
     seed: Annotated[int, typer.Option(min=0, help="Base seed of the studies.")] = 1,
     scheduler: SchedulerOpt = None,
+    security: SecurityOpt = None,
     workers: WorkersOpt = None,
     out_dir: Annotated[
         Path | None, typer.Option("--out", help="Folder (default: results/sweep).")
@@ -111,8 +130,11 @@ def sweep(
     study: StudyOpt = None,
 ):
     """The synthetic study over a grid of protocol values: every finding per cell (Dask)."""
+    from hsastudy.batch.executor import check_scheduler, check_workers
     from hsastudy.batch.sweep import ALL_TASK_FINDINGS, parse_setting, run_sweep
 
+    check_workers(workers)
+    check_scheduler(scheduler, security)
     parsed = [parse_setting(s) for s in settings]
     ctx = context(study, protocol, None)
     out_dir = out_dir or ctx.results / "sweep"
@@ -126,6 +148,7 @@ def sweep(
             table, shares, refused = run_sweep(
                 ctx.protocol, parsed, seeds, out_dir, participants, alpha, seed, scheduler,
                 workers, progress=lambda i, n: bar.update(task, completed=i, total=n),
+                security=security, warn=_warn,
             )  # fmt: skip
         except KeyboardInterrupt:
             err.print(

@@ -22,7 +22,6 @@ from hsastudy.cli.common import (
 )
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import schedule as schedule_mod
-from hsastudy.study.layout import generate_layout
 from hsastudy.study.workspace import HANDEDNESS, SEXES
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
@@ -166,6 +165,8 @@ def layout_show(
     rows = [t for t in s["trials"] if t["index"] == trial]
     if not rows:
         raise HsaStudyError(f"{participant} has no trial {trial} (1..{len(s['trials'])})")
+    from hsastudy.study.layout import generate_layout
+
     layout = generate_layout(rows[0]["layout_seed"], p)
     if as_json:
         out.print_json(json.dumps(layout.to_dict()))

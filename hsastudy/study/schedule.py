@@ -9,11 +9,13 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.protocol import Protocol
+
+if TYPE_CHECKING:
+    import numpy as np  # (imported where used: a participant id check needs no numpy)
 
 # P07: a person; S07: a synthetic participant. ASCII digits only, matched in full (no newline).
 PARTICIPANT_ID = re.compile(r"[PS][0-9]{2,3}", re.ASCII)
@@ -88,6 +90,8 @@ def layout_seed(study_seed: int, participant: str, trial_index: int) -> int:
     SeedSequence mixes the three into well-separated streams; the same inputs give the same seed
     on every machine. trial_index 0 is the practice flight.
     """
+    import numpy as np
+
     kind = 0 if participant.startswith("P") else 1
     ss = np.random.SeedSequence(
         study_seed, spawn_key=(kind, participant_number(participant), trial_index)
@@ -101,6 +105,8 @@ def build_square(protocol: Protocol, kind: str, randomize: bool, study_seed: int
     rows = williams_square(n) if kind == "williams" else cyclic_square(n)
     record = {"kind": kind, "randomized": randomize}
     if randomize:
+        import numpy as np
+
         rng = np.random.default_rng(np.random.SeedSequence(study_seed, spawn_key=(2,)))
         rows, row_perm, label_perm = randomize_square(rows, rng)
         record |= {"row_permutation": row_perm, "label_permutation": label_perm}

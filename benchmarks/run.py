@@ -4,7 +4,8 @@
 
 Uses hsastudy's public API only (it is not part of the package). Rows: the safety filter's back
 ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
-logged 120 s trial, the whole synthetic study, analyze cold/cached, the live loop at 1 kHz
+logged 120 s trial, the whole synthetic study, power (4 sizes), `hsastudy --version`'s start-up,
+analyze cold/cached, the live loop at 1 kHz
 against the fake device (alone, and with the status console, a Foxglove client, the
 participant's view), the view's frame rate, layout generation, and `hsastudy figures`.
 Non-finite values are written as null.
@@ -46,13 +47,14 @@ TARGETS = {
     "engine_rtf": (">=", 2000.0),
     "logged_trial_rtf": (">=", 500.0),
     "study_metrics_only_one_core_s": ("<=", 10.0),
-    "power_4x100_two_cores_min": ("<=", 30.0),
+    "power_4x100_two_cores_min": ("<=", 10.0),
+    "cli_startup_s": ("<=", 0.3),
     "study_wall_s": ("<=", 180.0),
     "analyze_cold_s": ("<=", 15.0),
     "analyze_cached_s": ("<=", 3.0),
     "layouts_192_s": ("<=", 5.0),
     "live_1khz_overrun_pct": ("<", 0.1),
-    "live_1khz_p99_ms": ("<=", 0.5),
+    "live_1khz_p99_ms": ("<=", 0.3),
     "view_fps_1280x720": (">=", 60.0),
     "figures_s": ("<=", 5.0),
 }
@@ -327,26 +329,54 @@ def bench_metrics_only_study(p: Protocol, repeats: int) -> dict:
     return {"participants": 12, "trials": 192, "wall_s": wall}
 
 
-def bench_power(p: Protocol, studies: int = 4, sizes=(8, 12)) -> dict:
-    """`hsastudy power` on a local cluster of 2 workers; the 4 sizes x 100 studies of the goal
-    (8, 12, 16, 24 participants) are scaled from it by participant-studies flown."""
+def bench_power(p: Protocol, studies: int = 10, sizes=(8, 12, 16, 24)) -> dict:
+    """`hsastudy power` on a local cluster of 2 workers: `studies` per size of the goal's sizes
+    (the goal: 100 each); the 4 x 100 figure scales the wall time by participant-studies flown
+    (cluster start-up included, so the scaled figure errs high). `python benchmarks/run.py
+    --power-full` measures the 4 x 100 itself."""
     from hsastudy.batch.power import run_power
 
     tmp = Path(tempfile.mkdtemp())
     t0 = time.perf_counter()
+    cpu0 = os.times()
     run_power(p, list(sizes), studies, tmp, workers=2)
     wall = time.perf_counter() - t0
+    cpu1 = os.times()
     shutil.rmtree(tmp)
     flown = studies * sum(sizes)
     goal = 100 * (8 + 12 + 16 + 24)
+    cpu = (cpu1.children_user + cpu1.children_system) - (cpu0.children_user + cpu0.children_system)
     return {
         "sizes": list(sizes),
         "studies_per_size": studies,
         "wall_s": wall,
         "studies_per_min": studies * len(sizes) / wall * 60,
+        "studies_per_min_per_core": studies * len(sizes) / wall * 60 / 2,
+        "workers_cpu_s": cpu,
         "scaled_4x100_min": wall / flown * goal / 60,
-        "note": "measured on the sizes above and scaled by participant-studies (8+12+16+24)x100",
+        "note": "measured on the sizes above and scaled by participant-studies (8+12+16+24)x100"
+        if flown != goal
+        else "the full 4 x 100",
     }
+
+
+def bench_cli_startup(repeats: int = 7) -> dict:
+    """Wall time of `hsastudy --version` (a fresh interpreter each time) against `python -c
+    pass`, medians."""
+    import subprocess
+
+    exe = Path(sys.executable).with_name("hsastudy")
+
+    def wall(args) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run(args, capture_output=True, check=True)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    version, bare = wall([str(exe), "--version"]), wall([sys.executable, "-c", "pass"])
+    return {"version_s": version, "python_pass_s": bare, "ratio": version / bare}
 
 
 def bench_layouts(p: Protocol, repeats: int) -> float:
@@ -610,7 +640,7 @@ def versions() -> dict:
     return out
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, power_full: bool = False) -> dict:
     p = load(default_protocol_path())
     reps = 1 if quick else 3
     n = 2_000 if quick else 10_000
@@ -625,7 +655,8 @@ def run(quick: bool = False) -> dict:
     results["logged_trial"] = bench_engine(p, reps, log=True)
     results["layouts_192_s"] = bench_layouts(p, reps)
     results["study_metrics_only"] = bench_metrics_only_study(p, reps)
-    results["power"] = bench_power(p, 3 if quick else 10)
+    results["power"] = bench_power(p, 100 if power_full else 3 if quick else 10)
+    results["cli_startup"] = bench_cli_startup()
     results.update(bench_study_and_analyze(p, 1))
     results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
     results["view"] = bench_view(p, 50 if quick else 300)
@@ -642,6 +673,7 @@ def run(quick: bool = False) -> dict:
         "logged_trial_rtf": results["logged_trial"]["rtf"],
         "study_metrics_only_one_core_s": results["study_metrics_only"]["wall_s"],
         "power_4x100_two_cores_min": results["power"]["scaled_4x100_min"],
+        "cli_startup_s": results["cli_startup"]["version_s"],
         "study_wall_s": results["study_wall_s"],
         "analyze_cold_s": results["analyze_cold_s"],
         "analyze_cached_s": results["analyze_cached_s"],
@@ -679,11 +711,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results/bench.json"))
     ap.add_argument("--quick", action="store_true", help="fewer ticks and repeats")
+    ap.add_argument("--power-full", action="store_true", help="power: the full 4 x 100 studies")
     args = ap.parse_args(argv)
     from rich.console import Console
     from rich.table import Table
 
-    results = run(args.quick)
+    results = run(args.quick, args.power_full)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(_finite(results), indent=2, allow_nan=False))
     con = Console()
@@ -727,6 +760,8 @@ def main(argv=None) -> int:
         f"power: {pw['studies_per_min']:.1f} studies/min ({pw['sizes']}, 2 workers); "
         f"4 sizes x 100 studies ≈ {pw['scaled_4x100_min']:.1f} min"
     )
+    cs = results["cli_startup"]
+    con.print(f"hsastudy --version: {cs['version_s']:.3f} s ({cs['ratio']:.1f}x python -c pass)")
     con.print(f"live 1 kHz: {results['live_1khz']}")
     v = results["view"]
     con.print(

@@ -12,6 +12,7 @@ import math
 import os
 import socket
 import statistics
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -267,9 +268,13 @@ class LiveInput(SourceBase):
 
 @contextmanager
 def realtime() -> Iterator[None]:
-    """For the length of a live trial: no garbage-collector pauses (collected afterwards), and
+    """For the length of a live trial: no garbage-collector pauses (collected afterwards),
     real-time FIFO scheduling where the OS allows it (root or CAP_SYS_NICE), so a busy machine
-    cannot preempt the control loop. Both are undone afterwards."""
+    cannot preempt the control loop, and, on Linux where permitted, the process's memory locked
+    (mlockall: no page is paged out under memory pressure) and the timer slack at 1 ns (a sleep
+    wakes when asked, not up to 50 us later, when FIFO is refused). Each is undone afterwards.
+    (Pinning the loop to its core was measured and left out: it can no longer move away from a
+    core that an interrupt or another real-time task holds.)"""
     gc.collect()
     gc.disable()
     old_policy = None
@@ -278,12 +283,42 @@ def realtime() -> Iterator[None]:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
     except (AttributeError, OSError):
         old_policy = None  # not permitted: run at normal priority
+    undo = _linux_realtime()
     try:
         yield
     finally:
+        undo()
         if old_policy is not None:
             try:
                 os.sched_setscheduler(0, *old_policy)
             except OSError:
                 pass
         gc.enable()
+
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
+
+
+def _linux_realtime():
+    """mlockall and a 1 ns timer slack, each only where the OS permits it; returns the function
+    that undoes what was done."""
+    if not sys.platform.startswith("linux"):
+        return lambda: None
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return lambda: None
+    locked = libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0
+    slack = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    slack_set = slack >= 0 and libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+
+    def undo() -> None:
+        if slack_set:
+            libc.prctl(PR_SET_TIMERSLACK, slack, 0, 0, 0)
+        if locked:
+            libc.munlockall()
+
+    return undo

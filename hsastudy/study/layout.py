@@ -247,13 +247,16 @@ def _place(
     The batches are drawn at once, (n, CANDIDATES_PER_OBJECT, 2): the same numbers, in the
     same order, as one batch per point; when point m fails, the generator is left where one
     batch per point would have left it (after m + 1 batches), so the next draw is unchanged."""
-    before = rng.bit_generator.state
+    bits = rng.bit_generator
+    if not isinstance(bits, np.random.PCG64):  # (generate_layout's: default_rng is PCG64)
+        raise TypeError(f"layouts are drawn with PCG64, not {type(bits).__name__}")
+    before = bits.state
     darts = rng.uniform(low, high, size=(n, CANDIDATES_PER_OBJECT, 2))
     placed = np.empty((n, 2))
     m = _place_darts(darts, self_min, fixed, np.asarray(fixed_min, dtype=float), placed)
     if m < n:
-        rng.bit_generator.state = before
-        rng.bit_generator.advance((m + 1) * CANDIDATES_PER_OBJECT * 2)  # one double per draw
+        bits.state = before
+        bits.advance((m + 1) * CANDIDATES_PER_OBJECT * 2)  # one 64-bit draw per double
         return None
     return placed
 

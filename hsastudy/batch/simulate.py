@@ -19,7 +19,7 @@ from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
 from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
-from hsastudy.vocab import OUTCOME_BY_CODE, AttemptStatus
+from hsastudy.vocab import OUTCOME_BY_CODE, AttemptStatus, Outcome
 
 METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
     "duration_s": kernel_pilot.M_DURATION,
@@ -114,10 +114,10 @@ def study_values(
     for position, pid in enumerate(participant_ids(participants, "S")):
         for row in fly_participant(protocol, pid, position, study_seed):
             c = conditions.index(row["condition"])
-            if row["outcome"] == "success":
+            if row["outcome"] == Outcome.SUCCESS:
                 sums[position, c] += [row[m] for m in measures]
                 counts[position, c] += 1
-            crashes[c] += row["outcome"] == "crash"
+            crashes[c] += row["outcome"] == Outcome.CRASH
     with np.errstate(invalid="ignore"):
         return sums / counts, crashes
 

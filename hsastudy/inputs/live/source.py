@@ -270,11 +270,11 @@ class LiveInput(SourceBase):
 def realtime() -> Iterator[None]:
     """For the length of a live trial: no garbage-collector pauses (collected afterwards),
     real-time FIFO scheduling where the OS allows it (root or CAP_SYS_NICE), so a busy machine
-    cannot preempt the control loop, and, on Linux where permitted, the process's memory locked
-    (mlockall: no page is paged out under memory pressure) and the timer slack at 1 ns (a sleep
-    wakes when asked, not up to 50 us later, when FIFO is refused). Each is undone afterwards.
-    (Pinning the loop to its core was measured and left out: it can no longer move away from a
-    core that an interrupt or another real-time task holds.)"""
+    cannot preempt the control loop, and, on Linux, the timer slack at 1 ns (a sleep wakes when
+    asked, not up to 50 us later, when FIFO is refused). Each is undone afterwards. Measured and
+    left out: pinning the loop to its core (it can no longer move away from a core that an
+    interrupt or another real-time task holds) and mlockall (0.34 s to lock the process's 360 MB
+    before the first tick, for ~300 minor page faults per 30 s trial that cause no overrun)."""
     gc.collect()
     gc.disable()
     old_policy = None
@@ -296,13 +296,11 @@ def realtime() -> Iterator[None]:
         gc.enable()
 
 
-MCL_CURRENT, MCL_FUTURE = 1, 2
 PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
 
 
 def _linux_realtime():
-    """mlockall and a 1 ns timer slack, each only where the OS permits it; returns the function
-    that undoes what was done."""
+    """A 1 ns timer slack where the OS permits it; returns the function that undoes it."""
     if not sys.platform.startswith("linux"):
         return lambda: None
     import ctypes
@@ -311,14 +309,11 @@ def _linux_realtime():
         libc = ctypes.CDLL(None, use_errno=True)
     except OSError:
         return lambda: None
-    locked = libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0
     slack = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
     slack_set = slack >= 0 and libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
 
     def undo() -> None:
         if slack_set:
             libc.prctl(PR_SET_TIMERSLACK, slack, 0, 0, 0)
-        if locked:
-            libc.munlockall()
 
     return undo

@@ -103,9 +103,9 @@ def test_power_on_a_local_cluster_equals_the_numbers(protocol, tmp_path, referen
     lines = (tmp_path / "power_studies.jsonl").read_text().splitlines()
     assert len(lines) == 4
     # the same command again runs nothing: every study is kept
-    t0 = time.perf_counter()
-    again = _power(protocol, tmp_path, workers=1)
-    assert time.perf_counter() - t0 < 5 and again.equals(table)
+    seen = []
+    again = _power(protocol, tmp_path, workers=1, progress=lambda i, n: seen.append((i, n)))
+    assert seen == [(4, 4)] and again.equals(table)  # all four kept, nothing submitted
     assert len((tmp_path / "power_studies.jsonl").read_text().splitlines()) == 4
 
 

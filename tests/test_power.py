@@ -49,7 +49,7 @@ def _power(protocol, out, **kw):
 
 def _findings_one_study_at_a_time(protocol, n, seed, alpha=0.05) -> dict:
     """A study analysed as `analyze` analyses one: its trials table, participant means and
-    stats (pingouin) per measure, Tukey pairs where the rANOVA is significant."""
+    stats (pingouin) per measure, Tukey pairs where the corrected omnibus is significant."""
     trials = fly_study(protocol, n, seed)
     conditions = list(protocol.condition_names)
     results = task_statistics(participant_means(trials), trials, conditions, alpha)
@@ -59,7 +59,7 @@ def _findings_one_study_at_a_time(protocol, n, seed, alpha=0.05) -> dict:
         if "anova" not in r:
             found[measure] = None
             continue
-        omnibus = r["anova"]["p"] < alpha
+        omnibus = r["anova"]["p_omnibus"] < alpha  # the corrected omnibus
         pairs = {f"{t['a']}-{t['b']}": t["significant"] for t in r["posthoc"]}
         hits = [omnibus] + [omnibus and pairs.get(e, False) for e in effects(conditions)[1:]]
         found[measure] = "".join("1" if hit else "0" for hit in hits)

@@ -2,19 +2,29 @@
 PY      := .venv/bin/python
 VENV_OK := .venv/.installed
 
-.PHONY: install test test-slow demo paper-figures bench calibration lint clean
+LOCK    := requirements/dev.lock
+
+.PHONY: install lock test test-slow demo paper-figures bench calibration lint clean
 
 install: $(VENV_OK)
 
-# Re-install only when the project's own dependency list changes (a second run is instant).
-$(VENV_OK): pyproject.toml
+# Re-install only when the dependency list or the lock changes (a second run is instant). Every
+# package at the version of the lock file (pip constraints), so CI and every machine test the same.
+$(VENV_OK): pyproject.toml $(LOCK)
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,export]'
+	$(PY) -m pip install --quiet -e '.[dev,export]' -c $(LOCK)
 	touch $@
 
+# A new lock: the newest versions pyproject.toml allows, resolved in a fresh venv (then commit it).
+lock:
+	rm -rf .venv-lock && python3 -m venv .venv-lock
+	.venv-lock/bin/python -m pip install --quiet -e '.[dev,export]'
+	{ sed -n '/^#/p' $(LOCK); .venv-lock/bin/python -m pip freeze --exclude-editable; } > $(LOCK).new
+	mv $(LOCK).new $(LOCK) && rm -rf .venv-lock
+
 # The README's test command, and what CI runs (.ci/run sets CI=1: hypothesis derandomised):
-# lint, format, types of the core, then the tests (strict markers, a time-out per test).
+# lint, format, types of the whole package, then the tests (strict markers, a time-out per test).
 test: install lint
 	$(PY) -m pytest -q
 
@@ -29,10 +39,10 @@ paper-figures: install
 
 # The benchmark's own environment: the package plus cvxpy, the per-tick baseline it compares
 # against (cvxpy is not a dependency of hsastudy).
-.venv-bench/.installed: pyproject.toml
+.venv-bench/.installed: pyproject.toml $(LOCK)
 	test -x .venv-bench/bin/python || python3 -m venv .venv-bench
 	.venv-bench/bin/python -m pip install --quiet --upgrade pip
-	.venv-bench/bin/python -m pip install --quiet -e . cvxpy
+	.venv-bench/bin/python -m pip install --quiet -e . cvxpy -c $(LOCK)
 	touch $@
 
 bench: .venv-bench/.installed
@@ -61,4 +71,4 @@ lint: install
 	$(PY) -m mypy
 
 clean:
-	rm -rf .venv .venv-bench .pytest_cache .ruff_cache .hypothesis hsastudy.egg-info
+	rm -rf .venv .venv-bench .venv-lock .pytest_cache .ruff_cache .hypothesis hsastudy.egg-info

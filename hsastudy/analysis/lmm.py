@@ -133,6 +133,7 @@ def fit(data: pd.DataFrame, dv: str, within: str, subject: str, levels=None) -> 
         PVa, PVb = P @ dV[a], P @ dV[b]
         hess[a, b] = -np.trace(PVa @ PVb) + 2 * Py @ dV[a] @ PVb @ Py
     boundary = sb2 <= 1e-10 * max(s2, 1e-300)
+    A: np.ndarray
     if boundary:  # sigma_b^2 on its bound: only sigma^2 is free (as lmerTest at a singular fit)
         A = np.zeros((2, 2))
         A[1, 1] = 2.0 / hess[1, 1]

@@ -85,9 +85,9 @@ def _judge_anova(f: dict, result: dict, conditions: list[str]):
 
 def failure_pattern_holds(failures: dict[str, int]) -> bool:
     """The paper's failure pattern: NA > HSC > 0 and SA = HSA = 0 (crash counts per condition)."""
-    n = {c: failures.get(c) for c in ("NA", "HSC", "SA", "HSA")}
-    if any(v is None for v in n.values()):
+    if any(c not in failures for c in ("NA", "HSC", "SA", "HSA")):
         return False
+    n = failures
     return n["NA"] > n["HSC"] > 0 and n["SA"] == 0 and n["HSA"] == 0
 
 
@@ -139,9 +139,9 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
                 for c in conditions
             )
             others = [c for c in conditions if c not in f["helped"]]
-            ok = all(mean[h] is not None for h in f["helped"]) and all(
-                mean[o] is None or mean[o] < mean[h] for h in f["helped"] for o in others
-            )
+            helped = [m for h in f["helped"] if (m := mean[h]) is not None]
+            rest = [m for o in others if (m := mean[o]) is not None]
+            ok = len(helped) == len(f["helped"]) and all(r < h for h in helped for r in rest)
             note = "mean answer per condition; no answer = did not feel any"
         else:  # ranking
             evidence = "modelled" if modelled_surveys else "data"
@@ -149,7 +149,7 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
             got, misses = {}, []
             for crit, want in f["expected"].items():
                 scores = (summary.get("rankings", {}).get(crit) or {}).get("mean_score", {})
-                order = sorted(scores, key=lambda c, s=scores: -s[c])
+                order = sorted(scores, key=scores.__getitem__, reverse=True)  # (stable)
                 got[crit] = order[place - 1] if len(order) >= place else "–"
                 if got[crit] != want:
                     misses.append(crit)

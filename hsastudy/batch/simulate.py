@@ -49,9 +49,10 @@ def fly_trial(
         pilot.leg_points, pilot.rng, float(layout.start[0]), float(layout.start[1]),
         layout.tree_radius_m + layout.uav_radius_m,
     )  # fmt: skip
+    row: dict[str, float | int | Outcome | None]
     row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}
     for name in COUNTS:
-        row[name] = int(row[name])
+        row[name] = int(out[METRIC_NAMES[name]])
     row["outcome"] = OUTCOME_BY_CODE[int(out[kernel_pilot.M_OUTCOME])]
     return row
 

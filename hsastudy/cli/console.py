@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import multiprocessing.queues
 import os
 import queue
 import signal
@@ -175,6 +176,9 @@ class OperatorConsole:
         self.n_trials = n_trials
         self.timeout_s = timeout_s
         self.on_terminal = sys.stdout.isatty() if on_terminal is None else on_terminal
+        # a process on a terminal (the panel must not stall the trial), else a thread
+        self.infos: multiprocessing.queues.Queue | queue.Queue
+        self._worker: multiprocessing.process.BaseProcess | threading.Thread
         if self.on_terminal:
             ctx = multiprocessing.get_context("spawn")
             self.infos = ctx.Queue()
@@ -210,4 +214,5 @@ class OperatorConsole:
             if self._worker.is_alive():
                 self._worker.terminate()
                 self._worker.join(timeout=1.0)
+        if isinstance(self.infos, multiprocessing.queues.Queue):
             self.infos.close()

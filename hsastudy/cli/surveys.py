@@ -89,7 +89,7 @@ def _block(store, participant: str, condition: str | None, block: int | None, pr
     if condition is not None:
         protocol.condition(condition)
         block = block_of(schedule, condition)
-    else:
+    elif block is not None:  # (exactly one of the two is given)
         condition = condition_of_block(schedule, block)
     return condition, block, len(schedule["block_order"])
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, cast
 
 import typer
 from rich.markup import escape
@@ -139,7 +139,7 @@ def _source(p, participant, input_kind, recording, seed, device, allow_remote, r
     if input_kind is InputKind.synthetic:
         make = study.synthetic_source(p, participant, seed)
     elif input_kind is InputKind.recorded:
-        make = study.recorded_source(p, recording)
+        make = study.recorded_source(p, cast(Path, recording))  # (None is refused above)
     else:
         from hsastudy.inputs.live import LiveInput
 

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
-import click
 import typer
 from rich.markup import escape
 from typer.core import TyperGroup
@@ -19,7 +18,7 @@ from hsastudy.vocab import Topic
 class _PlayByDefault(TyperGroup):
     """`view FILE.mcap` means `view play FILE.mcap`: a name that is not a subcommand plays."""
 
-    def resolve_command(self, ctx: click.Context, args: list[str]):
+    def resolve_command(self, ctx: Any, args: list[str]):  # ctx: typer's (vendored) click
         if args and args[0] not in self.commands and not args[0].startswith("-"):
             args = ["play", *args]
         return super().resolve_command(ctx, args)
@@ -133,7 +132,8 @@ def snapshot(
         raise typer.BadParameter("give a trial log (FILE.mcap --at T) or --layout and --pose")
     if any(not 0 <= k < len(lay.targets) for k in seen):
         raise typer.BadParameter(f"--inspected: the layout has targets 0..{len(lay.targets) - 1}")
-    img = render(Camera.from_protocol(p, _size(size)), lay, *xyyaw, seen)
+    x, y, yaw = xyyaw
+    img = render(Camera.from_protocol(p, _size(size)), lay, x, y, yaw, seen)
     import matplotlib.image
 
     output.parent.mkdir(parents=True, exist_ok=True)

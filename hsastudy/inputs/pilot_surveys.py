@@ -55,7 +55,9 @@ def answer_surveys(
     def noisy(x):
         return _clip(x + rng.normal(0, NOISE))
 
-    tlx, post, utility = {}, {}, {crit: {} for crit in RANK_CRITERIA}
+    tlx: dict[str, dict[str, int]] = {}
+    post: dict[str, dict[str, int | None]] = {}
+    utility: dict[str, dict[str, float]] = {crit: {} for crit in RANK_CRITERIA}
     for c in conds:
         L = lat[c]
         tlx[c] = dict(
@@ -89,5 +91,5 @@ def answer_surveys(
             ("safest", -L["f"] - 0.3 * L["c"]),
         ):
             utility[crit][c] = u + rng.normal(0, 0.1)
-    rank = {crit: sorted(conds, key=lambda c, u=u: -u[c]) for crit, u in utility.items()}
+    rank = {crit: sorted(conds, key=u.__getitem__, reverse=True) for crit, u in utility.items()}
     return {"tlx": tlx, "post": post, "rank": rank}

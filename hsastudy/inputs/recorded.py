@@ -50,7 +50,8 @@ def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, li
     on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
     path = Path(path)
     text, origin = _text(path)
-    times, samples = [], []
+    times: list[float] = []
+    samples: list[Sample] = []
     reader = csv.reader(text.splitlines())
     header = next(reader, None)
     if header is None or tuple(h.strip() for h in header) != CSV_COLUMNS:

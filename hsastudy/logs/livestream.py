@@ -49,7 +49,7 @@ class LiveStream:
 
     def __init__(self, host: str, port: int, name: str = "hsastudy"):
         self._context = foxglove.Context()
-        self._channels = {}
+        self._channels: dict[str, foxglove.Channel] = {}
         for topic, schema_name, data in topic_schemas():
             schema = foxglove.Schema(name=schema_name, encoding="jsonschema", data=data)
             self._channels[topic] = foxglove.Channel(

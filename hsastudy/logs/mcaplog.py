@@ -12,6 +12,7 @@ it incomplete).
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
 from dataclasses import dataclass
@@ -48,11 +49,14 @@ class TrialLogWriter:
         start_ns: int | None = None,
         flush_interval_s: float = FLUSH_INTERVAL_S,
     ):
-        self._own = not hasattr(output, "write")
-        self._stream = open(output, "wb") if self._own else output  # noqa: SIM115
+        if isinstance(output, str | os.PathLike):
+            self._stream: IO[bytes] = open(output, "wb")  # noqa: SIM115
+            self._own = True
+        else:  # a stream: the caller's to close
+            self._stream, self._own = output, False
         self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._w.start(profile=PROFILE, library=f"hsastudy {trial.get('software_version', '')}")
-        self._channels = {}
+        self._channels: dict[str, int] = {}  # topic -> channel id
         schema_ids: dict[str, int] = {}
         for topic, schema_name, data in topic_schemas():
             if schema_name not in schema_ids:
@@ -235,7 +239,7 @@ def _tick_arrays(raw: list[bytes]):
     decoded = [json.loads(b) for b in raw]
     later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
     extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
-    arrays = {}
+    arrays: dict[str, np.ndarray] = {}
     for name, (dtype, width) in TICK_ARRAYS.items():
         if name in later:
             values = [d.get(name, later[name]) for d in decoded]

@@ -107,7 +107,7 @@ def validate_tlx(values: dict) -> dict:
 def validate_post(values: dict) -> dict:
     """Q1-Q5 scores 0-100; Q6 a score, or None (empty) for "did not feel any", after any
     condition (asking it only where there was feedback would tell the conditions apart)."""
-    out = {k: parse_score(values[k]) for k in ("q1", "q2", "q3", "q4", "q5")}
+    out: dict[str, int | None] = {k: parse_score(values[k]) for k in ("q1", "q2", "q3", "q4", "q5")}
     q6 = values.get("q6")
     out["q6"] = None if q6 is None or str(q6).strip() == "" else parse_score(q6)
     return out
@@ -222,8 +222,9 @@ class SurveyStore:
 
 
 # ---- import -------------------------------------------------------------------------------
-ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth")
-ORDINALS += ("tenth",)  # as many as a protocol may have conditions (protocol_rules.MAX_CONDITIONS)
+# as many as a protocol may have conditions (protocol_rules.MAX_CONDITIONS)
+ORDINALS = ("first", "second", "third", "fourth", "fifth", "sixth", "seventh", "eighth", "ninth",
+            "tenth")  # fmt: skip
 
 
 def templates(conditions: tuple[str, ...]) -> dict[str, tuple[str, ...]]:

@@ -61,7 +61,8 @@ class Window:
         self.small = pygame.font.Font(None, max(18, camera.height_px // 30))
         self.frames = 0
 
-    def draw(self, layout: Layout | None, pose=(0.0, 0.0, 0.0), inspected=(),
+    def draw(self, layout: Layout | None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+             inspected=(),
              overlay: str | None = None, corner: str | None = None) -> None:  # fmt: skip
         """One frame: the picture at pose (x m, y m, yaw rad), or a blank one without a layout;
         overlay: a message across the middle; corner: a line at the top left."""
@@ -69,7 +70,8 @@ class Window:
         if layout is None:
             self.buffer[:] = (40, 40, 40)
         else:
-            render(self.camera, layout, *pose, inspected, out=self.buffer)
+            x, y, yaw = pose
+            render(self.camera, layout, x, y, yaw, inspected, out=self.buffer)
         pg.surfarray.blit_array(self.screen, self.buffer)
         if overlay:
             text = self.font.render(overlay, True, (255, 255, 255))

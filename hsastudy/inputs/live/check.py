@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from typing import Any
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.live.source import LiveInput
@@ -38,7 +39,7 @@ def check_device(url: str, seconds: float, dt_s: float, allow_remote: bool = Fal
     span = seqs[-1] - seqs[0] + 1
     rate = (len(seqs) - 1) / seconds
     rtts.sort()
-    out = {
+    out: dict[str, Any] = {
         "samples": len(seqs),
         "rate_hz": rate,
         "loss_pct": 100.0 * (1 - len(seqs) / span),

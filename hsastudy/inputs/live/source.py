@@ -156,7 +156,7 @@ class LiveInput(SourceBase):
 
     def poll(self) -> list[Received]:
         """Read every datagram waiting; returns the link's accepted samples in arrival order."""
-        got = []
+        got: list[Received] = []
         while True:
             try:
                 data, addr = self.sock.recvfrom(512)

@@ -59,7 +59,7 @@ def pack_force(seq: int, f) -> bytes:
 def receive_forces(sock: socket.socket) -> list[tuple[int, float, float, float]]:
     """Every force datagram waiting on a non-blocking socket, as (seq, fx, fy, fz) in arrival
     order (a device bridge's side); datagrams of another size or magic are dropped."""
-    got = []
+    got: list[tuple[int, float, float, float]] = []
     while True:
         try:
             data = sock.recv(512)

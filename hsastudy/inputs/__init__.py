@@ -8,10 +8,10 @@ the optional ones their defaults. Implementations: `recorded` (CSV or a trial lo
 
 from __future__ import annotations
 
-import time
 from contextlib import AbstractContextManager, nullcontext
 
 from hsastudy.engine.sim import InputSource
+from hsastudy.inputs.deadline import Deadline
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
 
 __all__ = ["InputSource", "KeyboardInspect", "Paced", "SourceBase", "Wrapped"]
@@ -66,20 +66,13 @@ class Paced(Wrapped):
     def __init__(self, source: InputSource, dt_s: float):
         super().__init__(source)
         self.dt_s = dt_s
-        self._t0: float | None = None
-        self._k = 0
+        self.clock = Deadline(dt_s)
 
     def describe(self) -> dict:
         return {**self.source.describe(), "paced": "wall clock"}
 
     def next_sample(self, engine):
-        now = time.perf_counter()
-        if self._t0 is None:
-            self._t0 = now
-        wait = self._t0 + self._k * self.dt_s - now
-        if wait > 0:
-            time.sleep(wait)
-        self._k += 1
+        self.clock.wait()
         return self.source.next_sample(engine)
 
 

@@ -12,6 +12,7 @@ import random
 import socket
 import time
 
+from hsastudy.inputs.deadline import Deadline
 from hsastudy.inputs.live.wire import pack_sample, receive_forces
 
 
@@ -41,14 +42,13 @@ def run_fake_device(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
-    dt = 1.0 / rate_hz
-    t0 = time.perf_counter()
-    seq, ack, k = 0, 0, 0
+    clock = Deadline(1.0 / rate_hz)
+    seq, ack = 0, 0
     forces = []
     index = 0
     try:
         while True:
-            t = k * dt
+            t = clock.wait() * clock.period_s
             if duration_s is not None and t >= duration_s:
                 break
             if stop is not None and stop():
@@ -57,7 +57,7 @@ def run_fake_device(
                 times, samples = recording
                 while index + 1 < len(times) and times[index + 1] <= t:
                     index += 1
-                if t > times[-1] + dt:
+                if t > times[-1] + clock.period_s:
                     break
                 s = samples[index]
                 x, y, z, b = s.x_m, s.y_m, s.z_m, s.buttons
@@ -72,11 +72,7 @@ def run_fake_device(
                 pass
             for fseq, fx, fy, fz in receive_forces(sock):
                 ack = max(ack, fseq)
-                forces.append((time.perf_counter() - t0, fseq, fx, fy, fz))
-            k += 1
-            wait = t0 + k * dt - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
+                forces.append((clock.elapsed(), fseq, fx, fy, fz))
     finally:
         sock.close()
         if forces_out is not None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from hsastudy.engine.sim import Engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs import SourceBase
+from hsastudy.inputs.deadline import Deadline
 from hsastudy.inputs.live.wire import (
     RESTART_SEQ,
     SAMPLE,
@@ -63,8 +64,9 @@ class LinkStats:
     foreign: int = 0  # from another address, port or session than the link's bridge
     restarts: int = 0  # the bridge started again (after the link was lost) and took it back
     lost: int = 0  # samples never received (gaps in the link's sequence numbers)
-    ticks: int = 0
-    overruns: int = 0
+    ticks: int = 0  # ticks the engine ran (the log's ticks)
+    paused_ticks: int = 0  # periods the loop waited for the lost device (no engine tick)
+    overruns: int = 0  # periods (of either kind) whose work took longer than the period
     pauses: int = 0
     tick_ms: list = field(default_factory=list)
     rtt_ms: list = field(default_factory=list)
@@ -93,8 +95,9 @@ class LinkStats:
             "restarts": self.restarts,
             "lost": self.lost,
             "ticks": self.ticks,
+            "paused_ticks": self.paused_ticks,
             "overruns": self.overruns,
-            "overrun_pct": 100.0 * self.overruns / max(1, self.ticks),
+            "overrun_pct": 100.0 * self.overruns / max(1, self.ticks + self.paused_ticks),
             "pauses": self.pauses,
             "p99_tick_ms": q[int(0.99 * (len(q) - 1))] if q else None,
             "median_rtt_ms": statistics.median(self.rtt_ms) if self.rtt_ms else None,
@@ -130,9 +133,7 @@ class LiveInput(SourceBase):
         self.peer: tuple[str, int] | None = None  # the bridge that holds the link
         self.session: int | None = None
         self.last: Received | None = None
-        self._t0: float | None = None
-        self._k = 0
-        self._deadline = 0.0
+        self.clock = Deadline(dt_s, SPIN_S)
         self.paused = False
         self.sample_age_s = float("nan")
         self.wall_s = 0.0
@@ -143,8 +144,7 @@ class LiveInput(SourceBase):
     def restart(self) -> None:
         """A new trial on the same link: fresh clock and counters."""
         self.stats = LinkStats()
-        self._t0 = None
-        self._k = 0
+        self.clock = Deadline(self.dt, SPIN_S)
 
     def close(self) -> None:
         self.sock.close()
@@ -218,19 +218,10 @@ class LiveInput(SourceBase):
             pass  # a vanished device must not end the trial
 
     def next_sample(self, engine: Engine) -> Sample | Pause:
-        now = time.perf_counter()
-        if self._t0 is None:
-            self._t0 = now
-        self._deadline = self._t0 + self._k * self.dt
-        wait = self._deadline - now
-        if wait > SPIN_S:
-            time.sleep(wait - SPIN_S)
-        while time.perf_counter() < self._deadline:
-            pass
-        self._k += 1
+        self.clock.wait()
         self.poll()
         now = time.perf_counter()
-        self.wall_s = now - self._t0
+        self.wall_s = self.clock.elapsed()
         if self.last is None or now - self.last.rx_s > self.timeout:
             if not self.paused:
                 self.stats.pauses += 1
@@ -246,8 +237,11 @@ class LiveInput(SourceBase):
             self.last.seq if self.last else 0, (0.0, 0.0, 0.0) if self.paused else force_n
         )
         done = time.perf_counter()
-        self.stats.ticks += 1
-        work = done - self._deadline
+        if self.paused:
+            self.stats.paused_ticks += 1
+        else:
+            self.stats.ticks += 1
+        work = done - self.clock.due
         self.stats.tick_ms.append(work * 1000.0)
         if work > self.dt:
             self.stats.overruns += 1

@@ -26,6 +26,7 @@ import socket
 import time
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.inputs.deadline import Deadline
 from hsastudy.inputs.live.wire import pack_sample, receive_forces
 
 LIBRARY_ENV = "HSASTUDY_LIBHD"
@@ -192,11 +193,12 @@ def run_touch_bridge(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setblocking(False)
     session = random.randrange(1, 1 << 16)
-    seq, received, dt = 0, 0, 1.0 / rate_hz
-    t0 = time.perf_counter()
+    seq, received = 0, 0
+    clock = Deadline(1.0 / rate_hz)
     try:
         while servo.error == 0:
-            if duration_s is not None and time.perf_counter() - t0 >= duration_s:
+            clock.wait()
+            if duration_s is not None and clock.elapsed() >= duration_s:
                 break
             if stop is not None and stop():
                 break
@@ -208,9 +210,6 @@ def run_touch_bridge(
             except OSError:
                 pass  # no host yet: keep streaming
             received += _take_forces(sock, servo)
-            wait = t0 + seq * dt - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
     except KeyboardInterrupt:
         pass
     finally:

@@ -4,7 +4,7 @@ VENV_OK := .venv/.installed
 
 LOCK    := requirements/dev.lock
 
-.PHONY: install lock test test-slow demo paper-figures bench calibration lint clean
+.PHONY: install lock test test-loaded test-slow demo paper-figures bench calibration lint clean
 
 install: $(VENV_OK)
 
@@ -26,6 +26,13 @@ lock:
 # The README's test command, and what CI runs (.ci/run sets CI=1: hypothesis derandomised):
 # lint, format, types of the whole package, then the tests (strict markers, a time-out per test).
 test: install lint
+	$(PY) -m pytest -q
+
+# The suite with the other core kept busy by a spinner (started here, killed however pytest
+# ends): what a shared machine or a loaded CI runner does to the timing of the tests.
+test-loaded: install lint
+	$(PY) -c 'while True: pass' & spinner=$$!; \
+	trap 'kill $$spinner 2>/dev/null' EXIT INT TERM; \
 	$(PY) -m pytest -q
 
 test-slow: install

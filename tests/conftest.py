@@ -1,15 +1,16 @@
-import json
-import shutil
-import socket
-import subprocess
-from pathlib import Path
+import itertools
+import os
 
 import pytest
+from hypothesis import settings
 
 from hsastudy.study import protocol as protocol_mod
+from tests.helpers import PROTOCOL_PATH, protocol_text_with
 
-ROOT = Path(__file__).resolve().parent.parent
-PROTOCOL_PATH = ROOT / "protocols" / "hsa2021.toml"
+# CI runs are reproducible (the same examples every run); local runs explore new ones.
+settings.register_profile("ci", derandomize=True, deadline=None)
+settings.register_profile("dev", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 
 @pytest.fixture(scope="session")
@@ -17,51 +18,15 @@ def protocol():
     return protocol_mod.load(PROTOCOL_PATH)
 
 
-# CI runs are reproducible (the same examples every run); local runs explore new ones.
-import os  # noqa: E402
+@pytest.fixture
+def protocol_with(tmp_path):
+    """protocol_with(**keys): the shipped protocol file with keys set (section__key=value,
+    `helpers.protocol_text_with`), written to a new file in tmp_path; returns its path."""
+    numbers = itertools.count(1)
 
-from hypothesis import settings  # noqa: E402
+    def write(**keys):
+        path = tmp_path / f"protocol_{next(numbers)}.toml"
+        path.write_text(protocol_text_with(**keys))
+        return path
 
-settings.register_profile("ci", derandomize=True, deadline=None)
-settings.register_profile("dev", deadline=None)
-settings.load_profile("ci" if os.environ.get("CI") else "dev")
-
-
-def free_port() -> int:
-    """A UDP port on loopback that nothing listens on now."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def run_cli(*args, input: str | None = None):
-    """The hsastudy command line in this process (typer's CliRunner): .exit_code, .stdout,
-    .stderr. The root group turns user errors into one line and exit 2, as the console does."""
-    from typer.testing import CliRunner
-
-    from hsastudy.cli import app
-
-    return CliRunner().invoke(app, [str(a) for a in args], input=input, env={"COLUMNS": "250"})
-
-
-INTEROP = ROOT / "tests" / "interop"
-
-
-def node_interop() -> Path:
-    """The folder of the independent TypeScript tools (tests/interop), its packages installed
-    from its lock file (npm ci) if any is missing; skips the test where node/npm are absent."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("node/npm are not installed: the TypeScript tools cannot run")
-    wanted = json.loads((INTEROP / "package.json").read_text())["dependencies"]
-    if not all((INTEROP / "node_modules" / name / "package.json").exists() for name in wanted):
-        res = subprocess.run(
-            ["npm", "ci", "--no-audit", "--no-fund"],
-            cwd=INTEROP,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert res.returncode == 0, res.stderr
-    return INTEROP
+    return write

@@ -90,7 +90,7 @@ def test_exact_equals_brute_force_on_random_halfplanes(problem):
         np.testing.assert_allclose(got, expected, atol=1e-9 * (1 + np.abs(u_ref).sum()))
 
 
-def _random_states(protocol, n, seed):
+def random_states(protocol, n, seed):
     """Random UAV states in the free space of real layouts, with random (often unsafe) commands."""
     rng = np.random.default_rng(seed)
     layouts = [generate_layout(s, protocol) for s in range(8)]
@@ -108,7 +108,7 @@ def _random_states(protocol, n, seed):
 
 def _sweep(protocol, n, seed):
     barriers = {}
-    for layout, pos, vel, u_ref in _random_states(protocol, n, seed):
+    for layout, pos, vel, u_ref in random_states(protocol, n, seed):
         B = barriers.setdefault(id(layout), cbf.Barriers.from_layout(layout, 4.0, 4.0))
         ax, ay, b, _ = B.constraints(pos, vel)
         A = np.stack([ax, ay], axis=1)
@@ -168,7 +168,7 @@ def test_osqp_agrees_where_it_reports_solved(protocol):
     exact = cbf.ExactFilter(B, 0.01)
     osqp_filter = cbf.OsqpFilter(B, 0.01, eps=1e-9, max_iter=20000)
     solved = 0
-    for _, pos, vel, u_ref in _random_states(protocol, 300, seed=5):
+    for _, pos, vel, u_ref in random_states(protocol, 300, seed=5):
         a, o = exact(pos, vel, u_ref), osqp_filter(pos, vel, u_ref)
         if o.status == FilterStatus.SOLVED:
             solved += 1

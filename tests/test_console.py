@@ -8,14 +8,13 @@ import re
 import select
 import subprocess
 import sys
-import time
 
 from hsastudy.board import Snapshot, StatusBoard, StatusSink, TrialInfo
 from hsastudy.cli.console import plain_lines
 from hsastudy.demo import synthetic_source
 from hsastudy.engine import sim
 from hsastudy.study.layout import generate_layout
-from tests.test_livestream import short_trial_study
+from tests.helpers import short_trial_study
 
 INFO = TrialInfo("S03", 5, 16, 2, "HSA", 1, 4, 300.0, "live")
 
@@ -86,13 +85,13 @@ def test_the_board_ends_a_trial_holding_what_its_events_say(protocol):
 
 
 def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(
-    tmp_path, monkeypatch
+    protocol_with, tmp_path, monkeypatch
 ):
     """`hsastudy run --realtime` on a pseudo-terminal: the panel (participant, clock, targets)
-    is on the screen well before the trial ends, and the result line comes after it."""
-    short_trial_study(tmp_path, monkeypatch, timeout_s=4.0)
+    is on the screen while the trial flies (its clock reads mid-trial times, by the trial's own
+    clock: no wall-clock claim), and the result line comes after it."""
+    short_trial_study(protocol_with, monkeypatch, timeout_s=4.0)
     main, child = pty.openpty()
-    t0 = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "run", "S01", "--realtime"],
         stdin=child,
@@ -101,11 +100,13 @@ def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(
         env={**os.environ, "COLUMNS": "120", "TERM": "xterm"},
     )
     os.close(child)
-    seen, first_panel = b"", None
-    while True:
-        ready, _, _ = select.select([main], [], [], 30)
+    seen = b""
+    while True:  # everything it writes, until it has exited and the terminal is drained
+        ready, _, _ = select.select([main], [], [], 1.0)
         if not ready:
-            break
+            if proc.poll() is not None:
+                break
+            continue
         try:
             chunk = os.read(main, 65536)
         except OSError:  # the other side closed
@@ -113,17 +114,16 @@ def test_a_terminal_shows_participant_clock_and_targets_while_the_trial_flies(
         if not chunk:
             break
         seen += chunk
-        if first_panel is None and b"participant" in seen and b"targets" in seen:
-            first_panel = time.monotonic() - t0
-    proc.wait(timeout=30)
+    proc.wait(timeout=60)
     os.close(main)
-    ended = time.monotonic() - t0
     text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", seen.decode(errors="replace"))  # no colours
     assert proc.returncode == 0, text
-    assert first_panel is not None, text
+    assert "participant" in text and "targets" in text, text
     assert "S01" in text and "clock" in text and "/4" in text
     assert "of 300" not in text and "s of 4 s" in text  # the clock against this protocol's limit
-    assert ended - first_panel > 1.5  # shown while the 4 s trial flew, not after it
+    clocks = [float(c) for c in re.findall(r"(\d+\.\d) s of 4 s", text)]
+    assert any(0.0 < c < 3.0 for c in clocks), clocks  # shown while the 4 s trial flew
+    assert clocks == sorted(clocks)  # and it kept up with it
     assert text.index("participant") < text.index("S01 trial 1:")  # result after the panel
 
 

@@ -19,7 +19,7 @@ from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import Sample
 from hsastudy.study.schedule import check_participant_id, participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.conftest import PROTOCOL_PATH, run_cli
+from tests.helpers import PROTOCOL_PATH, replace_once, run_cli
 
 
 def _one_line(res, needle: str):
@@ -83,18 +83,23 @@ def test_other_bad_inputs(scheduled, tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("old", "new", "key"),
+    ("keys", "key"),
     [
-        ("trials_per_condition = 4 ", "trials_per_condition = 100000000 ", "trials_per_condition"),
-        ("reachability_cell_m = 0.05 ", "reachability_cell_m = 1e-9 ", "reachability_cell_m"),
-        ("dt_s = 0.01 ", "dt_s = 1e-300 ", "control.dt_s"),
-        ("width_m = 25.0 ", "width_m = 1e6 ", "arena.width_m"),
-        ("HSA = { command", '"ΗSA" = { command', "ASCII identifier"),  # a Greek Eta
+        ({"design__trials_per_condition": 100000000}, "trials_per_condition"),
+        ({"layout__reachability_cell_m": 1e-9}, "reachability_cell_m"),
+        ({"control__dt_s": 1e-300}, "control.dt_s"),
+        ({"arena__width_m": 1e6}, "arena.width_m"),
     ],
 )
-def test_protocols_that_would_hang_or_hide_logs_are_refused(tmp_path, old, new, key):
+def test_protocols_that_would_hang_are_refused(protocol_with, keys, key):
+    res = run_cli("protocol", "check", protocol_with(**keys))
+    assert res.exit_code == 2 and key in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_condition_name_that_would_hide_logs_is_refused(tmp_path):
     f = tmp_path / "p.toml"
-    f.write_text(PROTOCOL_PATH.read_text().replace(old, new))
+    f.write_text(replace_once(PROTOCOL_PATH.read_text(), "HSA = { command", '"ΗSA" = { command'))
+    key = "ASCII identifier"  # a Greek Eta: a log name that looks like another condition's
     res = run_cli("protocol", "check", f)
     assert res.exit_code == 2 and key in res.stderr and "Traceback" not in res.stderr
 

@@ -12,7 +12,7 @@ from hsastudy.runner import pending_trials, run_trial, scan_attempts
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.study.workspace import Workspace, file_sha256
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import FilterStatus
-from tests.test_cbf import _random_states
+from tests.helpers import random_states
 
 
 def _compiled_filter(B, pos, vel, u_ref, dt=0.01):
@@ -28,7 +28,7 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
     """Random states in real layouts (often unsafe commands, many corners of two constraints)."""
     seen = {0: 0, 1: 0, 2: 0, "infeasible": 0}
     barriers = {}
-    for layout, pos, vel, u_ref in _random_states(protocol, 3000, seed=11):
+    for layout, pos, vel, u_ref in random_states(protocol, 3000, seed=11):
         B = barriers.setdefault(id(layout), cbf.Barriers.from_layout(layout, 4.0, 4.0))
         ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
         u0, u1, active, h_min, status = _compiled_filter(B, pos, vel, u_ref)
@@ -78,6 +78,7 @@ def _sync(c, r):
 def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protocol, plant, seeds):
     """Every tick of synthetic flights (contacts, crashes, inspections, successes included):
     the compiled step from the reference's state gives the reference's tick and events."""
+    vectors = ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf", "u_applied", "force_n")
     ticks, kinds = 0, set()
     for seed in seeds:  # (4 and 8: NA crashes into a trunk)
         layout = generate_layout(seed, protocol)
@@ -85,15 +86,14 @@ def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protoco
             ref = ReferenceEngine(protocol, layout, protocol.condition(cond), plant=plant)
             comp = sim.Engine(protocol, layout, protocol.condition(cond), plant=plant)
             pilot = SyntheticPilot(protocol, layout, draw_skill(protocol, seed), seed)
+            pairs = []
             while not ref.done:
                 sample = pilot.next_sample(ref)
                 _sync(comp, ref)
                 a, ea = ref.step(sample)
                 b, eb = comp.step(sample)
                 pilot.feel(a.force_n)
-                for f in ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf", "u_applied", "force_n"):
-                    x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
-                    np.testing.assert_allclose(y, x, rtol=0, atol=1e-12 * (1 + np.abs(x).max()))
+                pairs.append((a, b))
                 assert (a.active, a.contact, a.solver_status, a.inspected, a.buttons) == (
                     b.active, b.contact, b.solver_status, b.inspected, b.buttons,
                 )  # fmt: skip
@@ -101,6 +101,12 @@ def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protoco
                 kinds |= {e.kind for e in ea}
                 ticks += 1
             assert comp.outcome == ref.outcome
+            for f in vectors:  # every tick's vector to 1e-12 of its size (one check per trial)
+                x = np.array([getattr(a, f) for a, _ in pairs])
+                y = np.array([getattr(b, f) for _, b in pairs])
+                tol = 1e-12 * (1 + np.abs(x).max(axis=1, keepdims=True))
+                bad = np.abs(y - x) > tol
+                assert not bad.any(), (seed, cond, f, int(np.argmax(bad.any(axis=1))))
     assert ticks > 5_000 and {"crash", "inspect", "trial_end", "contact_begin"} <= kinds
 
 

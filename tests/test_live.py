@@ -3,6 +3,8 @@
 import csv
 import json
 import os
+import select
+import signal
 import socket
 import subprocess
 import sys
@@ -22,15 +24,12 @@ from hsastudy.runner import run_trial
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.conftest import PROTOCOL_PATH, free_port
+from tests.helpers import free_port, protocol_text_with
 
 
 def _protocol(tmp_path, dt, timeout_s):
-    text = PROTOCOL_PATH.read_text()
-    text = text.replace("timeout_s = 300.0 ", f"timeout_s = {timeout_s} ")
-    text = text.replace("dt_s = 0.01 ", f"dt_s = {dt} ")
     f = tmp_path / "live.toml"
-    f.write_text(text)
+    f.write_text(protocol_text_with(control__dt_s=dt, trial__timeout_s=timeout_s))
     return protocol_mod.load(f)
 
 
@@ -56,6 +55,23 @@ def _fake(port, rate, duration, forces_out):
     )
 
 
+def _stop(fake) -> None:
+    """End a fake device started to stream for longer than any test needs (Ctrl-C: it writes
+    its forces CSV and exits)."""
+    fake.send_signal(signal.SIGINT)
+    fake.wait(timeout=30)
+
+
+def _until(condition, timeout_s: float = 30.0) -> bool:
+    """Wait (polling) until condition() holds; a generous time-out, never a timing claim."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
 def _sa_trial(p, ws):
     s = participant_schedule(p, "P01", 0, 7)
     ws.save_schedules([s], force=False)
@@ -75,24 +91,23 @@ def test_live_trial_completes_and_forces_match_the_log(tmp_path, rate):
     index = _sa_trial(p, ws)
     port = free_port()
     forces_csv = tmp_path / "forces.csv"
-    fake = _fake(port, rate, 6.0, forces_csv)
+    fake = _fake(port, rate, 120.0, forces_csv)  # streams until stopped
+    # (a device time-out of 5 s: no pause, whatever the machine's load, so every tick's force
+    # is a logged tick's)
+    src = LiveInput(f"udp://127.0.0.1:{port}", p.control.dt_s, 5.0)
     try:
-        src = LiveInput(f"udp://127.0.0.1:{port}", p.control.dt_s, p.live.device_timeout_s)
+        assert _until(lambda: src.poll() != [])  # the device streams: the trial opens unpaused
         path = run_trial(p, ws, "P01", index, lambda layout, row: src)
-        stats = src.stats.summary()
-        src.close()
+        last = src.last.seq  # the sample the trial's last force answered
+        assert _until(lambda: bool(src.poll()) and src.last.ack >= last)  # the device has read it
     finally:
-        fake.wait(timeout=20)
+        src.close()
+        _stop(fake)
     log = read_trial(path)
     assert log.complete and log.outcome == "timeout"
-    assert log.n_ticks == round(2.0 * rate)
-    print(f"{rate} Hz: {stats}")
-    received = _read_forces(forces_csv)
-    sent = log.ticks["force_n"]
-    # Loopback loses nothing: the device saw the logged forces, in order (minus the last few
-    # still in flight when it stopped listening).
-    assert len(received) >= len(sent) - 5
-    np.testing.assert_array_equal(received[: len(sent)], sent[: len(received)])
+    assert log.n_ticks == round(2.0 * rate) == src.stats.ticks and src.stats.paused_ticks == 0
+    # Loopback loses nothing: the device saw the logged forces, every one, in order.
+    np.testing.assert_array_equal(_read_forces(forces_csv), log.ticks["force_n"])
 
 
 def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
@@ -113,13 +128,13 @@ def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
         if sending:
             seq += 1
             dev.sendto(pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0), src.address)
+            assert select.select([src.sock], [], [], 5.0)[0]  # it has arrived: this tick reads it
         s = src.next_sample(E())
         src.feel((0.1, 0.0, 0.2))  # what the engine would send
         return s
 
     try:
-        for _ in range(30):
-            assert not isinstance(tick(True), Pause) or _ < 2
+        assert not any(isinstance(tick(True), Pause) for _ in range(30))
         # The pause comes at the first tick whose newest sample is older than the time-out:
         # judged on the source's own clock, so a loaded machine's late ticks cannot fail it.
         age_before = src.sample_age_s
@@ -150,18 +165,22 @@ def test_killing_the_fake_device_mid_trial_pauses_then_resumes(tmp_path):
     port = free_port()
     fake = _fake(port, 100, 1.0, tmp_path / "f1.csv")  # streams 1 s, then it is gone
     src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
+    again = []
+
+    def restart():  # once the trial has paused for the lost device, a new bridge starts
+        if _until(lambda: src.paused and src.last is not None, 60.0):
+            again.append(_fake(port, 100, 120.0, tmp_path / "f2.csv"))
+
     try:
-
-        def restart():
-            time.sleep(2.0)
-            _fake(port, 100, 4.0, tmp_path / "f2.csv").wait(timeout=20)
-
+        assert _until(lambda: src.poll() != [])  # the first bridge streams
         t = threading.Thread(target=restart)
         t.start()
         path = run_trial(p, ws, "P01", index, lambda layout, row: src)
         t.join()
     finally:
-        fake.wait(timeout=10)
+        fake.wait(timeout=30)
+        for f in again:
+            _stop(f)
         src.close()
     log = read_trial(path)
     kinds = [e["kind"] for e in log.events]
@@ -223,22 +242,24 @@ def test_a_second_sender_cannot_take_over_the_link(tmp_path):
     ws = Workspace(tmp_path / "participants")
     index = _sa_trial(p, ws)
     port = free_port()
-    fake = _fake(port, 100, 5.0, tmp_path / "forces.csv")
-    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, p.live.device_timeout_s)
+    fake = _fake(port, 100, 120.0, tmp_path / "forces.csv")  # streams until stopped
+    # (a device time-out of 5 s: the link is never lost, however late a loaded machine's ticks,
+    # so no take-over is ever allowed)
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 5.0)
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stop = threading.Event()
+    sent = []
 
     def intrude():
+        _until(lambda: src.stats.ticks > 0 or stop.is_set())  # from the trial's first tick on
         while not stop.is_set():
             sample = pack_sample(2**32 - 1, 0, 0.0, 0.0123, 0.0, 0.0456, 0, session=7)
             intruder.sendto(sample, src.address)
+            sent.append(1)
             time.sleep(0.003)
 
     try:
-        deadline = time.monotonic() + 5
-        while src.last is None and time.monotonic() < deadline:  # the bridge holds the link
-            src.poll()
-            time.sleep(0.01)
+        assert _until(lambda: src.poll() != [])  # the bridge holds the link
         t = threading.Thread(target=intrude)
         t.start()
         path = run_trial(p, ws, "P01", index, lambda layout, row: src)
@@ -248,12 +269,13 @@ def test_a_second_sender_cannot_take_over_the_link(tmp_path):
     finally:
         stop.set()
         intruder.close()
-        fake.wait(timeout=20)
+        _stop(fake)
         src.close()
     log = read_trial(path)
     assert log.outcome == "timeout" and log.n_ticks == 200
     xs = log.ticks["stylus_m"][:, 0]
-    assert not np.any(np.isclose(xs, 0.0123)) and stats["foreign"] > 100
+    assert not np.any(np.isclose(xs, 0.0123))
+    assert len(sent) >= 10 and 0 < stats["foreign"] <= len(sent)  # every one read was refused
     assert stats["restarts"] == 0
 
 

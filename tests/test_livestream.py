@@ -2,6 +2,7 @@
 the log's topics and the log's very tick messages; loopback only unless allowed."""
 
 import json
+import socket
 import subprocess
 import time
 
@@ -11,42 +12,33 @@ from mcap.reader import make_reader
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.livestream import LiveStream, parse_address
 from hsastudy.logs.mcaplog import TOPICS
-from tests.conftest import PROTOCOL_PATH, node_interop, run_cli
-
-
-def short_trial_study(tmp_path, monkeypatch, timeout_s: float = 3.0):
-    """A study folder whose trials end after timeout_s (so a wall-clock trial is short), with
-    two synthetic participants scheduled; the working directory inside it."""
-    text = PROTOCOL_PATH.read_text()
-    assert "timeout_s = 300.0" in text
-    proto = tmp_path / "short.toml"
-    proto.write_text(text.replace("timeout_s = 300.0", f"timeout_s = {timeout_s}"))
-    assert run_cli("init", tmp_path / "s", "--protocol", proto).exit_code == 0
-    monkeypatch.chdir(tmp_path / "s")
-    assert run_cli("schedule", "--participants", "2", "--prefix", "S").exit_code == 0
-    return tmp_path / "s"
+from tests.helpers import node_interop, run_cli, short_trial_study
 
 
 def free_tcp_port() -> int:
-    import socket
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(tmp_path, monkeypatch):
+def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(
+    protocol_with, tmp_path, monkeypatch
+):
     interop = node_interop()
-    study = short_trial_study(tmp_path, monkeypatch)
+    study = short_trial_study(protocol_with, monkeypatch)
     port = free_tcp_port()
-    client = subprocess.Popen(
-        ["node", "foxglove_client.cjs", f"ws://127.0.0.1:{port}", "60"],
-        cwd=interop,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    time.sleep(0.3)  # the client retries until the server is up: it sees the trial from its start
+    with socket.create_server(("127.0.0.1", port)) as stand_in:
+        client = subprocess.Popen(
+            ["node", "foxglove_client.cjs", f"ws://127.0.0.1:{port}", "60"],
+            cwd=interop,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        # the client is up and trying (it retries every 0.1 s until a server answers): no race
+        # with its start-up, however loaded the machine
+        stand_in.settimeout(60)
+        stand_in.accept()[0].close()
     res = run_cli("run", "S01", "--realtime", "--foxglove", f"127.0.0.1:{port}")
     out, errs = client.communicate(timeout=60)
     assert res.exit_code == 0, res.stderr
@@ -68,15 +60,20 @@ def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(tmp_path,
         for _, _, msg in make_reader(f).iter_messages(topics=["/hsa/tick"]):
             logged[msg.log_time] = msg.data.decode()
     live = {int(row["log_time"]): row["raw"] for row in got["ticks"]}
-    assert len(logged) >= 250  # 3 s at 100 Hz, or a crash before
-    assert len(live) >= 0.95 * len(logged)  # started before the trial: all of it, bar a start
-    assert set(live) <= set(logged)
+    assert len(logged) == 300  # S01's first trial runs its 3 s at 100 Hz
+    # From the first tick it was sent (after its subscription) to the end, the client got every
+    # one (the server's backlog holds more than a trial's messages), the log's very bytes.
+    times = sorted(logged)
+    assert sorted(live) == times[len(times) - len(live) :]
+    assert len(live) >= len(logged) / 2  # subscribed early in the trial (a wide margin)
     assert all(live[t] == logged[t] for t in live)  # the same bytes: every field equal
     kinds = [json.loads(e["raw"])["kind"] for e in got["events"]]
     assert kinds[-1] == "trial_end"
 
 
-def test_the_server_listens_on_loopback_unless_another_address_is_allowed(tmp_path, monkeypatch):
+def test_the_server_listens_on_loopback_unless_another_address_is_allowed(
+    protocol_with, tmp_path, monkeypatch
+):
     assert parse_address("8765") == ("127.0.0.1", 8765)
     assert parse_address("localhost:0") == ("127.0.0.1", 0)
     with pytest.raises(HsaStudyError, match="not a loopback address") as exc:
@@ -86,7 +83,7 @@ def test_the_server_listens_on_loopback_unless_another_address_is_allowed(tmp_pa
     for bad in ("", "port", "127.0.0.1:70000", "127.0.0.1:-1"):
         with pytest.raises(HsaStudyError, match="expected \\[HOST:\\]PORT"):
             parse_address(bad)
-    short_trial_study(tmp_path, monkeypatch)
+    short_trial_study(protocol_with, monkeypatch)
     res = run_cli("run", "S01", "--foxglove", "0.0.0.0:8765")
     assert res.exit_code == 2 and "--allow-remote" in res.stderr
     assert not list((tmp_path / "s" / "participants" / "S01").glob("trials/*.mcap"))
@@ -100,14 +97,14 @@ def test_a_port_in_use_is_a_clear_error():
             LiveStream("127.0.0.1", first.port)
 
 
-def test_a_logged_trial_played_back_to_a_client_is_the_log(tmp_path, monkeypatch):
+def test_a_logged_trial_played_back_to_a_client_is_the_log(protocol_with, tmp_path, monkeypatch):
     """`view FILE.mcap --foxglove`: the playback clock sends each of the log's messages once,
     the very bytes, in log-time order."""
     from hsastudy.logs.livestream import LogReplay
     from hsastudy.logs.mcaplog import raw_messages
 
     interop = node_interop()
-    study = short_trial_study(tmp_path, monkeypatch)
+    study = short_trial_study(protocol_with, monkeypatch)
     assert run_cli("run", "S01").exit_code == 0
     [path] = (study / "participants" / "S01" / "trials").glob("*.mcap")
     messages = raw_messages(path)

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from hsastudy.analysis import formatting, lmm, stats
-from tests.conftest import ROOT, run_cli
+from tests.helpers import ROOT, run_cli
 
 DATA = ROOT / "tests" / "data" / "lmm"
 REFERENCE = json.loads((DATA / "reference.json").read_text())

@@ -15,7 +15,7 @@ from hsastudy.inputs.pilot_reference import ReferencePilot
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import Outcome
-from tests.conftest import PROTOCOL_PATH
+from tests.helpers import PROTOCOL_PATH
 
 
 def test_route_keeps_the_planned_clearance(protocol):

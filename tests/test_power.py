@@ -17,7 +17,7 @@ from hsastudy.analysis.analyze import collect_trials, participant_means, task_st
 from hsastudy.batch.power import batch_findings, effects, run_power, wilson
 from hsastudy.batch.simulate import fly_study
 from hsastudy.demo import run_synthetic_study
-from tests.conftest import free_port
+from tests.helpers import free_port
 
 
 @pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (8, 10), (20, 20), (61, 100)])

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from hsastudy.errors import ProtocolError
 from hsastudy.study import protocol as protocol_mod
-from tests.conftest import PROTOCOL_PATH, run_cli
+from tests.helpers import PROTOCOL_PATH, protocol_text_with, replace_once, run_cli
 
 
 def test_values_equal_the_paper(protocol):
@@ -40,9 +40,10 @@ def test_hash_is_canonical(protocol):
     # Comments, key order and int-vs-float spelling do not change the protocol's identity.
     text = PROTOCOL_PATH.read_text()
     reordered = "\n".join(line.split("#")[0] for line in text.splitlines())
-    reordered = reordered.replace("width_m = 25.0", "width_m = 25")
+    reordered = protocol_text_with(reordered, arena__width_m=25)
+    assert "width_m = 25\n" in reordered
     assert protocol_mod.loads(reordered).hash == protocol.hash
-    changed = text.replace("cbf_k1 = 64.0", "cbf_k1 = 36.0")
+    changed = protocol_text_with(control__cbf_k1=36.0)
     assert protocol_mod.loads(changed).hash != protocol.hash
     assert protocol_mod.from_dict(protocol.to_dict()) == protocol
 
@@ -117,9 +118,12 @@ def test_cli_check_exit_codes(tmp_path):
     assert ok.exit_code == 0, ok.stderr
     text = PROTOCOL_PATH.read_text()
     cases = {
-        "unknown": (text.replace("[trees]\n", "[trees]\nheight_m = 10.0\n"), "trees.height_m"),
-        "count": (text.replace("count = 45 ", "count = 400 "), "trees.count"),
-        "negative": (text.replace("radius_m = 0.25 ", "radius_m = -0.25 "), "uav.radius_m"),
+        "unknown": (
+            replace_once(text, "[trees]\n", "[trees]\nheight_m = 10.0\n"),
+            "trees.height_m",
+        ),
+        "count": (protocol_text_with(trees__count=400), "trees.count"),
+        "negative": (protocol_text_with(uav__radius_m=-0.25), "uav.radius_m"),
     }
     for name, (body, key) in cases.items():
         f = tmp_path / f"{name}.toml"
@@ -147,11 +151,10 @@ def test_pilot_parameters_do_not_change_the_hash_that_guards_participants(protoc
     from hsastudy.study.schedule import participant_schedule
     from hsastudy.study.workspace import Workspace
 
-    text = PROTOCOL_PATH.read_text()
-    tuned = protocol_mod.loads(text.replace("speed_mps = [2.2, 0.3]", "speed_mps = [1.5, 0.2]"))
+    tuned = protocol_mod.loads(protocol_text_with(pilot__speed_mps=[1.5, 0.2]))
     assert tuned.pilot.speed_mps == (1.5, 0.2)
     assert tuned.hash == protocol.hash and tuned.pilot_hash != protocol.pilot_hash
-    retuned = protocol_mod.loads(text.replace("cbf_k1 = 64.0", "cbf_k1 = 36.0"))
+    retuned = protocol_mod.loads(protocol_text_with(control__cbf_k1=36.0))
     assert retuned.hash != protocol.hash and retuned.pilot_hash == protocol.pilot_hash
     ws = Workspace(tmp_path)
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], force=False)

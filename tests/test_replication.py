@@ -12,6 +12,7 @@ from hsastudy.analysis.replication import failure_pattern_holds, paper_findings,
 
 CONDITIONS = ["NA", "HSC", "SA", "HSA"]
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_ecc10d2b73fa9809.txt"
+EXCERPTS = Path(__file__).resolve().parent / "data" / "paper_results.txt"  # (from PAPER)
 
 
 def _printed_digits(x: float) -> int:
@@ -48,12 +49,25 @@ def test_each_printed_p_is_the_tail_of_its_F_except_q1(finding):
     assert finding["significant"] == (p < 0.05)
 
 
-@pytest.mark.skipif(not PAPER.exists(), reason="the paper's text is not beside this checkout")
+def _paper_paragraphs(text: str) -> list[str]:
+    return [re.sub(r"\s+", " ", p).strip() for p in re.split(r"\n\s*\n", text)]
+
+
 def test_each_source_sentence_is_the_papers():
-    text = re.sub(r"\s+", " ", PAPER.read_text(encoding="utf-8"))
+    """Every quote of paper_findings.toml is in the paper's Results (tests/data: its paragraphs)."""
+    text = " ".join(line for line in EXCERPTS.read_text(encoding="utf-8").splitlines()
+                    if not line.startswith("#"))  # fmt: skip
     for f in paper_findings():
         for part in f["source"].split("..."):
             assert re.sub(r"\s+", " ", part.strip(" .")) in text, f["id"]
+
+
+@pytest.mark.skipif(not PAPER.exists(), reason="the paper's text is not beside this checkout")
+def test_the_excerpts_are_the_papers_paragraphs():
+    paragraphs = set(_paper_paragraphs(PAPER.read_text(encoding="utf-8")))
+    excerpts = [line for line in EXCERPTS.read_text(encoding="utf-8").splitlines()
+                if not line.startswith("#")]  # fmt: skip
+    assert len(excerpts) == 5 and all(e in paragraphs for e in excerpts)
 
 
 def test_failure_pattern():

@@ -22,7 +22,7 @@ from hsastudy.runner import participant_lock, run_trial, scan_attempts
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.conftest import INTEROP, PROTOCOL_PATH, node_interop, run_cli
+from tests.helpers import INTEROP, node_interop, protocol_text_with, run_cli
 
 
 def _cli(*args, cwd=None, **kw):
@@ -136,11 +136,11 @@ def test_seeded_synthetic_trials_are_identical(protocol, tmp_path):
 def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
     """A live trial (paced by the wall clock, so it lasts) killed outright mid-trial."""
     from hsastudy.study import protocol as protocol_mod
-    from tests.conftest import free_port
+    from tests.helpers import free_port
 
     root = tmp_path / "participants"
     live = tmp_path / "live.toml"
-    live.write_text(PROTOCOL_PATH.read_text().replace("timeout_s = 300.0 ", "timeout_s = 6.0 "))
+    live.write_text(protocol_text_with(trial__timeout_s=6.0))
     _schedule(protocol_mod.load(live), root)
     csv_path = _square_flight_csv(tmp_path / "hover.csv", seconds=20.0)
     recorded = ["--input", "recorded", "--recording", str(csv_path)]
@@ -149,7 +149,7 @@ def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
     port = free_port()
     fake = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port), "--rate",
-         "100", "--duration", "30"],
+         "100", "--duration", "300"],  # streams until killed below
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip
@@ -161,10 +161,17 @@ def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
             stderr=subprocess.PIPE,
         )
         trials = root / "P01" / "trials"
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not list(trials.glob("t02_*")):
-            time.sleep(0.05)
-        time.sleep(2.0)  # mid-trial: at least one chunk flushed
+
+        def flushed_ticks() -> int:  # of the attempt being flown (0 until a chunk is on disk)
+            try:
+                return read_trial(next(trials.glob("t02_*"))).n_ticks
+            except (StopIteration, HsaStudyError):  # not there yet, or not a log yet (empty)
+                return 0
+
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and flushed_ticks() == 0:
+            time.sleep(0.1)
+        # mid-trial: ticks on disk (flushed every 0.5 s), the 6 s trial still flying
         assert proc.poll() is None, "the trial ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()

@@ -18,7 +18,7 @@ from hsastudy.engine import sim
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import Outcome
-from tests.conftest import PROTOCOL_PATH
+from tests.helpers import PROTOCOL_PATH
 
 TOL_M = sim.CONTACT_TOL_M
 FULL = 0.05  # stylus deflection, m: far past the 3 m/s cap

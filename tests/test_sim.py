@@ -1,6 +1,7 @@
 """Physics of the engine against closed forms and hand-computed values: every test runs on the
 compiled engine and on the pure-Python reference."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -204,12 +205,13 @@ def test_inspection_and_success(protocol):
 
 
 def test_timeout(protocol):
-    e = _engine(protocol, "NA", targets=[(20.0, 7.5)])
+    short = dataclasses.replace(protocol, trial=dataclasses.replace(protocol.trial, timeout_s=20.0))
+    e = _engine(short, "NA", targets=[(20.0, 7.5)])
     n = 0
     while not e.done:
         e.step(sim.Sample(0.0, 0.0, -0.0101, 0))
         n += 1
-    assert e.outcome == Outcome.TIMEOUT and n == round(protocol.trial.timeout_s / 0.01)
+    assert e.outcome == Outcome.TIMEOUT and n == 2000  # 20 s of 0.01 s ticks, not one more
 
 
 def test_walls_keep_the_disc_inside(protocol):

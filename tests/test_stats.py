@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as sps
 
 from hsastudy.analysis import stats
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 def _rm_anova_wide_long():
@@ -62,9 +62,25 @@ def test_tukey_two_levels_is_the_paired_t_test():
     ("k", "df", "q"),
     [(3, 10, 3.877), (4, 9, 4.415), (4, 11, 4.256), (4, 24, 3.901), (4, 30, 3.845)],
 )
-def test_studentized_range_critical_values_match_tables(k, df, q):
-    """Tukey's q(0.05; k, df) from the published tables (e.g. Harter 1960)."""
-    assert sps.studentized_range.ppf(0.95, k, df) == pytest.approx(q, abs=2e-3)
+def test_tukey_rm_is_significant_exactly_at_the_published_critical_values(k, df, q):
+    """Tukey's q(0.05; k, df) from the published tables (e.g. Harter 1960): tukey_rm on k
+    conditions of df + 1 subjects, with a pair whose paired difference sits exactly at
+    sqrt(2) |t| = q, gives that pair p = 0.05 and a 95 % interval of half-width q SE / sqrt(2).
+    (One condition, one subject or the sqrt 2 off moves p by 0.0009 or more.)"""
+    rng = np.random.default_rng(k * 100 + df)
+    n = df + 1
+    z = rng.normal(size=n)
+    z = (z - z.mean()) / z.std(ddof=1)  # mean 0, sd 1 exactly
+    se = 0.7
+    diff = q / math.sqrt(2) * se + z * se * math.sqrt(n)  # sd/sqrt(n) = se, mean/se = q/sqrt 2
+    base = rng.normal(50, 10, n)
+    wide = pd.DataFrame({"A": base + diff, "B": base})
+    for c in range(k - 2):
+        wide[f"C{c}"] = base + rng.normal(0, 3, n)
+    pair = next(t for t in stats.tukey_rm(wide) if (t["a"], t["b"]) == ("A", "B"))
+    assert pair["df"] == df and pair["se"] == pytest.approx(se)
+    assert pair["p"] == pytest.approx(0.05, abs=2e-4)  # the table's 3 decimals: p within 3e-5
+    assert (pair["ci_high"] - pair["diff"]) * math.sqrt(2) / se == pytest.approx(q, abs=2e-3)
 
 
 def test_tukey_uses_paired_differences_not_pooled_error():

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hsastudy.study.folder import StudyFolder, init_study, packaged_protocol_text
-from tests.conftest import PROTOCOL_PATH, ROOT, run_cli
+from tests.helpers import PROTOCOL_PATH, ROOT, protocol_text_with, run_cli
 
 
 def test_the_packaged_protocol_is_the_file_in_protocols():
@@ -54,7 +54,7 @@ def test_init_makes_a_study_folder_whose_gitignore_keeps_data_out(tmp_path):
 
 def test_commands_in_a_study_folder_use_its_protocol(tmp_path, monkeypatch):
     other = tmp_path / "other.toml"
-    other.write_text(PROTOCOL_PATH.read_text().replace("cbf_k1 = 64.0", "cbf_k1 = 36.0"))
+    other.write_text(protocol_text_with(control__cbf_k1=36.0))
     assert run_cli("init", tmp_path / "s", "--protocol", other).exit_code == 0
     study = StudyFolder(tmp_path / "s")
     assert study.protocol().control.cbf_k1 == 36.0

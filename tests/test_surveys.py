@@ -15,7 +15,7 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.surveys import SurveyStore, import_rows, read_import, validate_ranking
 from hsastudy.study.workspace import Workspace
-from tests.conftest import PROTOCOL_PATH, run_cli
+from tests.helpers import PROTOCOL_PATH, run_cli
 
 
 def _pty_session(args, answers, timeout=30):

@@ -18,7 +18,8 @@ from hsastudy.batch.sweep import (
     split_values,
 )
 from hsastudy.errors import HsaStudyError
-from tests.conftest import run_cli
+from hsastudy.study import protocol as protocol_mod
+from tests.helpers import run_cli
 
 
 def test_settings_are_toml_values():
@@ -79,11 +80,14 @@ def test_replication_shares_count_studies():
     assert shares[("4", ALL_TASK_FINDINGS)] == 0.5 and shares[("16", ALL_TASK_FINDINGS)] == 0.0
 
 
-def test_sweep_command(protocol, tmp_path):
-    """The issue's command, small: two cells flown, a third (complex CBF roots) skipped."""
+def test_sweep_command(protocol_with, tmp_path):
+    """The issue's command, small: two cells flown, a third (complex CBF roots) skipped (one
+    trial per condition: a quarter of the flying, the same code)."""
+    small = protocol_with(design__trials_per_condition=1)
+    protocol = protocol_mod.load(small)
     out = tmp_path / "sweep"
     r = run_cli("sweep", "--set", "control.cbf_k1=4,16,100", "--seeds", "1", "--participants",
-                "4", "--workers", "1", "--out", out)  # fmt: skip
+                "4", "--workers", "1", "--out", out, "--protocol", small)  # fmt: skip
     assert r.exit_code == 0, r.output
     assert "skipped" in r.output and "cbf_k1" in r.output and "100" in r.output
     table = pd.read_csv(out / "sweep.csv", keep_default_na=False, na_values=[""])
@@ -109,6 +113,6 @@ def test_sweep_command(protocol, tmp_path):
     assert (out / "sweep_control_cbf_k1.png").stat().st_size > 0
     # a second run resumes: nothing is flown again
     again = run_cli("sweep", "--set", "control.cbf_k1=4,16", "--seeds", "1", "--participants",
-                    "4", "--workers", "1", "--out", out)  # fmt: skip
+                    "4", "--workers", "1", "--out", out, "--protocol", small)  # fmt: skip
     assert again.exit_code == 0, again.output
     assert len((out / "sweep_cells.jsonl").read_text().splitlines()) == 2

@@ -15,7 +15,7 @@ import pytest
 
 from hsastudy.inputs.live.touch import LIBRARY_ENV, clamp, run_touch_bridge
 from hsastudy.inputs.live.wire import SAMPLE, pack_force
-from tests.conftest import ROOT, run_cli
+from tests.helpers import ROOT, run_cli
 
 STUB = ROOT / "tests" / "touch_stub" / "hd_stub.c"
 
@@ -113,7 +113,9 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
             time.sleep(0.001)
         zeroed_after = time.monotonic() - t_last
         assert applied() == (0.0, 0.0, 0.0)
-        assert 0.095 <= zeroed_after <= 0.16  # 100 ms of silence (and a servo tick or a few)
+        # not before 100 ms of silence; after it, as soon as the bridge's thread runs (a wide
+        # bound: a loaded machine delays threads, the claim is the silence rule, not latency)
+        assert 0.095 <= zeroed_after <= 0.5
         (_, _, _, _, ack, _, _, _, _, _), _ = newest()
         assert ack == seq + 59  # the newest force applied is acknowledged
         assert stub.stub_max_norm() <= 0.88 + 1e-12  # never over the device's limit

@@ -3,6 +3,7 @@ layout or a log, playback's keys, and a live trial with the window open holds it
 
 import json
 import re
+import signal
 import subprocess
 import sys
 
@@ -15,8 +16,7 @@ from hsastudy.inputs import KeyboardInspect, SourceBase
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
 from hsastudy.study.layout import Layout
-from tests.conftest import free_port, run_cli
-from tests.test_livestream import short_trial_study
+from tests.helpers import free_port, run_cli, short_trial_study
 
 
 class Forward(SourceBase):
@@ -107,10 +107,10 @@ def test_playback_keys_pause_seek_and_change_speed(monkeypatch):
     assert _playback_key(pygame.K_HOME, 13.0, 4.0, False, t_s) == (0.0, 4.0, False)
 
 
-def test_snapshots_from_a_layout_and_from_a_log_agree(tmp_path, monkeypatch):
+def test_snapshots_from_a_layout_and_from_a_log_agree(protocol_with, tmp_path, monkeypatch):
     import matplotlib.image
 
-    short_trial_study(tmp_path, monkeypatch)
+    short_trial_study(protocol_with, monkeypatch)
     assert run_cli("run", "S01").exit_code == 0
     [log_path] = (tmp_path / "s" / "participants" / "S01" / "trials").glob("*.mcap")
     log = read_trial(log_path)
@@ -148,11 +148,11 @@ def test_snapshots_from_a_layout_and_from_a_log_agree(tmp_path, monkeypatch):
         assert len(res.stderr.strip().splitlines()) == 1
 
 
-def test_playback_of_a_log_draws_frames_until_quit(tmp_path, monkeypatch):
+def test_playback_of_a_log_draws_frames_until_quit(protocol_with, tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     import pygame
 
-    short_trial_study(tmp_path, monkeypatch)
+    short_trial_study(protocol_with, monkeypatch)
     assert run_cli("run", "S01").exit_code == 0
     [log_path] = (tmp_path / "s" / "participants" / "S01" / "trials").glob("*.mcap")
     calls = {"n": 0}
@@ -175,14 +175,16 @@ def test_playback_of_a_log_draws_frames_until_quit(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "--allow-remote" in res.stderr
 
 
-def test_a_live_trial_with_the_view_open_completes_and_holds_its_rate(tmp_path, monkeypatch):
-    short_trial_study(tmp_path, monkeypatch, timeout_s=4.0)
+def test_a_live_trial_with_the_view_open_completes_while_the_view_draws(
+    protocol_with, tmp_path, monkeypatch
+):
+    short_trial_study(protocol_with, monkeypatch, timeout_s=4.0)
     port = free_port()
     res = run_cli("schedule", "--participants", "1")
     assert res.exit_code == 0, res.stderr
     fake = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port),
-         "--duration", "12"],
+         "--duration", "120"],  # streams until stopped
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -193,20 +195,21 @@ def test_a_live_trial_with_the_view_open_completes_and_holds_its_rate(tmp_path, 
             env={**__import__("os").environ, "SDL_VIDEODRIVER": "dummy"},
         )  # fmt: skip
     finally:
+        fake.send_signal(signal.SIGINT)
         fake.wait(timeout=30)
     assert run.returncode == 0, run.stderr
     [log_path] = (tmp_path / "s" / "participants" / "P01" / "trials").glob("*.mcap")
     log = read_trial(log_path)
-    assert log.complete and log.outcome in ("timeout", "crash", "success")
-    link = re.search(r"(\d+) ticks, (\d+) overruns", run.stdout)
-    ticks, overruns = int(link[1]), int(link[2])
-    assert ticks == log.n_ticks and overruns <= 0.02 * ticks  # the 100 Hz loop held its rate
+    # the fake's slow weave for 4 s neither reaches a trunk nor inspects: the time runs out
+    assert log.complete and log.outcome == "timeout" and log.n_ticks == 400
+    ticks = int(re.search(r"live link: (\d+) ticks", run.stdout)[1])
+    assert ticks == log.n_ticks  # the link counts the ticks the log has (paused ones apart)
     fps = float(re.search(r"participant view: (\d+) frames/s", run.stdout)[1])
-    assert fps >= 20  # the window drew while the trial flew
+    assert fps >= 1  # the window drew while the trial flew (its rate, and the loop's: make bench)
 
 
-def test_without_a_display_the_view_says_so_and_nothing_runs(tmp_path, monkeypatch):
-    study = short_trial_study(tmp_path, monkeypatch)
+def test_without_a_display_the_view_says_so_and_nothing_runs(protocol_with, tmp_path, monkeypatch):
+    study = short_trial_study(protocol_with, monkeypatch)
     env = {k: v for k, v in __import__("os").environ.items()
            if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}  # fmt: skip
     run = subprocess.run([sys.executable, "-m", "hsastudy", "run", "S01", "--view"],

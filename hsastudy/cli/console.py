@@ -31,6 +31,7 @@ from hsastudy.board import Snapshot, StatusBoard, TrialInfo
 REFRESH_HZ = 4.0
 RATE_WINDOW_S = 1.0  # the link's sample rate: samples accepted over at least this long
 POLL_S = 0.05  # plain lines: how often the board is looked at
+READY_TIMEOUT_S = 30.0  # the longest a run waits for the panel's process before flying anyway
 PAUSE_TEXT = "device lost: trial paused, force zero, UAV holding position"
 
 
@@ -143,14 +144,16 @@ def watch(board: StatusBoard, infos, on_terminal: bool, console: Console) -> Non
         time.sleep(period)
 
 
-def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool) -> None:
-    """The terminal console's process: leaves Ctrl-C to the run, ends with it."""
+def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool, ready) -> None:
+    """The terminal console's process: leaves Ctrl-C to the run, ends with it; sets ready once
+    it is attached to the board (its imports done)."""
     from hsastudy.workers import end_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     end_with_parent(parent_pid)
     board = StatusBoard(board_name)
     file = open(os.devnull, "w") if devnull else sys.stdout  # noqa: SIM115
+    ready.set()
     try:
         watch(board, infos, True, Console(file=file, force_terminal=True))
     finally:
@@ -179,12 +182,14 @@ class OperatorConsole:
         # a process on a terminal (the panel must not stall the trial), else a thread
         self.infos: multiprocessing.queues.Queue | queue.Queue
         self._worker: multiprocessing.process.BaseProcess | threading.Thread
+        ready = None
         if self.on_terminal:
             ctx = multiprocessing.get_context("spawn")
             self.infos = ctx.Queue()
+            ready = ctx.Event()
             self._worker = ctx.Process(
                 target=_watch_process,
-                args=(board.name, self.infos, os.getpid(), devnull),
+                args=(board.name, self.infos, os.getpid(), devnull, ready),
                 daemon=True,
             )
         else:
@@ -195,6 +200,8 @@ class OperatorConsole:
                 target=watch, args=(board, self.infos, False, out), daemon=True
             )
         self._worker.start()
+        if ready is not None:  # the operator's panel is up before any trial flies (its process
+            ready.wait(READY_TIMEOUT_S)  # imports take seconds on a loaded machine)
 
     def announce(self, generation: int, record: dict) -> None:
         self.infos.put((generation, TrialInfo.from_record(record, self.n_trials, self.timeout_s)))

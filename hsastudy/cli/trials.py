@@ -176,7 +176,7 @@ def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
 def _print_link(st: dict) -> None:
     p99 = st["p99_tick_ms"]
     out.print(
-        f"live link: {st['ticks']} ticks, {st['overruns']} overruns "
+        f"live link: {st['ticks']} ticks (+{st['paused_ticks']} paused), {st['overruns']} overruns "
         f"({st['overrun_pct']:.3f} %), p99 tick "
         f"{'–' if p99 is None else f'{p99:.3f}'} ms, {st['lost']} lost, "
         f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"

@@ -13,7 +13,7 @@ from hsastudy.runner import ParticipantRun, run_trial, scan_attempts
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 @pytest.fixture

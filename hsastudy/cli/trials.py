@@ -211,7 +211,7 @@ def status(
             continue
         ix = indexes[pid]
         attempts = ix.attempts()
-        rows = trial_status(ix.schedule, attempts)
+        rows = trial_status(cast(dict, ix.schedule), attempts)  # (study_indexes: scheduled)
         done = [r for r in rows if r["done"]]
         kept = [a for a in attempts if a.status != AttemptStatus.COMPLETE]
         outcomes: dict[str, int] = {}

@@ -126,7 +126,7 @@ def assess(
     recorded_sha256: str | None,
     sha256: str,
     recorded_as: str | None = None,
-) -> tuple[str, str]:
+) -> tuple[AttemptStatus, str]:
     """(status, reason) of a readable attempt, from everything that can be checked about it.
 
     recorded_sha256: the file's sha256 in the participant's manifest (None: not recorded there).

@@ -16,6 +16,7 @@ from hsastudy.inputs import KeyboardInspect, SourceBase
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
 from hsastudy.study.layout import Layout
+from hsastudy.vocab import Outcome
 from tests.helpers import free_port, run_cli, short_trial_study
 
 
@@ -200,8 +201,11 @@ def test_a_live_trial_with_the_view_open_completes_while_the_view_draws(
     assert run.returncode == 0, run.stderr
     [log_path] = (tmp_path / "s" / "participants" / "P01" / "trials").glob("*.mcap")
     log = read_trial(log_path)
-    # the fake's slow weave for 4 s neither reaches a trunk nor inspects: the time runs out
-    assert log.complete and log.outcome == "timeout" and log.n_ticks == 400
+    # A complete attempt, its trial ended by the engine (not aborted). Which outcome is not
+    # fixed: live timing picks which of the fake's samples each tick uses (a crash, or the
+    # 4 s running out at 400 ticks, were both seen).
+    assert log.complete and Outcome(log.outcome).final
+    assert log.n_ticks == 400 if log.outcome == Outcome.TIMEOUT else log.n_ticks < 400
     ticks = int(re.search(r"live link: (\d+) ticks", run.stdout)[1])
     assert ticks == log.n_ticks  # the link counts the ticks the log has (paused ones apart)
     fps = float(re.search(r"participant view: (\d+) frames/s", run.stdout)[1])

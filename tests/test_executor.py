@@ -10,7 +10,7 @@ import pytest
 from hsastudy.batch import executor
 from hsastudy.batch.executor import Task, run_kept
 from hsastudy.errors import HsaStudyError
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 @pytest.mark.parametrize(

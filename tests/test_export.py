@@ -16,7 +16,7 @@ from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import run_trial
 from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.conftest import run_cli
+from tests.helpers import run_cli
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import tomllib
 from importlib import metadata
 
 from hsastudy import __version__
-from tests.conftest import ROOT, run_cli
+from tests.helpers import ROOT, run_cli
 
 
 def test_the_version_shown_is_the_installed_package_s():

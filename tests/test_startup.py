@@ -34,3 +34,31 @@ def test_a_quick_command_loads_no_heavy_library(args, tmp_path):
         capture_output=True, text=True, timeout=120, cwd=tmp_path,
     )  # fmt: skip
     assert res.stderr.splitlines()[-1] == "loaded:", f"{args}: {res.stderr}"
+
+
+def test_version_is_answered_without_the_cli_framework(tmp_path):
+    """`hsastudy --version` is answered by the entry point itself: no typer, rich or command
+    module is loaded (its wall time is `make bench`'s cli_startup_s, a ratio to `python -c
+    pass`), and it prints what the full command line prints."""
+    probe = PROBE.format(heavy=("typer", "rich", "click", "hsastudy.cli.root", *HEAVY))
+    res = subprocess.run(
+        [sys.executable, "-c", probe, "--version"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert res.stderr.splitlines()[-1] == "loaded:", res.stderr
+    from hsastudy import __version__
+
+    assert res.stdout == f"hsastudy {__version__}\n"
+    full = subprocess.run(
+        [sys.executable, "-c", "from hsastudy.cli.root import main; main(['--version'])"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert full.stdout == res.stdout
+
+
+def test_the_entry_point_exits_0_after_the_version(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "hsastudy", "--version"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert (res.returncode, res.stderr) == (0, "")

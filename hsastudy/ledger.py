@@ -236,7 +236,7 @@ class AttemptIndex:
             elif entry is not None and entry.facts is None and entry.sha256 == a.sha256:
                 new.append(Entry(entry.name, entry.sha256, entry.bytes, entry.status,
                                  entry.recorded_at, entry.how, s.mtime_ns, s.facts))  # fmt: skip
-        if new:
+        if new or self.manifest.problems:  # a damaged manifest is rewritten, its damage kept
             self.manifest = write_manifest(self.manifest_path, self.participant, new)
         return admitted
 
@@ -302,7 +302,7 @@ def verify_study(ws: Workspace, protocol, repair: bool = False) -> list[integrit
             folder=_listing(ws.trials_dir(pid)),
             attempts=ix.attempts(),
             admitted=admitted,
-            recorded=ix.manifest,
+            recorded=ix.manifest if repair and ix.schedule is not None else None,
         )
     return found
 

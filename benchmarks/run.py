@@ -512,7 +512,7 @@ def bench_live(
         if console:
             from hsastudy.cli.console import OperatorConsole
 
-            board.readers.append(OperatorConsole(board.board, 1, seconds, True, devnull=True))
+            board.readers.append(OperatorConsole(board.board, 1, seconds, devnull=True))
         if view:
             from hsastudy.view.camera import Camera
             from hsastudy.view.window import ParticipantView

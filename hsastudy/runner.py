@@ -15,6 +15,7 @@ re-admitted by the next run or `verify --repair`).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import os
 import shutil
@@ -25,17 +26,27 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol as _Protocol
 
-__all__ = ["ParticipantRun", "TrialResult", "participant_lock", "run_trial", "scan_attempts"]
+__all__ = [
+    "ParticipantRun",
+    "PracticeResult",
+    "TrialResult",
+    "participant_lock",
+    "run_trial",
+    "scan_attempts",
+]
+
+import numpy as np
 
 from hsastudy import __version__
 from hsastudy.engine import kernel
 from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.ledger import Attempt, AttemptIndex
-from hsastudy.logs.mcaplog import TrialLogWriter
-from hsastudy.study.attempts import trial_file_name
+from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.study.attempts import parse_trial_file_name, trial_file_name
 from hsastudy.study.layout import Layout, generate_layout
-from hsastudy.study.protocol import Protocol
+from hsastudy.study.protocol import Condition, Protocol
+from hsastudy.study.schedule import layout_seed
 from hsastudy.study.workspace import Workspace, fsync_dir, participant_lock
 from hsastudy.vocab import AttemptStatus
 
@@ -49,6 +60,40 @@ class TrialObserver(_Protocol):
         """A trial attempt starts: its /hsa/trial record, control period (s) and the log's start
         time (ns since the epoch). Returns the sink that sees its ticks and events."""
         ...
+
+
+PRACTICE = "practice"  # the practice flight's name in its file name and record
+PRACTICE_DIR = "practice"  # its folder in the participant's (beside trials/)
+# the paper's practice flight: no assistance, no force (the NA condition's mapping)
+PRACTICE_CONDITION = Condition(PRACTICE, command="u_ref", haptic=False)
+
+
+def practice_row(schedule: dict) -> dict:
+    """The practice flight as a schedule row (index 0, block 0), its layout seed the study's
+    seed for trial index 0 (`schedule.layout_seed`)."""
+    return {
+        "index": 0,
+        "block": 0,
+        "trial_in_block": 0,
+        "condition": PRACTICE,
+        "layout_seed": layout_seed(schedule["study_seed"], schedule["participant"], 0),
+    }
+
+
+def practice_flights(ws: Workspace, participant: str) -> list[Path]:
+    """The practice flights on disk, in the order flown (participants/P07/practice/)."""
+    folder = ws.participant_dir(participant) / PRACTICE_DIR
+    found = []
+    for f in folder.glob("t00_*.mcap"):
+        parsed = parse_trial_file_name(f.name)
+        if parsed is not None and parsed[1] == PRACTICE:
+            found.append((parsed[2], f))
+    return [f for _, f in sorted(found)]
+
+
+def practice_layout(seed: int, protocol: Protocol) -> Layout:
+    """The practice arena: the targets and start of a layout drawn from seed, with no trees."""
+    return dataclasses.replace(generate_layout(seed, protocol), trees=np.zeros((0, 2)))
 
 
 @contextmanager
@@ -110,6 +155,15 @@ class TrialResult:
     link: dict | None
 
 
+@dataclass(frozen=True)
+class PracticeResult:
+    """One practice flight flown: its log, how it ended, its /hsa/trial record."""
+
+    path: Path
+    outcome: str | None
+    record: dict
+
+
 class ParticipantRun:
     """One participant's run, built once: the schedule (read once), the attempt index, the source
     factory and the observers. Use as a context manager around `fly` (it holds the lock).
@@ -141,6 +195,11 @@ class ParticipantRun:
         self.observers = tuple(observers)
         self.settled: list[Attempt] = []  # logs the manifest lacked, written when entered
         self._held: ExitStack | None = None
+
+    @property
+    def held(self) -> bool:
+        """Whether the participant's lock is held (inside `with`)."""
+        return self._held is not None
 
     @property
     def n_trials(self) -> int:
@@ -200,13 +259,66 @@ class ParticipantRun:
             )
         attempt = max((a.attempt for a in attempts), default=0) + 1
         layout = generate_layout(row["layout_seed"], p)
-        source = self.make_source(layout, row)
-        engine = make_engine(p, layout, p.condition(row["condition"]))
-        kernel.warm_up()  # the compiled tick loaded now, not on a live trial's first tick
         path = self.ws.trials_dir(self.participant) / trial_file_name(index, row["condition"],
                                                                       attempt)  # fmt: skip
-        path.parent.mkdir(parents=True, exist_ok=True)
+        source = self.make_source(layout, row)
         record = trial_record(p, self.schedule, row, attempt, layout, source)
+        link = self._fly(path, record, source, layout, p.condition(row["condition"]), p)
+        try:
+            judged = self.index.record(path)
+        except OSError as exc:
+            raise HsaStudyError(
+                f"{path.name} is kept, but its manifest entry could not be written "
+                f"({exc.strerror or exc}), so the trial is not finished; once "
+                f"{self.index.manifest_path} can be written, `hsastudy verify --repair` (or the "
+                "next run) re-admits it"
+            ) from None
+        return TrialResult(path, judged, record, link)
+
+    def practice_flights(self) -> list[Path]:
+        return practice_flights(self.ws, self.participant)
+
+    def fly_practice(self) -> PracticeResult:
+        """Fly the practice flight once more (as often as wanted): the schedule's practice
+        layout (the targets of a layout of its own, no trees), no assistance, until every
+        target is inspected or `trial.practice_s` after the first command. Logged as
+        participants/P07/practice/t00_practice_aN.mcap: outside trials/, so it is never a
+        trial attempt (analyze, verify and the manifest are about the scheduled trials)."""
+        if self._held is None or self.make_source is None:
+            raise HsaStudyError("a ParticipantRun flies inside `with`, with a source factory")
+        p = self.protocol
+        _check_free_space(self.ws.participant_dir(self.participant), p)
+        row = practice_row(self.schedule)
+        attempt = len(self.practice_flights()) + 1
+        layout = practice_layout(row["layout_seed"], p)
+        path = (
+            self.ws.participant_dir(self.participant)
+            / PRACTICE_DIR
+            / trial_file_name(0, PRACTICE, attempt)
+        )
+        source = self.make_source(layout, row)
+        record = trial_record(p, self.schedule, row, attempt, layout, source)
+        record["practice"] = True
+        timed = dataclasses.replace(
+            p, trial=dataclasses.replace(p.trial, timeout_s=p.trial.practice_s)
+        )
+        self._fly(path, record, source, layout, PRACTICE_CONDITION, timed)
+        return PracticeResult(path, read_trial(path, with_ticks=False).outcome, record)
+
+    def _fly(
+        self,
+        path: Path,
+        record: dict,
+        source: InputSource,
+        layout: Layout,
+        condition: Condition,
+        p: Protocol,
+    ) -> dict | None:
+        """Fly one attempt into a new log at path; returns the live link's summary (None for
+        other input). p: the protocol the engine flies (the practice's own time limit)."""
+        engine = make_engine(p, layout, condition)
+        kernel.warm_up()  # the compiled tick loaded now, not on a live trial's first tick
+        path.parent.mkdir(parents=True, exist_ok=True)
         record["engine"] = engine.kind
         link = None
         try:
@@ -226,21 +338,12 @@ class ParticipantRun:
         except BaseException:  # Ctrl-C, SIGTERM: the log closed as aborted
             self._record_as_found(path)
             raise
-        try:
-            judged = self.index.record(path)
-        except OSError as exc:
-            raise HsaStudyError(
-                f"{path.name} is kept, but its manifest entry could not be written "
-                f"({exc.strerror or exc}), so the trial is not finished; once "
-                f"{self.index.manifest_path} can be written, `hsastudy verify --repair` (or the "
-                "next run) re-admits it"
-            ) from None
-        return TrialResult(path, judged, record, link)
+        return link
 
     def _record_as_found(self, path: Path) -> None:
         """Best effort: an attempt that ended badly goes into the manifest as it is (it is kept
-        and reported either way, and settled by the next run)."""
-        if path.exists():
+        and reported either way, and settled by the next run). Practice is not in it."""
+        if path.exists() and path.parent.name != PRACTICE_DIR:
             with suppress(OSError, HsaStudyError):
                 self.index.record(path)
 

@@ -10,10 +10,12 @@ import subprocess
 import sys
 
 from hsastudy.board import Snapshot, StatusBoard, StatusSink, TrialInfo
-from hsastudy.cli.console import plain_lines
+from hsastudy.cli.console import TrialLines
 from hsastudy.demo import synthetic_source
 from hsastudy.engine import sim
+from hsastudy.records import Event
 from hsastudy.study.layout import generate_layout
+from hsastudy.vocab import EventKind
 from tests.helpers import short_trial_study
 
 INFO = TrialInfo("S03", 5, 16, 2, "HSA", 1, 4, 300.0, "live")
@@ -28,24 +30,33 @@ def snap(**kw) -> Snapshot:
     return Snapshot(**{**base, **kw})
 
 
-def test_plain_lines_say_each_event_once_with_participant_trial_and_clock():
-    first = plain_lines(INFO, None, snap(t_s=0.5))
-    assert first == [
-        "S03 trial 5/16 [   0.5 s] started: block 2, HSA, attempt 1, live input, targets 0/4"
-    ]
-    a = snap(t_s=0.5)
-    b = snap(t_s=12.0, inspected=2, contacts=1, paused=True, pauses=1)
-    lines = plain_lines(INFO, a, b)
-    assert lines == [
-        "S03 trial 5/16 [  12.0 s] target inspected: targets 2/4",
-        "S03 trial 5/16 [  12.0 s] trunk contact: 1 so far",
-        "S03 trial 5/16 [  12.0 s] device lost: trial paused, force zero, UAV holding position",
-    ]
-    assert plain_lines(INFO, b, b) == []  # nothing new, nothing said
-    c = snap(t_s=30.0, inspected=4, contacts=1, ended=True, outcome="success", pauses=1)
-    assert plain_lines(INFO, b, c) == [
-        "S03 trial 5/16 [  30.0 s] target inspected: targets 4/4",
-        "S03 trial 5/16 [  30.0 s] ended: success, targets 4/4, 1 trunk contacts",
+def test_plain_lines_say_each_event_once_with_its_own_clock():
+    """Two inspections and a contact inside one poll of a board were one line with the later
+    clock; a line per event cannot merge them."""
+    said = []
+    lines = TrialLines(INFO, said.append)
+    for event in (
+        Event(0.0, EventKind.TRIAL_START),
+        Event(2.98, EventKind.INSPECT, {"target": 2}),
+        Event(3.0, EventKind.CONTACT_BEGIN),
+        Event(3.01, EventKind.FILTER_INFEASIBLE, {"h_min": -1e-4}),
+        Event(3.02, EventKind.INSPECT, {"target": 0, "source": "keyboard"}),
+        Event(3.5, EventKind.CONTACT_END),
+        Event(4.0, EventKind.DEVICE_LOST, {"wall_s": 9.0}),
+        Event(4.0, EventKind.DEVICE_REGAINED, {"wall_s": 9.5}),
+        Event(30.0, EventKind.TRIAL_END, {"outcome": "timeout"}),
+    ):
+        lines.event(event)
+    assert said == [
+        "S03 trial 5/16 [   0.00 s] started: the first velocity command",
+        "S03 trial 5/16 [   2.98 s] target inspected: targets 1/4",
+        "S03 trial 5/16 [   3.00 s] trunk contact 1 begins",
+        "S03 trial 5/16 [   3.02 s] target inspected (space bar): targets 2/4",
+        "S03 trial 5/16 [   3.50 s] trunk contact 1 ends",
+        "S03 trial 5/16 [   4.00 s] device lost: trial paused, force zero, UAV holding position",
+        "S03 trial 5/16 [   4.00 s] device regained: trial resumed",
+        "S03 trial 5/16 [  30.00 s] ended: timeout, targets 2/4, 1 trunk contacts, 0 wall "
+        "contacts, 1 braking ticks",
     ]
 
 

@@ -3,9 +3,8 @@
 On a terminal: a rich panel refreshed REFRESH_HZ times a second, drawn by a separate process
 that reads the trial's `status.StatusBoard` (shared memory), so drawing it costs the control
 loop nothing (no lock, no shared interpreter). Otherwise (stdout a pipe or a file): one plain
-line per event (start, target inspected, contact, pause, resume, end), from a thread that polls
-the board the same way. The condition is shown: this is the operator's screen, never the
-participant's.
+line per event of the log (`EventLines`), in order, with the event's own trial clock. The
+condition is shown: this is the operator's screen, never the participant's.
 """
 
 from __future__ import annotations
@@ -17,9 +16,8 @@ import os
 import queue
 import signal
 import sys
-import threading
 import time
-from dataclasses import asdict
+from collections.abc import Callable
 
 from rich.console import Console
 from rich.live import Live
@@ -27,45 +25,99 @@ from rich.panel import Panel
 from rich.table import Table
 
 from hsastudy.board import Snapshot, StatusBoard, TrialInfo
+from hsastudy.records import Event
+from hsastudy.vocab import EventKind, Outcome
 
 REFRESH_HZ = 4.0
 RATE_WINDOW_S = 1.0  # the link's sample rate: samples accepted over at least this long
-POLL_S = 0.05  # plain lines: how often the board is looked at
 READY_TIMEOUT_S = 30.0  # the longest a run waits for the panel's process before flying anyway
 PAUSE_TEXT = "device lost: trial paused, force zero, UAV holding position"
 
 
-def _head(info: TrialInfo, snap: Snapshot) -> str:
-    return f"{info.participant} trial {info.trial}/{info.n_trials} [{snap.t_s:6.1f} s]"
+class EventLines:
+    """The plain console (stdout a pipe or a file): one line per event of the trial, in order,
+    each with the event's own trial clock (s), as the log has it. A `runner.TrialObserver`: the
+    trial loop hands every event to the sink it returns, so no event is merged with another or
+    stamped with a later clock (the terminal's panel is drawn from the board, as of some tick).
+
+    write: where each line goes (default: the command's stdout, flushed per line).
+    """
+
+    def __init__(self, n_trials: int, timeout_s: float, write: Callable[[str], None] | None = None):
+        self.n_trials, self.timeout_s = n_trials, timeout_s
+        self.write = write or _print_plain
+
+    def begin(self, record: dict, dt_s: float, start_ns: int) -> TrialLines:
+        info = TrialInfo.from_record(record, self.n_trials, self.timeout_s)
+        lines = TrialLines(info, self.write)
+        self.write(
+            f"{lines.head} block {info.block}, {info.condition}, attempt {info.attempt}, "
+            f"{info.input} input, {info.targets} targets: waiting for the first command"
+        )
+        return lines
 
 
-def plain_lines(info: TrialInfo, before: Snapshot | None, now: Snapshot) -> list[str]:
-    """The event lines between two snapshots of one trial (before None: it has just begun)."""
-    head = _head(info, now)
-    lines = []
-    if before is None:
-        lines.append(
-            f"{head} started: block {info.block}, {info.condition}, attempt {info.attempt}, "
-            f"{info.input} input, targets 0/{info.targets}"
-        )
-        before = Snapshot(**{**asdict(now), "inspected": 0, "contacts": 0, "wall_contacts": 0,
-                             "paused": False, "ended": False})  # fmt: skip
-    if now.inspected > before.inspected:
-        lines.append(f"{head} target inspected: targets {now.inspected}/{info.targets}")
-    if now.contacts > before.contacts:
-        lines.append(f"{head} trunk contact: {now.contacts} so far")
-    if now.wall_contacts > before.wall_contacts:
-        lines.append(f"{head} wall contact: {now.wall_contacts} so far")
-    if now.paused and not before.paused:
-        lines.append(f"{head} {PAUSE_TEXT}")
-    if before.paused and not now.paused and not now.ended:
-        lines.append(f"{head} device regained: trial resumed")
-    if now.ended and not before.ended:
-        lines.append(
-            f"{head} ended: {now.outcome}, targets {now.inspected}/{info.targets}, "
-            f"{now.contacts} trunk contacts"
-        )
-    return lines
+def _print_plain(line: str) -> None:
+    from hsastudy.cli.common import out
+
+    out.print(line, markup=False, highlight=False, soft_wrap=True)
+    out.file.flush()
+
+
+class TrialLines:
+    """The `sim.TickSink` of `EventLines` for one trial: ticks are ignored, each event is a line
+    (`line`)."""
+
+    def __init__(self, info: TrialInfo, write: Callable[[str], None]):
+        self.info, self.write = info, write
+        self.head = f"{info.participant} trial {info.trial}/{info.n_trials}"
+        self.inspected = self.contacts = self.wall_contacts = self.infeasible = 0
+
+    def tick(self, tick, extra: dict | None = None) -> None:
+        pass
+
+    def event(self, event: Event) -> None:
+        text = self.line(event)
+        if text is not None:
+            self.write(f"{self.head} [{event.t_s:7.2f} s] {text}")
+
+    def line(self, event: Event) -> str | None:
+        """What an event says (None: a filter_infeasible tick, counted for the end line)."""
+        kind, data, n = event.kind, event.data, self.info.targets
+        if kind == EventKind.TRIAL_START:
+            return "started: the first velocity command"
+        if kind == EventKind.INSPECT:
+            self.inspected += 1
+            how = " (space bar)" if data.get("source") == "keyboard" else ""
+            return f"target inspected{how}: targets {self.inspected}/{n}"
+        if kind == EventKind.CONTACT_BEGIN:
+            self.contacts += 1
+            return f"trunk contact {self.contacts} begins"
+        if kind == EventKind.CONTACT_END:
+            return f"trunk contact {self.contacts} ends"
+        if kind == EventKind.WALL_CONTACT_BEGIN:
+            self.wall_contacts += 1
+            return f"wall contact {self.wall_contacts} begins"
+        if kind == EventKind.WALL_CONTACT_END:
+            return f"wall contact {self.wall_contacts} ends"
+        if kind == EventKind.CRASH:
+            return f"crash into a trunk at {data.get('normal_speed_mps', math.nan):.2f} m/s"
+        if kind == EventKind.FILTER_INFEASIBLE:
+            self.infeasible += 1
+            return None
+        if kind == EventKind.DEVICE_LOST:
+            return PAUSE_TEXT
+        if kind == EventKind.DEVICE_REGAINED:
+            return "device regained: trial resumed"
+        if kind == EventKind.TRIAL_END:
+            reason = f" ({data['reason']})" if data.get("reason") else ""
+            braked = f", {self.infeasible} braking ticks" if self.infeasible else ""
+            return (
+                f"ended: {data.get('outcome', Outcome.ABORTED)}{reason}, targets "
+                f"{self.inspected}/{n}, {self.contacts} trunk contacts, {self.wall_contacts} wall "
+                f"contacts{braked}"
+            )
+        return str(kind)
 
 
 def panel(info: TrialInfo, snap: Snapshot, rate_hz: float | None) -> Panel:
@@ -97,15 +149,13 @@ def panel(info: TrialInfo, snap: Snapshot, rate_hz: float | None) -> Panel:
     return Panel(grid, title="hsastudy run", expand=False)
 
 
-def watch(board: StatusBoard, infos, on_terminal: bool, console: Console) -> None:
-    """The console's loop, until the board says closing: infos yields (generation, TrialInfo)
-    pairs as trials begin (a queue); draws panels or prints lines; writes `shown` when the end
-    of a trial has been shown."""
+def watch(board: StatusBoard, infos, console: Console) -> None:
+    """The panel's loop, until the board says closing: infos yields (generation, TrialInfo)
+    pairs as trials begin (a queue); writes `shown` when the end of a trial has been shown."""
     known: dict[int, TrialInfo] = {}
-    shown_gen, before, live = 0, None, None
+    shown_gen, live = 0, None
     last_rate: tuple[float, float] | None = None  # (link_wall_s, accepted) a second ago
     rate = None
-    period = 1.0 / REFRESH_HZ if on_terminal else POLL_S
     while True:
         while True:
             try:
@@ -116,37 +166,31 @@ def watch(board: StatusBoard, infos, on_terminal: bool, console: Console) -> Non
         snap = board.read()
         info = known.get(snap.trial)
         if info is not None and snap.trial > shown_gen:
-            if on_terminal:
-                if live is None:
-                    live = Live(console=console, auto_refresh=False, transient=False)
-                    live.start()
-                    last_rate, rate = None, None
-                if last_rate is None:
-                    last_rate = (snap.link_wall_s, snap.accepted)
-                elif snap.link_wall_s - last_rate[0] >= RATE_WINDOW_S:
-                    rate = (snap.accepted - last_rate[1]) / (snap.link_wall_s - last_rate[0])
-                    last_rate = (snap.link_wall_s, snap.accepted)
-                live.update(panel(info, snap, rate), refresh=True)
-            else:
-                for line in plain_lines(info, before, snap):
-                    console.print(line, markup=False, highlight=False, soft_wrap=True)
-                before = snap
+            if live is None:
+                live = Live(console=console, auto_refresh=False, transient=False)
+                live.start()
+                last_rate, rate = None, None
+            if last_rate is None:
+                last_rate = (snap.link_wall_s, snap.accepted)
+            elif snap.link_wall_s - last_rate[0] >= RATE_WINDOW_S:
+                rate = (snap.accepted - last_rate[1]) / (snap.link_wall_s - last_rate[0])
+                last_rate = (snap.link_wall_s, snap.accepted)
+            live.update(panel(info, snap, rate), refresh=True)
             if snap.ended:
-                if live is not None:
-                    live.stop()
-                    live = None
-                shown_gen, before = snap.trial, None
+                live.stop()
+                live = None
+                shown_gen = snap.trial
                 board.set("shown", shown_gen)
         if snap.closing:
             if live is not None:
                 live.stop()
             return
-        time.sleep(period)
+        time.sleep(1.0 / REFRESH_HZ)
 
 
 def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool, ready) -> None:
-    """The terminal console's process: leaves Ctrl-C to the run, ends with it; sets ready once
-    it is attached to the board (its imports done)."""
+    """The panel's process: leaves Ctrl-C to the run, ends with it; sets ready once it is
+    attached to the board (its imports done)."""
     from hsastudy.workers import end_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -155,59 +199,40 @@ def _watch_process(board_name: str, infos, parent_pid: int, devnull: bool, ready
     file = open(os.devnull, "w") if devnull else sys.stdout  # noqa: SIM115
     ready.set()
     try:
-        watch(board, infos, True, Console(file=file, force_terminal=True))
+        watch(board, infos, Console(file=file, force_terminal=True))
     finally:
         board.close()
 
 
 class OperatorConsole:
-    """The console of one `run`, a reader of its `status.TrialBoard` (which closes it).
+    """The terminal's panel during one `run`, a reader of its `status.TrialBoard` (which closes
+    it), drawn by a process of its own (the panel must never stall the trial).
 
-    on_terminal: draw the panel (default: whether stdout is a terminal); devnull: draw it into
-    nothing (benchmarks).
+    devnull: draw it into nothing (benchmarks).
     """
 
-    def __init__(
-        self,
-        board: StatusBoard,
-        n_trials: int,
-        timeout_s: float,
-        on_terminal: bool | None = None,
-        devnull: bool = False,
-    ):
+    def __init__(self, board: StatusBoard, n_trials: int, timeout_s: float, devnull: bool = False):
         self.board = board
         self.n_trials = n_trials
         self.timeout_s = timeout_s
-        self.on_terminal = sys.stdout.isatty() if on_terminal is None else on_terminal
-        # a process on a terminal (the panel must not stall the trial), else a thread
-        self.infos: multiprocessing.queues.Queue | queue.Queue
-        self._worker: multiprocessing.process.BaseProcess | threading.Thread
-        ready = None
-        if self.on_terminal:
-            ctx = multiprocessing.get_context("spawn")
-            self.infos = ctx.Queue()
-            ready = ctx.Event()
-            self._worker = ctx.Process(
-                target=_watch_process,
-                args=(board.name, self.infos, os.getpid(), devnull, ready),
-                daemon=True,
-            )
-        else:
-            from hsastudy.cli.common import out
-
-            self.infos = queue.Queue()
-            self._worker = threading.Thread(
-                target=watch, args=(board, self.infos, False, out), daemon=True
-            )
+        ctx = multiprocessing.get_context("spawn")
+        self.infos: multiprocessing.queues.Queue = ctx.Queue()
+        ready = ctx.Event()
+        self._worker = ctx.Process(
+            target=_watch_process,
+            args=(board.name, self.infos, os.getpid(), devnull, ready),
+            daemon=True,
+        )
         self._worker.start()
-        if ready is not None:  # the operator's panel is up before any trial flies (its process
-            ready.wait(READY_TIMEOUT_S)  # imports take seconds on a loaded machine)
+        # the operator's panel is up before any trial flies (its process's imports take
+        # seconds on a loaded machine)
+        ready.wait(READY_TIMEOUT_S)
 
     def announce(self, generation: int, record: dict) -> None:
         self.infos.put((generation, TrialInfo.from_record(record, self.n_trials, self.timeout_s)))
 
     def shown(self, timeout_s: float = 1.0) -> None:
-        """Wait (at most timeout_s) until the console has shown the end of the last trial, so
+        """Wait (at most timeout_s) until the panel has shown the end of the last trial, so
         what is printed next comes after it."""
         deadline = time.monotonic() + timeout_s
         want = self.board.get("trial")
@@ -217,9 +242,7 @@ class OperatorConsole:
     def close(self) -> None:
         """(The board says closing first: `TrialBoard.close`.)"""
         self._worker.join(timeout=3.0)
-        if isinstance(self._worker, multiprocessing.process.BaseProcess):
-            if self._worker.is_alive():
-                self._worker.terminate()
-                self._worker.join(timeout=1.0)
-        if isinstance(self.infos, multiprocessing.queues.Queue):
-            self.infos.close()
+        if self._worker.is_alive():
+            self._worker.terminate()
+            self._worker.join(timeout=1.0)
+        self.infos.close()

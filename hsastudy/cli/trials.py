@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, cast
+from typing import TYPE_CHECKING, Annotated, cast
 
 import typer
 from rich.markup import escape
 from rich.table import Table
+
+if TYPE_CHECKING:
+    from hsastudy.cli.console import OperatorConsole
+    from hsastudy.view.window import ParticipantView
 
 from hsastudy.cli.common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
 from hsastudy.errors import HsaStudyError
@@ -25,6 +33,14 @@ def run(
         int | None, typer.Option("--trial", min=1, help="Run this trial index.")
     ] = None,
     run_all: Annotated[bool, typer.Option("--all", help="Run every pending trial.")] = False,
+    practice: Annotated[
+        bool,
+        typer.Option(
+            "--practice",
+            help="Fly the practice flight (no trees, no assistance; as often as wanted; never "
+            "analysed).",
+        ),
+    ] = False,
     again: Annotated[bool, typer.Option(help="Re-run a complete trial as a new attempt.")] = False,
     seed: Annotated[int, typer.Option(min=0, help="Study seed of synthetic participants.")] = 1,
     device: Annotated[str, typer.Option(help="Live device bridge.")] = "udp://127.0.0.1:9870",
@@ -49,10 +65,11 @@ def run(
     root: RootOpt = None,
     study_dir: StudyOpt = None,
 ):
-    """Run a participant's next pending trial (or --trial N, or --all) and log it to MCAP.
+    """Run a participant's next pending trial (or --trial N, or --all, or --practice) and log
+    it to MCAP.
 
     While it runs, a status console shows the trial (on a terminal a panel, otherwise one line
-    per event); --foxglove serves it live to Foxglove with the log's topics.
+    per event of the log); --foxglove serves it live to Foxglove with the log's topics.
     """
     from hsastudy.runner import ParticipantRun
 
@@ -61,73 +78,166 @@ def run(
     prun = ParticipantRun(p, ws, participant)  # an id without a schedule is refused here
     if input_kind is InputKind.recorded and recording is None:
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
-    for a in prun.attempts():
-        if a.status != AttemptStatus.COMPLETE:
-            err.print(
-                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
-                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
-                "the trial runs again as a new attempt"
-            )
+    if practice and (trial is not None or run_all or again):
+        raise typer.BadParameter(
+            "--practice flies the practice flight alone: no --trial/--all/--again"
+        )
     if trial is not None:
         todo = [trial]
+    elif practice:
+        todo = []
     else:
         todo = prun.pending()
         if not todo:
             out.print(f"{participant}: every scheduled trial is complete")
             return
         todo = todo if run_all else todo[:1]
-    prun.make_source, live = _source(p, participant, input_kind, recording, seed, device,
-                                     allow_remote, realtime)  # fmt: skip
+    source = InputChoice(input_kind, recording, seed, device, allow_remote, realtime)
+    with Flight(prun, source, foxglove, view) as flight, flight.held():
+        note_kept_attempts(prun, todo)
+        if practice:
+            flight.practice()
+        for index in todo:
+            flight.trial(index, again=again)
 
-    from hsastudy.board import TrialBoard
-    from hsastudy.cli.console import OperatorConsole
 
-    stream, board, window = None, None, None
-    try:
-        if foxglove is not None:
-            stream = _foxglove_stream(foxglove, allow_remote, paced=realtime or live is not None)
-        board = TrialBoard(None if live is None else live.stats_counters)
-        console = OperatorConsole(board.board, prun.n_trials, p.trial.timeout_s)
-        board.readers.append(console)
-        if view:
-            from hsastudy.inputs import KeyboardInspect
-            from hsastudy.view.camera import Camera
-            from hsastudy.view.window import ParticipantView
+@dataclass(frozen=True)
+class InputChoice:
+    """Where a run's stylus samples come from, as the command line gave it."""
 
-            window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
-            board.readers.append(window)
-            if live is not None:  # the space bar inspects, as in the paper
-                with_keys = prun.make_source
+    kind: InputKind
+    recording: Path | None = None
+    seed: int = 1
+    device: str = "udp://127.0.0.1:9870"
+    allow_remote: bool = False
+    realtime: bool = False
 
-                def make(layout, row):
-                    return KeyboardInspect(with_keys(layout, row), window.keys)
 
-                prun.make_source = make
-        prun.observers = (board,) if stream is None else (board, stream)
-        with prun:
-            for a in prun.settled:
+def note_kept_attempts(prun, todo: list[int]) -> None:
+    """Mention, once, each kept attempt (aborted, incomplete, ...) of a trial about to fly again:
+    an attempt that a later complete one superseded is history, not news."""
+    done = {a.trial for a in prun.attempts() if a.status == AttemptStatus.COMPLETE}
+    for a in prun.attempts():
+        if a.status != AttemptStatus.COMPLETE and a.trial in todo and a.trial not in done:
+            err.print(
+                f"[yellow]note:[/] {escape(a.path.name)} is {a.status}"
+                f"{' (' + escape(a.problem) + ')' if a.problem else ''}; kept, "
+                "the trial runs again as a new attempt"
+            )
+
+
+class Flight:
+    """What a command that flies trials sets up once around a `ParticipantRun`: the input
+    source, the operator's console (a panel on a terminal, else `console.EventLines`), the
+    participant's view, the live Foxglove stream, for as long as it is entered. `trial` and
+    `practice` fly one attempt each (holding the participant's lock, `held`) and print its
+    result line."""
+
+    def __init__(self, prun, choice: InputChoice, foxglove: str | None, view: bool):
+        self.prun, self.choice, self.foxglove, self.view = prun, choice, foxglove, view
+        self.stack = ExitStack()
+        self.window: ParticipantView | None = None
+        self.console: OperatorConsole | None = None
+
+    def __enter__(self) -> Flight:
+        from hsastudy.board import TrialBoard
+        from hsastudy.cli.console import EventLines, OperatorConsole
+
+        prun, c, p = self.prun, self.choice, self.prun.protocol
+        try:
+            prun.make_source, live = _source(p, prun.participant, c.kind, c.recording, c.seed,
+                                             c.device, c.allow_remote, c.realtime)  # fmt: skip
+            if live is not None:
+                self.stack.callback(live.close)
+            stream = None
+            if self.foxglove is not None:
+                stream = _foxglove_stream(self.foxglove, c.allow_remote,
+                                          paced=c.realtime or live is not None)  # fmt: skip
+                self.stack.callback(stream.close)
+            board = TrialBoard(None if live is None else live.stats_counters)
+            self.stack.callback(board.close)
+            observers: list = [board]
+            if sys.stdout.isatty():
+                self.console = OperatorConsole(board.board, prun.n_trials, p.trial.timeout_s)
+                board.readers.append(self.console)
+            else:
+                observers.append(EventLines(prun.n_trials, p.trial.timeout_s))
+            if self.view:
+                self.window = _open_view(prun, board, p, live is not None)
+            if stream is not None:
+                observers.append(stream)
+            prun.observers = tuple(observers)
+        except BaseException:
+            self.stack.close()
+            raise
+        return self
+
+    @contextmanager
+    def held(self) -> Iterator[None]:
+        """The participant's lock held (`runner.ParticipantRun`), if it is not held already;
+        notes the logs it re-admitted to the manifest."""
+        if self.prun.held:
+            yield
+            return
+        with self.prun:
+            for a in self.prun.settled:
                 err.print(
                     f"[yellow]note:[/] {escape(a.path.name)} ({a.status}) was not in the "
                     "manifest: re-admitted (its own header, CRCs and schedule agree)"
                 )
-            for index in todo:
-                result = prun.fly(index, again=again)
-                console.shown()
-                if result.link is not None:
-                    _print_link(result.link)
-                out.print(
-                    f"{participant} trial {index}: {result.attempt.outcome} -> "
-                    f"{escape(str(result.path))}"
-                )
-                if window is not None:
-                    out.print(f"participant view: {window.frames_per_second():.0f} frames/s")
-    finally:
-        if board is not None:
-            board.close()
-        if stream is not None:
-            stream.close()
-        if live is not None:
-            live.close()
+            yield
+
+    def __exit__(self, *exc) -> None:
+        self.stack.close()
+
+    def trial(self, index: int, again: bool = False):
+        """Fly one scheduled trial; prints and returns its `runner.TrialResult`."""
+        with self.held():
+            result = self.prun.fly(index, again=again)
+        self._after(result.link)
+        out.print(
+            f"{self.prun.participant} trial {index}: {result.attempt.outcome} -> "
+            f"{escape(str(result.path))}"
+        )
+        return result
+
+    def practice(self):
+        """Fly the practice flight once; prints and returns its `runner.PracticeResult`."""
+        with self.held():
+            result = self.prun.fly_practice()
+        self._after(None)
+        out.print(
+            f"{self.prun.participant} practice flight: {result.outcome} -> "
+            f"{escape(str(result.path))}"
+        )
+        return result
+
+    def _after(self, link: dict | None) -> None:
+        if self.console is not None:
+            self.console.shown()
+        if link is not None:
+            _print_link(link)
+        if self.window is not None:
+            out.print(f"participant view: {self.window.frames_per_second():.0f} frames/s")
+
+
+def _open_view(prun, board, p, live: bool):
+    """The participant's window, a reader of the board; with live input the space bar
+    inspects, as in the paper."""
+    from hsastudy.inputs import KeyboardInspect
+    from hsastudy.view.camera import Camera
+    from hsastudy.view.window import ParticipantView
+
+    window = ParticipantView(board.board, Camera.from_protocol(p), p.view.fps)
+    board.readers.append(window)
+    if live:
+        with_keys = prun.make_source
+
+        def make(layout, row):
+            return KeyboardInspect(with_keys(layout, row), window.keys)
+
+        prun.make_source = make
+    return window
 
 
 def _source(p, participant, input_kind, recording, seed, device, allow_remote, realtime):
@@ -179,8 +289,7 @@ def _print_link(st: dict) -> None:
         f"live link: {st['ticks']} ticks (+{st['paused_ticks']} paused), {st['overruns']} overruns "
         f"({st['overrun_pct']:.3f} %), p99 tick "
         f"{'–' if p99 is None else f'{p99:.3f}'} ms, {st['lost']} lost, "
-        f"dropped {st['malformed'] + st['wrong_version'] + st['out_of_order']}"
-        f" bad packets, {st['pauses']} pauses"
+        f"{st['rejected']} rejected ({st['foreign']} from foreign senders), {st['pauses']} pauses"
     )
 
 
@@ -194,7 +303,7 @@ def status(
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
     from hsastudy.ledger import study_indexes
-    from hsastudy.runner import trial_status
+    from hsastudy.runner import practice_flights, trial_status
     from hsastudy.study.surveys import SurveyStore
 
     ctx = context(study, protocol, root)
@@ -203,11 +312,17 @@ def status(
     ids = [participant] if participant else ws.participants()
     indexes = study_indexes(ws, ids)
     table = Table(
-        "participant", "done", "pending", "kept attempts", "outcomes", "questionnaires missing"
+        "participant",
+        "practice",
+        "done",
+        "pending",
+        "kept attempts",
+        "outcomes",
+        "questionnaires missing",
     )
     for pid in ids:
         if pid not in indexes:
-            table.add_row(pid, "–", "no schedule", "", "", "")
+            table.add_row(pid, "–", "–", "no schedule", "", "", "")
             continue
         ix = indexes[pid]
         attempts = ix.attempts()
@@ -218,8 +333,10 @@ def status(
         for r in done:
             outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
         unrecorded = [a for a in attempts if not a.recorded]
+        flown = len(practice_flights(ws, pid))
         table.add_row(
             pid,
+            f"{flown} flown" if flown else "–",
             str(len(done)),
             str(len(rows) - len(done)),
             ", ".join(f"t{a.trial}a{a.attempt} {a.status}" for a in kept) or "–",

@@ -92,6 +92,7 @@ class LinkStats:
             "out_of_order": self.out_of_order,
             "out_of_workspace": self.out_of_workspace,
             "foreign": self.foreign,
+            "rejected": self.rejected(),
             "restarts": self.restarts,
             "lost": self.lost,
             "ticks": self.ticks,

@@ -26,7 +26,15 @@ from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 
+import numpy as np
+
 from hsastudy.errors import HsaStudyError
+from hsastudy.inputs.pilot_surveys import answer_surveys
+from hsastudy.logs.mcaplog import read_trial
+from hsastudy.runner import ParticipantRun, practice_flights
+from hsastudy.study.schedule import participant_number
+from hsastudy.study.surveys import RANK_CRITERIA, SurveyStore
+from hsastudy.vocab import AttemptStatus, Outcome
 
 JOURNAL_NAME = "session.jsonl"
 
@@ -150,19 +158,15 @@ class Journal:
         entry = {"step": step, "what": what, "at": now_iso(), **data}
         line = json.dumps(entry, sort_keys=True) + "\n"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", encoding="utf-8") as f:
-            if f.tell() > 0 and not self._ends_with_newline():
-                f.write("\n")  # after a line torn by a kill: the new one starts afresh
-            f.write(line)
+        with open(self.path, "ab") as f:
+            torn = _torn_tail(self.path)
+            if torn:  # a line a kill cut short was never written: the new one replaces it
+                f.truncate(f.tell() - torn)
+            f.write(line.encode())
             f.flush()
             os.fsync(f.fileno())
         self.entries.append(entry)
         return entry
-
-    def _ends_with_newline(self) -> bool:
-        with open(self.path, "rb") as f:
-            f.seek(-1, os.SEEK_END)
-            return f.read(1) == b"\n"
 
     def done(self, step: str) -> bool:
         return any(e["step"] == step and e["what"] == "done" for e in self.entries)
@@ -178,6 +182,12 @@ class Journal:
         """The latest consent answer (None: not asked yet)."""
         answers = [e["answer"] == "yes" for e in self.entries if e["what"] == "consent"]
         return answers[-1] if answers else None
+
+
+def _torn_tail(path: Path) -> int:
+    """The length (bytes) of the file's last line if a kill cut it short (no newline), else 0."""
+    data = path.read_bytes()
+    return 0 if not data or data.endswith(b"\n") else len(data) - (data.rfind(b"\n") + 1)
 
 
 def _read_lines(path: Path) -> list[dict]:
@@ -205,3 +215,102 @@ def _read_lines(path: Path) -> list[dict]:
             ) from None
         entries.append(entry)
     return entries
+
+
+class ParticipantSession:
+    """One participant's session over a `runner.ParticipantRun` (built once: the schedule, the
+    attempt index): its steps, its journal, and what is finished (`next`). The command line
+    asks, flies and prints; this says what comes next and writes the synthetic answers.
+    """
+
+    def __init__(self, prun: ParticipantRun, store: SurveyStore):
+        self.prun, self.store = prun, store
+        self.participant = prun.participant
+        self.schedule = prun.schedule
+        self.steps = steps(self.schedule)
+        self.n_blocks = len(self.schedule["block_order"])
+        self.journal = Journal(prun.ws.participant_dir(self.participant) / JOURNAL_NAME)
+
+    def step(self, key: str) -> Step:
+        for s in self.steps:
+            if s.key == key:
+                return s
+        raise HsaStudyError(
+            f"{self.participant}'s session has no step {key!r}; its steps are consent, "
+            f"instruction, practice, trial-1..trial-{len(self.schedule['trials'])}, "
+            f"tlx-1..tlx-{self.n_blocks}, post-1..post-{self.n_blocks}, ranking"
+        )
+
+    def done(self) -> Done:
+        """What the study folder holds now (every trial, answer and practice flight)."""
+        trials = frozenset(r["index"] for r in self.prun.trial_status() if r["done"])
+        answers = set()
+        for c in self.schedule["block_order"]:
+            for kind in ("tlx", "post"):
+                if self.store.load(self.participant, kind, c) is not None:
+                    answers.add((kind, c))
+        if ranking_complete(self.store.load(self.participant, "rank")):
+            answers.add(("rank", None))
+        practice = any(_complete(p) for p in practice_flights(self.prun.ws, self.participant))
+        return Done(trials, frozenset(answers), practice)
+
+    def next(self) -> Step | None:
+        return next_step(self.steps, self.done(), self.journal)
+
+    def synthetic_answers(self, step: Step, study_seed: int) -> dict:
+        """A synthetic participant's answers to a questionnaire step, by the pilot's model
+        (`inputs.pilot_surveys`) from its own complete trials so far: TLX and post-condition of
+        the step's block from the blocks flown up to it, the rankings from every block."""
+        from hsastudy.analysis.analyze import log_metrics  # (pandas: only when answering)
+
+        order = self.schedule["block_order"]
+        flown = order if step.block is None else order[: step.block]
+        per: dict[str, list[tuple[str | None, dict]]] = {}
+        for row in self.prun.trial_status():
+            if row["condition"] not in flown:
+                continue
+            done = [a for a in row["attempts"] if a.status == AttemptStatus.COMPLETE]
+            if done:
+                log = read_trial(done[-1].path)
+                m = log_metrics(log) if log.n_ticks else {}
+                per.setdefault(row["condition"], []).append((log.outcome, m))
+        stats = {}
+        for c in flown:
+            rows = per.get(c, [])
+            ok = [m["v_avg_mps"] for o, m in rows if o == Outcome.SUCCESS and m]
+            stats[c] = {
+                "crash_rate": float(np.mean([o == Outcome.CRASH for o, _ in rows]))
+                if rows
+                else 0.0,
+                "disagreement": _mean([m.get("disagreement") for _, m in rows]),
+                "t_collision": _mean([m.get("t_collision_s") for _, m in rows]),
+                "v_avg": float(np.mean(ok)) if ok else float("nan"),
+            }
+        haptic = {c.name: c.haptic for c in self.prun.protocol.conditions}
+        key = (participant_number(self.participant), 99, list(StepKind).index(step.kind),
+               step.block or 0)  # fmt: skip
+        rng = np.random.default_rng(np.random.SeedSequence(study_seed, spawn_key=key))
+        answers = answer_surveys(stats, haptic, rng)
+        if step.kind is StepKind.RANKING:
+            return answers["rank"]
+        return answers[str(step.kind)][step.condition]
+
+
+def ranking_complete(record: dict | None) -> bool:
+    """Whether a stored ranking answers every criterion (`surveys.RANK_CRITERIA`)."""
+    answers = (record or {}).get("answers")
+    return isinstance(answers, dict) and all(answers.get(c) for c in RANK_CRITERIA)
+
+
+def _mean(values) -> float:
+    finite = [float(v) for v in values if v is not None and v == v]
+    return sum(finite) / len(finite) if finite else 0.0
+
+
+def _complete(path: Path) -> bool:
+    """Whether a practice log is complete with a final outcome."""
+    try:
+        log = read_trial(path, with_ticks=False)
+    except HsaStudyError:
+        return False
+    return log.complete and log.outcome is not None and Outcome(log.outcome).final

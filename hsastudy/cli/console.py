@@ -49,10 +49,11 @@ class EventLines:
 
     def begin(self, record: dict, dt_s: float, start_ns: int) -> TrialLines:
         info = TrialInfo.from_record(record, self.n_trials, self.timeout_s)
-        lines = TrialLines(info, self.write)
+        lines = TrialLines(info, self.write, practice=bool(record.get("practice")))
+        what = "" if lines.practice else f"block {info.block}, {info.condition}, "
         self.write(
-            f"{lines.head} block {info.block}, {info.condition}, attempt {info.attempt}, "
-            f"{info.input} input, {info.targets} targets: waiting for the first command"
+            f"{lines.head} {what}attempt {info.attempt}, {info.input} input, {info.targets} "
+            "targets: waiting for the first command"
         )
         return lines
 
@@ -65,12 +66,16 @@ def _print_plain(line: str) -> None:
 
 
 class TrialLines:
-    """The `sim.TickSink` of `EventLines` for one trial: ticks are ignored, each event is a line
-    (`line`)."""
+    """The `sim.TickSink` of `EventLines` for one trial (or a practice flight): ticks are
+    ignored, each event is a line (`line`)."""
 
-    def __init__(self, info: TrialInfo, write: Callable[[str], None]):
-        self.info, self.write = info, write
-        self.head = f"{info.participant} trial {info.trial}/{info.n_trials}"
+    def __init__(self, info: TrialInfo, write: Callable[[str], None], practice: bool = False):
+        self.info, self.write, self.practice = info, write, practice
+        self.head = (
+            f"{info.participant} practice flight"
+            if practice
+            else f"{info.participant} trial {info.trial}/{info.n_trials}"
+        )
         self.inspected = self.contacts = self.wall_contacts = self.infeasible = 0
 
     def tick(self, tick, extra: dict | None = None) -> None:

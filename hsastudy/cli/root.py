@@ -22,6 +22,7 @@ from hsastudy.cli import (
     figures,
     participants,
     protocol,
+    session,
     simulation,
     study,
     surveys,
@@ -107,6 +108,7 @@ app.command()(participants.schedule)
 app.add_typer(participants.participant_app, name="participant")
 app.add_typer(participants.layout_app, name="layout")
 app.command()(trials.run)
+app.command()(session.session)
 app.command()(trials.status)
 app.command()(trials.inspect)
 app.command()(trials.replay)

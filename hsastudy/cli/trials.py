@@ -197,7 +197,8 @@ class Flight:
         self._after(result.link)
         out.print(
             f"{self.prun.participant} trial {index}: {result.attempt.outcome} -> "
-            f"{escape(str(result.path))}"
+            f"{escape(str(result.path))}",
+            soft_wrap=True,
         )
         return result
 
@@ -208,7 +209,8 @@ class Flight:
         self._after(None)
         out.print(
             f"{self.prun.participant} practice flight: {result.outcome} -> "
-            f"{escape(str(result.path))}"
+            f"{escape(str(result.path))}",
+            soft_wrap=True,
         )
         return result
 

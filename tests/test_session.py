@@ -1,0 +1,153 @@
+"""`hsastudy session`: the paper's procedure in order, recorded step by step, resumable after a
+SIGKILL with nothing done twice and nothing missing."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hsastudy.logs.mcaplog import read_trial
+from hsastudy.procedure import Journal, StepKind, ranking_complete, steps
+from hsastudy.study.schedule import participant_schedule
+from hsastudy.study.surveys import RANK_CRITERIA
+from hsastudy.study.workspace import Workspace
+from hsastudy.vocab import AttemptStatus
+from tests.helpers import run_cli
+
+
+def test_the_steps_are_the_papers_procedure_in_the_schedules_order(protocol):
+    schedule = participant_schedule(protocol, "S03", 2, 7)
+    all_steps = steps(schedule)
+    kinds = [s.kind for s in all_steps]
+    assert kinds[:3] == [StepKind.CONSENT, StepKind.INSTRUCTION, StepKind.PRACTICE]
+    assert kinds[-1] == StepKind.RANKING
+    trials = [s.trial for s in all_steps if s.kind is StepKind.TRIAL]
+    assert trials == [t["index"] for t in schedule["trials"]]  # 16, as scheduled
+    assert len(trials) == 16
+    # after each block's trials: its TLX, then its post-condition survey, for its condition
+    for block, condition in enumerate(schedule["block_order"], start=1):
+        mine = [i for i, s in enumerate(all_steps) if s.block == block]
+        kinds_here = [all_steps[i].kind for i in mine]
+        assert kinds_here == [StepKind.TRIAL] * 4 + [StepKind.TLX, StepKind.POST]
+        assert mine == list(range(mine[0], mine[0] + 6))  # one block after the other
+        assert {all_steps[i].condition for i in mine} == {condition}
+        for i in mine:  # never named ("SA" is in "NASA-TLX": as a word)
+            assert not re.search(rf"\b{condition}\b", all_steps[i].describe(4))
+
+
+def test_the_journal_survives_a_line_torn_by_a_kill(tmp_path):
+    path = tmp_path / "session.jsonl"
+    journal = Journal(path)
+    journal.record("consent", "consent", answer="yes")
+    with open(path, "a") as f:
+        f.write('{"step": "instruction", "wh')  # killed mid-line
+    again = Journal(path)
+    assert again.consent() is True and not again.done("instruction")
+    again.record("instruction", "done")
+    third = Journal(path)
+    assert third.done("instruction") and len(third.entries) == 2
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2 and json.loads(lines[1])["step"] == "instruction"  # torn one gone
+    path.write_text('{"step": "a", "what": "done"}\nnot json\n{"step": "b", "what": "done"}\n')
+    with pytest.raises(Exception, match="line 2"):
+        Journal(path)
+
+
+def test_a_ranking_is_complete_only_with_every_criterion():
+    one = {"answers": {"favourite": ["HSA", "SA", "HSC", "NA"]}}
+    assert not ranking_complete(one) and not ranking_complete(None)
+    every = {"answers": {c: ["HSA", "SA", "HSC", "NA"] for c in RANK_CRITERIA}}
+    assert ranking_complete(every)
+
+
+def _session(study, participant):
+    """`hsastudy session ID --input synthetic` with stdin closed and stdout a pipe."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "hsastudy", "session", participant, "--input", "synthetic"],
+        cwd=study,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_missing(
+    tmp_path, protocol_with
+):
+    proto = protocol_with(design__trials_per_condition=1, trial__practice_s=20.0)
+    study = tmp_path / "s"
+    assert run_cli("init", study, "--protocol", proto).exit_code == 0
+    assert (
+        run_cli("schedule", "--participants", "1", "--prefix", "S", "--study", study).exit_code == 0
+    )
+    ws = Workspace(study / "participants")
+    schedule = ws.read_schedule("S01")
+    second = [t["index"] for t in schedule["trials"] if t["block"] == 2]
+    proc = _session(study, "S01")
+    seen = []
+    for line in proc.stdout:  # until the block's trial has started flying
+        seen.append(line)
+        if f"trial {second[0]}/4 [" in line:
+            break
+    else:
+        pytest.fail("the session ended before block 2: " + "".join(seen) + proc.stderr.read())
+    time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    again = _session(study, "S01")
+    out, errs = again.communicate(timeout=900)
+    assert again.returncode == 0, out + errs
+    assert "the session is complete" in out
+    assert "informed consent" not in out and "practice flight" not in out  # not done twice
+
+    attempts = run_cli("status", "S01", "--study", study)
+    assert attempts.exit_code == 0
+    journal = Journal(ws.participant_dir("S01") / "session.jsonl")
+    done = [e["step"] for e in journal.entries if e["what"] in ("done", "consent")]
+    expected = [s.key for s in steps(schedule)]
+    assert sorted(done) == sorted(expected) and len(done) == len(set(done))
+    # one practice flight, one complete attempt of each trial (the killed one kept as it was)
+    practice = sorted((ws.participant_dir("S01") / "practice").glob("*.mcap"))
+    assert [p.name for p in practice] == ["t00_practice_a1.mcap"]
+    logs = sorted(ws.trials_dir("S01").glob("*.mcap"))
+    complete = {}
+    for path in logs:
+        log = read_trial(path, with_ticks=False)
+        if log.complete:
+            complete.setdefault(log.trial["trial"], []).append(path.name)
+        else:
+            assert log.trial["trial"] == second[0]  # only the trial that was killed
+    assert sorted(complete) == [1, 2, 3, 4] and all(len(v) == 1 for v in complete.values())
+    # in the schedule's order
+    flown = sorted(logs, key=lambda p: p.stat().st_mtime_ns)
+    order = [read_trial(p, with_ticks=False).trial["trial"] for p in flown]
+    assert [t for i, t in enumerate(order) if t not in order[:i]] == [
+        t["index"] for t in schedule["trials"]
+    ]
+    # a TLX and a post-condition answer for each block, none replaced; the ranking, complete
+    for condition in schedule["block_order"]:
+        for kind in ("tlx", "post"):
+            record = json.loads(
+                (ws.participant_dir("S01") / "surveys" / f"{kind}_{condition}.json").read_text()
+            )
+            assert (
+                record["history"] == []
+                and record["block"] == schedule["block_order"].index(condition) + 1
+            )
+    rank = json.loads((ws.participant_dir("S01") / "surveys" / "rank.json").read_text())
+    assert ranking_complete(rank)
+    # the practice flight is never analysed
+    kinds = ["--synthetic"] if "--synthetic" in run_cli("analyze", "--help").stdout else []
+    res = run_cli("analyze", *kinds, "--study", study)
+    assert res.exit_code == 0, res.stderr
+    table = (study / "results" / "trials.csv").read_text().splitlines()
+    assert not any("practice" in row for row in table)
+    used = [row for row in table[1:] if ",complete,True," in row]
+    assert len(used) == 4
+    assert AttemptStatus.INCOMPLETE in "".join(table)  # the killed attempt, excluded

@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
-from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, out
+from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, err, out
 
 app = typer.Typer(help="A stand-in device, and checks of a device bridge.", no_args_is_help=True)
 
@@ -18,7 +19,15 @@ def device_fake(
     port: Annotated[
         int, typer.Option(min=1, max=65535, help="hsastudy's port on 127.0.0.1.")
     ] = 9870,
-    rate: Annotated[float, typer.Option(min=1.0, max=10000.0, help="Samples per second.")] = 100.0,
+    rate: Annotated[
+        float,
+        typer.Option(
+            min=1.0,
+            max=10000.0,
+            help="Samples per second (1 kHz, as a haptic device's servo loop: a bridge's "
+            "period is part of the round trip that `device check` measures).",
+        ),
+    ] = 1000.0,
     recording: Annotated[Path | None, typer.Option(help="CSV to stream (t_s,x_m,...).")] = None,
     duration: Annotated[
         float | None, typer.Option(min=0.0, help="Stop after this many seconds.")
@@ -30,13 +39,23 @@ def device_fake(
     from hsastudy.inputs.recorded import read_csv
 
     rec = read_csv(recording)[:2] if recording else None
-    try:
-        counts = run_fake_device("127.0.0.1", port, rate, duration, rec, forces_out)
-    except KeyboardInterrupt:
-        return
+
+    def announce(address: tuple[str, int], session: int) -> None:
+        motion = "the recording" if rec else "a scripted motion"
+        until = "Ctrl-C ends it" if duration is None else f"for {duration:g} s"
+        out.print(
+            f"fake device: {motion} at {rate:g} Hz -> hsastudy at udp://127.0.0.1:{port}; "
+            f"forces heard on udp://{address[0]}:{address[1]}, session {session} "
+            f"({until})"
+        )
+
+    counts = run_fake_device("127.0.0.1", port, rate, duration, rec, forces_out, announce=announce)
+    sent, got = counts["samples_sent"], counts["forces_received"]
     out.print(
-        f"fake device: sent {counts['samples_sent']} samples, received "
-        f"{counts['forces_received']} forces"
+        f"fake device: {'stopped' if counts['interrupted'] else 'ended'} after "
+        f"{counts['seconds']:.1f} s: sent {sent} samples, received {got} forces "
+        f"({100.0 * got / max(1, sent):.1f} % answered)"
+        + (f"; forces in {forces_out}" if forces_out is not None else "")
     )
 
 
@@ -92,7 +111,8 @@ def device_check(
     protocol: ProtocolOpt = None,
     study: StudyOpt = None,
 ):
-    """A few seconds of round trips with a device bridge: rate, loss, latency, a verdict."""
+    """A few seconds of round trips with a device bridge: rate, loss, latency, a verdict.
+    Exits 1 when the verdict is not ok, naming each figure that failed and by how much."""
     from hsastudy.inputs.live.check import check_device
 
     p = context(study, protocol).protocol
@@ -102,4 +122,7 @@ def device_check(
         f"round trip median {_ms(r['rtt_median_ms'])} ms, p99 {_ms(r['rtt_p99_ms'])} ms, "
         f"{r['malformed']} bad packets"
     )
+    if r["failures"]:
+        err.print(f"[red]verdict: {escape(r['verdict'])}[/]")
+        raise typer.Exit(1)
     out.print(f"verdict: {r['verdict']}")

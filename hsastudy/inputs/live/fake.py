@@ -11,6 +11,7 @@ import math
 import random
 import socket
 import time
+from collections.abc import Callable
 
 from hsastudy.inputs.deadline import Deadline
 from hsastudy.inputs.live.wire import pack_sample, receive_forces
@@ -30,19 +31,25 @@ def run_fake_device(
     forces_out=None,
     stop=None,
     session: int | None = None,
+    announce: Callable[[tuple[str, int], int], None] | None = None,
 ) -> dict:
     """Stream samples to host:port at rate_hz and record the forces that come back.
 
     recording: (times, samples) to stream instead of the scripted motion (ends with it).
     forces_out: a CSV path for (t_s, seq, fx_n, fy_n, fz_n) as received. stop: a callable that
     returns True to end early. session: the wire's session number (default: a random one, as a
-    bridge draws when it starts). Returns {"samples_sent", "forces_received"}.
+    bridge draws when it starts). announce: called once with the (host, port) the fake sends
+    from and hears forces on, and its session. Ctrl-C ends it like a stop. Returns
+    {"samples_sent", "forces_received", "seconds", "interrupted"}.
     """
     session = random.randrange(1, 1 << 16) if session is None else session
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
+    if announce is not None:
+        announce(sock.getsockname(), session)
     clock = Deadline(1.0 / rate_hz)
+    interrupted = False
     seq, ack = 0, 0
     forces = []
     index = 0
@@ -63,6 +70,12 @@ def run_fake_device(
                 x, y, z, b = s.x_m, s.y_m, s.z_m, s.buttons
             else:
                 x, y, z, b = scripted_motion(t)
+            # the forces that came in since the last sample first, so that this sample
+            # acknowledges them (read after sending, each ack waited a period more: the 20 ms
+            # round trip at 100 Hz that `device check` measured was the fake's own)
+            for fseq, fx, fy, fz in receive_forces(sock):
+                ack = max(ack, fseq)
+                forces.append((clock.elapsed(), fseq, fx, fy, fz))
             seq += 1
             try:
                 sock.sendto(
@@ -70,9 +83,8 @@ def run_fake_device(
                 )
             except OSError:
                 pass
-            for fseq, fx, fy, fz in receive_forces(sock):
-                ack = max(ack, fseq)
-                forces.append((clock.elapsed(), fseq, fx, fy, fz))
+    except KeyboardInterrupt:  # Ctrl-C ends a stand-in device: its summary still counts
+        interrupted = True
     finally:
         sock.close()
         if forces_out is not None:
@@ -80,4 +92,9 @@ def run_fake_device(
                 w = csv.writer(f)
                 w.writerow(["t_s", "seq", "fx_n", "fy_n", "fz_n"])
                 w.writerows([(repr(a), b, repr(c), repr(d), repr(e)) for a, b, c, d, e in forces])
-    return {"samples_sent": seq, "forces_received": len(forces)}
+    return {
+        "samples_sent": seq,
+        "forces_received": len(forces),
+        "seconds": clock.elapsed(),
+        "interrupted": interrupted,
+    }

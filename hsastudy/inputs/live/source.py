@@ -131,6 +131,7 @@ class LiveInput(SourceBase):
             raise HsaStudyError(f"cannot listen on {url}: {exc.strerror}") from None
         self.sock.setblocking(False)
         self.stats = LinkStats()
+        self._fresh = False
         self.peer: tuple[str, int] | None = None  # the bridge that holds the link
         self.session: int | None = None
         self.last: Received | None = None
@@ -143,8 +144,12 @@ class LiveInput(SourceBase):
         return {"kind": "live", "device": self.url, "protocol": "hsastudy-udp-v1"}
 
     def restart(self) -> None:
-        """A new trial on the same link: fresh clock and counters."""
+        """A new trial on the same link: fresh clock and counters. The samples the bridge sent
+        between trials are read first and forgotten (counted, they made the next trial's link
+        show hundreds of samples lost and a rate of 330 Hz)."""
+        self.poll()
         self.stats = LinkStats()
+        self._fresh = True  # a gap before the trial's first sample is not the trial's loss
         self.clock = Deadline(self.dt, SPIN_S)
 
     def close(self) -> None:
@@ -182,8 +187,9 @@ class LiveInput(SourceBase):
             if not self._from_the_link(addr, session, seq, now):
                 continue
             self.stats.accepted += 1
-            if self.last is not None and seq > self.last.seq + 1:
+            if self.last is not None and seq > self.last.seq + 1 and not self._fresh:
                 self.stats.lost += seq - self.last.seq - 1
+            self._fresh = False
             self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), now)
             got.append(self.last)
 

@@ -118,3 +118,58 @@ def test_an_inspected_target_is_drawn_differently(cam):
     assert np.any(before != after, axis=-1).sum() > 100
     over = render(cam, lay, *target, 0.0, inspected=[0])
     assert count(inset(cam, over), INSPECTED) > 0 and count(inset(cam, over), TARGET) == 0
+
+
+def _red_or_white(img: np.ndarray) -> np.ndarray:
+    """Pixels of a target's red (faded or not) or its white bands."""
+    rgb = img.astype(int)
+    red = (rgb[..., 0] > rgb[..., 1] + 60) & (rgb[..., 0] > rgb[..., 2] + 60)
+    return red | (rgb.min(axis=-1) > 230)
+
+
+def test_hovering_over_a_target_nothing_red_or_white_at_the_horizon_in_the_middle(protocol, cam):
+    """A marker's top is below the camera: hovering over a target, the UAV looks over its
+    marker (a 2 m post there was a red and white slab across a third of the picture). Every
+    marker stays below the horizon by 0.4·f/d ≥ 8.8 px at the arena's 29 m diagonal: the
+    horizon's rows ±8 px hold nothing red or white, whatever the yaw, for every target of the
+    shipped protocol's layouts, hovering anywhere within the pilot's 0.3 m."""
+    from hsastudy.study.layout import generate_layout
+
+    h, w = cam.height_px, cam.width_px
+    rng = np.random.default_rng(5)
+    for seed in range(4):
+        lay = generate_layout(1000 + seed, protocol)
+        for k, (tx, ty) in enumerate(lay.targets):
+            for yaw in np.linspace(-math.pi, math.pi, 6, endpoint=False):
+                off = rng.uniform(-0.2, 0.2, 2)
+                for done in ((), (k,)):
+                    img = render(cam, lay, tx + off[0], ty + off[1], yaw, inspected=done)
+                    band = img[h // 2 - 8 : h // 2 + 9, w // 3 : 2 * w // 3]
+                    assert not _red_or_white(band).any(), (seed, k, yaw)
+
+
+def test_a_marker_ahead_is_seen_below_the_horizon_and_never_above_it(cam):
+    target = (12.0, 20.0)
+    img = render(cam, no_tree([target]), 5.0, 20.0, 0.0)
+    marked = _red_or_white(img[:, : cam.width_px - cam.inset_width_px])
+    rows = np.flatnonzero(marked.any(axis=1))
+    assert len(rows) > 10  # seen from 7 m
+    # the marker's top, 0.6 of the camera's height, at 7 m: f·0.4/7 px below the horizon
+    top = cam.height_px / 2 + cam.focal_px * (1 - 0.6) * cam.camera_height_m / 7.0
+    assert rows.min() >= math.floor(top) - 1
+
+
+def test_the_ending_says_how_the_trial_ended():
+    from hsastudy.view.camera import ending_text
+
+    inspect = [{"kind": "inspect", "t_s": 1.0, "target": 0}]
+    crash = inspect + [
+        {"kind": "contact_begin", "t_s": 2.0},
+        {"kind": "crash", "t_s": 2.0, "normal_speed_mps": 2.19},
+        {"kind": "trial_end", "t_s": 2.0, "outcome": "crash"},
+    ]
+    assert ending_text(crash, 4) == "crashed into a trunk at 2.19 m/s (1 of 4 targets inspected)"
+    aborted = [*inspect, {"kind": "trial_end", "t_s": 3.0, "outcome": "aborted",
+                          "reason": "device_lost"}]  # fmt: skip
+    assert ending_text(aborted, 4) == "aborted (device_lost) (1 of 4 targets inspected)"
+    assert ending_text(inspect, 4) == "the log ends before the trial did (1 of 4 targets inspected)"

@@ -167,7 +167,9 @@ def test_playback_of_a_log_draws_frames_until_quit(protocol_with, tmp_path, monk
     monkeypatch.setattr(pygame.event, "get", events)
     res = run_cli("view", log_path, "--size", "320x180")
     assert res.exit_code == 0, res.stderr
-    assert re.search(r": 10 frames shown", res.stdout)
+    assert re.search(r": 10 frames shown; how it ended: ", res.stdout)
+    words = {"timeout": "timed out", "crash": "crashed into a trunk", "success": "success"}
+    assert f"how it ended: {words[read_trial(log_path).outcome]}" in res.stdout
     calls["n"] = 0
     res = run_cli("view", log_path, "--size", "320x180", "--foxglove", "127.0.0.1:0")
     assert res.exit_code == 0, res.stderr

@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, out
+from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, err, out
 from hsastudy.errors import HsaStudyError
 from hsastudy.vocab import Topic
 
@@ -53,6 +53,21 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
     return values
 
 
+def _readable(file: Path):
+    """The log, read; a damaged one (a CRC fails) is refused, a truncated one noted."""
+    from hsastudy.logs.mcaplog import read_trial
+
+    log = read_trial(file)
+    if log.corrupt:
+        raise HsaStudyError(f"{file}: damaged (a CRC does not match); not shown")
+    if not log.complete:
+        err.print(
+            f"[yellow]note:[/] {escape(str(file))} is truncated ({escape(str(log.problem))}): "
+            f"its {log.n_ticks} readable ticks are shown"
+        )
+    return log
+
+
 @app.command("play")
 def play(
     file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")],
@@ -69,12 +84,12 @@ def play(
 ):
     """Play a logged trial in the participant's view (space pause, ←/→ seek 5 s, ↑/↓ speed,
     Home restart, Esc quit); --foxglove serves the log's messages as they are played."""
-    from hsastudy.logs.mcaplog import raw_messages, read_trial
+    from hsastudy.logs.mcaplog import raw_messages
     from hsastudy.study.protocol import from_dict
-    from hsastudy.view.camera import Camera
+    from hsastudy.view.camera import Camera, ending_text
     from hsastudy.view.window import play_log
 
-    log = read_trial(file)
+    log = _readable(file)
     p = from_dict(log.trial["protocol"]) if "protocol" in log.trial else None
     p = p or context(study, protocol).protocol
     camera = Camera.from_protocol(p, _size(size))
@@ -89,7 +104,8 @@ def play(
             out.print(f"serving the playback to Foxglove at {stream.url}")
             replay = LogReplay(stream, messages)
             frames = play_log(log, camera, p.view.fps, lambda k: replay.advance(tick_ns[k]))
-    out.print(f"{escape(str(file))}: {frames} frames shown")
+    ending = ending_text(log.events, len(log.trial.get("layout", {}).get("targets", [])))
+    out.print(f"{escape(str(file))}: {frames} frames shown; how it ended: {escape(ending)}")
 
 
 @app.command("snapshot")
@@ -143,7 +159,6 @@ def snapshot(
 
 def _log_frame(file: Path, at: float | None, inspected: str | None):
     """(layout, pose, inspected, protocol) of a log at trial time `at`."""
-    from hsastudy.logs.mcaplog import read_trial
     from hsastudy.study.protocol import from_dict
     from hsastudy.view.camera import LoggedFlight
 
@@ -151,7 +166,7 @@ def _log_frame(file: Path, at: float | None, inspected: str | None):
         raise typer.BadParameter("a trial log needs --at T_S (trial time, s)")
     if inspected is not None:
         raise typer.BadParameter("--inspected is for --layout; a log knows its inspections")
-    log = read_trial(file)
+    log = _readable(file)
     if not log.n_ticks:
         raise HsaStudyError(f"{file}: no ticks: nothing to show")
     flight = LoggedFlight(log.trial, log.ticks, log.events)

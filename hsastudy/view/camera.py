@@ -8,7 +8,8 @@ horizon is the image's middle. The trees are vertical cylinders on flat ground a
 walls vertical planes, so one ray per image column is exact: each column's ray finds the nearest
 trunk or wall, whose image spans from the ground line to its top at the perpendicular depth
 (no fish-eye). A tree of radius r at distance d straight ahead is 2·f·tan(asin(r/d)) pixels
-wide at the horizon. Targets are striped posts (visible from afar; plain green once inspected)
+wide at the horizon. Targets are markers, a striped pole with a flag at its top that never
+reaches the camera's height (visible from afar, below the horizon; plain green once inspected),
 standing in a disc of the inspection radius on the ground. The inset (top right) is the
 downward camera: the ground below the UAV, the target disc when the UAV is over it, a cross at
 the point straight below. Nothing in the picture depends on the condition.
@@ -25,12 +26,18 @@ from numba import njit
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.protocol_rules import TREE_HEIGHT_M
-from hsastudy.vocab import EventKind
+from hsastudy.vocab import EventKind, Outcome
 
 WALL_HEIGHT_M = 2.0  # the arena's walls (ours)
-POST_HEIGHT_M = 2.0  # a target's post (ours)
-POST_RADIUS_M = 0.06
-STRIPE_M = 0.25  # the bands of an uninspected target's post
+# A target's marker (ours): a thin striped pole with a flag (a short, wider drum) at its top,
+# standing in the target's disc. Its top is MARKER_SHARE of the camera's height, so it is seen
+# from afar, below the horizon, and never stands in front of the camera's eye: a UAV hovering
+# over a target looks over it (a 2 m post there was a red and white slab across the picture).
+MARKER_SHARE = 0.6
+POST_RADIUS_M = 0.03
+FLAG_RADIUS_M = 0.12
+FLAG_SHARE = 0.25  # the flag: the top quarter of the marker's height
+STRIPE_M = 0.1  # the bands of an uninspected target's pole
 SUN = (math.cos(2.4), math.sin(2.4))  # the light's direction in the ground plane (world frame)
 FOG_M = 30.0  # distance over which colours fade halfway to the horizon's
 SKY_TOP, SKY_HORIZON = (95, 145, 215), (200, 220, 240)
@@ -116,12 +123,35 @@ class LoggedFlight:
         self.inspections = [
             (e["t_s"], e["target"]) for e in events if e["kind"] == EventKind.INSPECT
         ]
+        self.ending = ending_text(events, len(self.layout.targets))
 
     def frame(self, t: float) -> tuple[int, tuple[float, float, float], list[int]]:
         """(tick index, (x m, y m, yaw rad), inspected targets) at trial time t."""
         k = min(len(self.t_s) - 1, int(np.searchsorted(self.t_s, t)))
         pose = (float(self.pos[k, 0]), float(self.pos[k, 1]), float(self.yaw[k]))
         return k, pose, [target for when, target in self.inspections if when <= t]
+
+
+def ending_text(events: list[dict], n_targets: int) -> str:
+    """How a logged trial ended, in words (shown at the end of a playback): its trial_end
+    outcome and reason, the crash's speed, the targets inspected; "the log ends before the
+    trial did" for a truncated log."""
+    ends = [e for e in events if e["kind"] == EventKind.TRIAL_END]
+    seen = sum(e["kind"] == EventKind.INSPECT for e in events)
+    targets = f"{seen} of {n_targets} targets inspected"
+    if not ends:
+        return f"the log ends before the trial did ({targets})"
+    outcome, reason = ends[-1].get("outcome"), ends[-1].get("reason")
+    if outcome == Outcome.CRASH:
+        crash = [e for e in events if e["kind"] == EventKind.CRASH]
+        speed = crash[-1].get("normal_speed_mps") if crash else None
+        at = f" at {speed:.2f} m/s" if isinstance(speed, float) else ""
+        return f"crashed into a trunk{at} ({targets})"
+    if outcome == Outcome.SUCCESS:
+        return f"success: every target inspected ({seen} of {n_targets})"
+    if outcome == Outcome.TIMEOUT:
+        return f"timed out ({targets})"
+    return f"aborted{' (' + str(reason) + ')' if reason else ''} ({targets})"
 
 
 @njit(cache=True, fastmath=True)
@@ -189,6 +219,7 @@ def _forward(img, ox, oy, yaw, f, cam_h, trees, tree_r, targets, done, disc_r, a
         t_tree, i_tree = _ray_cylinders(ox, oy, dx, dy, trees, tree_r)
         t_wall, along = _ray_walls(ox, oy, dx, dy, aw, ah)
         t_post, i_post = _ray_cylinders(ox, oy, dx, dy, targets, POST_RADIUS_M)
+        t_flag, i_flag = _ray_cylinders(ox, oy, dx, dy, targets, FLAG_RADIUS_M)
         if t_tree < t_wall:
             t_solid, top_m = t_tree, TREE_HEIGHT_M
             px, py = ox + t_tree * dx - trees[i_tree, 0], oy + t_tree * dy - trees[i_tree, 1]
@@ -203,15 +234,25 @@ def _forward(img, ox, oy, yaw, f, cam_h, trees, tree_r, targets, done, disc_r, a
         solid = _fog(solid, t_solid)
         top = mid - f * (top_m - cam_h) / z_solid
         bottom = mid + f * cam_h / z_solid
+        marker_top = MARKER_SHARE * cam_h
+        flag_bottom = (1.0 - FLAG_SHARE) * marker_top
         post = t_post < t_solid
         z_post, p_top, p_bottom = 1.0, 0.0, -1.0
-        if post:
+        if post:  # the pole, from the ground to the flag
             z_post = t_post * ca
-            p_top = mid - f * (POST_HEIGHT_M - cam_h) / z_post
+            p_top = mid + f * (cam_h - flag_bottom) / z_post
             p_bottom = mid + f * cam_h / z_post
+        flag = t_flag < t_solid
+        z_flag, f_top, f_bottom = 1.0, 0.0, -1.0
+        if flag:  # the flag's drum, seen where the ray meets it
+            z_flag = t_flag * ca
+            f_top = mid + f * (cam_h - marker_top) / z_flag
+            f_bottom = mid + f * (cam_h - flag_bottom) / z_flag
         for r in range(hgt):
             yc = r + 0.5
-            if post and p_top <= yc < p_bottom:
+            if flag and f_top <= yc < f_bottom:
+                col = _fog(INSPECTED if done[i_flag] else TARGET, t_flag)
+            elif post and p_top <= yc < p_bottom:
                 if done[i_post]:
                     col = INSPECTED
                 else:

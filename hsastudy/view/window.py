@@ -223,7 +223,8 @@ def play_log(log, camera: Camera, fps: float, on_frame=None) -> int:
             if on_frame is not None:
                 on_frame(k)
             state = "" if playing else ", paused"
-            window.draw(flight.layout, pose, seen,
+            over = t >= float(t_s[-1])  # the last frame: how the trial ended, in words
+            window.draw(flight.layout, pose, seen, overlay=flight.ending if over else None,
                         corner=f"{t:6.1f} s of {t_s[-1]:.1f} s, x{speed:g}{state}")  # fmt: skip
             time.sleep(max(0.0, 1.0 / fps - (time.perf_counter() - now)))
     finally:

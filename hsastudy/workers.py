@@ -1,4 +1,5 @@
-"""Worker processes that never outlive their parent (analysis, the synthetic study).
+"""Worker processes that never outlive their parent (analysis, the synthetic study), and one BLAS
+thread per process.
 
 `worker_pool(n)` is a ProcessPoolExecutor whose workers end when their parent dies, so killing
 `hsastudy analyze` or `hsastudy demo` with kill -9 leaves no orphans flying trials or decoding
@@ -16,7 +17,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 
 PR_SET_PDEATHSIG = 1
 
@@ -47,3 +50,15 @@ def _watch(parent_pid: int) -> None:
 
 def worker_pool(max_workers: int | None = None) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers, initializer=end_with_parent, initargs=(os.getpid(),))
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """numpy's BLAS (OpenBLAS) on one thread inside the block. Our matrices are small (a few
+    hundred rows at most) and our parallel work is processes: with the other core busy, its
+    second thread made a 170 x 170 inverse and product 20x slower on this 2-core machine
+    (180 ms against 8.8 ms, measured with threadpoolctl, load 11)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, user_api="blas"):
+        yield

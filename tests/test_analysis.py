@@ -82,6 +82,86 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
 def test_second_run_uses_the_cache(protocol, study, tmp_path):
     first = analyse(study, tmp_path, list(protocol.condition_names))
     second = analyse(study, tmp_path, list(protocol.condition_names))
-    assert first["cache"] == {"files": 14, "cached": 0}
-    assert second["cache"] == {"files": 14, "cached": 14}
+    assert first["cache"] == {"files": 14, "cached": 0, "damaged_entries": 0,
+                              "statistics_reused": False}  # fmt: skip
+    assert second["cache"] == {"files": 14, "cached": 14, "damaged_entries": 0,
+                               "statistics_reused": True}  # fmt: skip
     assert first["measures"] == second["measures"]
+
+
+def test_the_statistics_are_reused_only_for_the_same_inputs_and_an_intact_memo(
+    protocol, study, tmp_path
+):
+    """The memo of the statistics: an edited value in it is not used (computed again, the
+    same files as the first time); an edited output file is written again from the memo."""
+    conditions = list(protocol.condition_names)
+    analyse(study, tmp_path, conditions)
+    names = ["trials.csv", "failures.csv", "means.csv", "stats.md", "stats.tex", "replication.csv"]
+    first = {n: (tmp_path / n).read_text() for n in names}
+    memo = tmp_path / ".cache" / "analysis.json"
+    data = json.loads(memo.read_text())
+    data["outputs"]["means.csv"] = data["outputs"]["means.csv"].replace("1", "2", 1)
+    memo.write_text(json.dumps(data))
+    again = analyse(study, tmp_path, conditions)
+    assert not again["cache"]["statistics_reused"]
+    assert {n: (tmp_path / n).read_text() for n in names} == first
+    (tmp_path / "means.csv").write_text("edited")
+    third = analyse(study, tmp_path, conditions)
+    assert third["cache"]["statistics_reused"]
+    assert {n: (tmp_path / n).read_text() for n in names} == first
+
+
+def _trials_csv(out) -> str:
+    return (out / "trials.csv").read_text()
+
+
+def test_one_edited_value_in_the_analysis_cache_does_not_reach_trials_csv(
+    protocol, study, tmp_path
+):
+    """Issue 25: a digit of one v_avg_mps changed in results/.cache/metrics.json. The entry no
+    longer matches its check: it is dropped and its log read again, so trials.csv, the means
+    and the statistics are those of the logs."""
+    conditions = list(protocol.condition_names)
+    first = analyse(study, tmp_path, conditions)
+    before = _trials_csv(tmp_path)
+    cache = tmp_path / ".cache" / "metrics.json"
+    data = json.loads(cache.read_text())
+    key = next(k for k, e in data["entries"].items() if e["facts"].get("metrics"))
+    metrics = data["entries"][key]["facts"]["metrics"]
+    original = metrics["v_avg_mps"]
+    metrics["v_avg_mps"] = original + 1.0
+    cache.write_text(json.dumps(data))
+    second = analyse(study, tmp_path, conditions)
+    assert (second["cache"]["cached"], second["cache"]["damaged_entries"]) == (13, 1)
+    assert _trials_csv(tmp_path) == before
+    assert second["measures"] == first["measures"]
+    repaired = json.loads(cache.read_text())["entries"][key]["facts"]["metrics"]
+    assert repaired["v_avg_mps"] == original
+
+
+def test_a_log_whose_size_or_mtime_changed_is_hashed_again(protocol, study, tmp_path):
+    """Same bytes with a new mtime (a touch): hashed, found the same, its facts kept. Other
+    bytes of the same size (a flipped byte) with a new mtime: read again, and its sha256 is the
+    new one, which the manifest contradicts."""
+    import os
+
+    conditions = list(protocol.condition_names)
+    analyse(study, tmp_path, conditions)
+    log = sorted((study / "S03" / "trials").glob("t01_*_a1.mcap"))[0]
+    saved = log.read_bytes()
+    try:
+        st = log.stat()
+        os.utime(log, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+        touched = analyse(study, tmp_path, conditions)
+        assert touched["cache"]["cached"] == 14
+        flipped = bytearray(saved)
+        flipped[len(saved) // 2] ^= 0x01
+        log.write_bytes(bytes(flipped))
+        os.utime(log, ns=(st.st_atime_ns, st.st_mtime_ns + 2 * 10**9))
+        changed = analyse(study, tmp_path, conditions)
+        assert changed["cache"]["cached"] == 13
+        trials = pd.read_csv(tmp_path / "trials.csv", keep_default_na=False, na_values=[""])
+        row = trials[trials["file"] == str(log.relative_to(study))].iloc[0]
+        assert row["status"] == "corrupt" and not row["used"]
+    finally:
+        log.write_bytes(saved)

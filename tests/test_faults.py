@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from hsastudy.analysis import stats
+from hsastudy.analysis.logindex import INDEX_VERSION
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.recorded import write_csv
 from hsastudy.logs.mcaplog import read_trial
@@ -125,13 +126,13 @@ def test_a_damaged_analysis_cache_is_rebuilt(protocol, scheduled, tmp_path):
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 7)], False)
     run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 7))
     out = tmp_path / "out"
-    for damage in ("{not json", '{"version": 3, "entries": [1, 2]}', '{"version": 3}'):
+    for damage in ("{not json", '{"version": 4, "entries": [1, 2]}', '{"version": 4}'):
         (out / ".cache").mkdir(parents=True, exist_ok=True)
         (out / ".cache" / "metrics.json").write_text(damage)
         res = run_cli("analyze", "--root", scheduled, "--out", out)
         assert res.exit_code == 0, res.stderr
         cache = json.loads((out / ".cache" / "metrics.json").read_text())
-        assert cache["version"] == 3 and len(cache["entries"]) == 1
+        assert cache["version"] == INDEX_VERSION and len(cache["entries"]) == 1
 
 
 def test_measures_that_cannot_be_tested_get_a_reason(tmp_path):

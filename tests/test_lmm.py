@@ -7,10 +7,13 @@ called NA), a three-level factor, and a table without an effect. CI needs no R.
 """
 
 import json
+import math
 
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hsastudy.analysis import formatting, lmm, stats
 from tests.helpers import ROOT, run_cli
@@ -80,3 +83,37 @@ def test_the_mixed_model_uses_every_participant_with_a_successful_trial(protocol
     _close(mixed["v_avg_mps"]["lmm"]["F"], REFERENCE["unbalanced_four"]["lmm"]["F"], "F")
     md = formatting.lmm_markdown(mixed) + formatting.side_by_side(ranova, mixed)
     assert "12, 131 trials" in md and "dropped: P03, P08" in md
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_subjects=st.integers(2, 12),
+    lam=st.sampled_from([0.0, 1e-4, 0.3, 1.0, 17.0, 1e6]),
+)
+def test_the_grouped_criterion_is_the_dense_one(seed, n_subjects, lam):
+    """The profiled REML criterion summed per subject equals the dense n x n computation
+    (Cholesky of I + lambda Z Z') at 1e-9, for unbalanced data."""
+    from hsastudy.analysis.lmm import _design, _Groups, _profiled_deviance
+
+    rng = np.random.default_rng(seed)
+    rows = [
+        {"p": f"P{s:02d}", "c": c, "y": float(rng.normal(s % 3, 1.0))}
+        for s in range(n_subjects)
+        for c in ("A", "B", "C")
+        for _ in range(int(rng.integers(0, 4)))
+    ]
+    rows += [{"p": "P00", "c": c, "y": float(rng.normal())} for c in ("A", "B", "C")]
+    rows += [{"p": "P01", "c": "A", "y": float(rng.normal())}]
+    y, X, Z, _, _ = _design(pd.DataFrame(rows), "y", "c", "p", ["A", "B", "C"])
+    n, p = X.shape
+    L = np.linalg.cholesky(np.eye(n) + lam * Z @ Z.T)
+    Xs, ys = np.linalg.solve(L, X), np.linalg.solve(L, y)
+    beta = np.linalg.solve(Xs.T @ Xs, Xs.T @ ys)
+    r = ys - Xs @ beta
+    dense = (
+        (n - p) * math.log(float(r @ r) / (n - p))
+        + 2 * np.log(np.diag(L)).sum()
+        + np.linalg.slogdet(Xs.T @ Xs)[1]
+    )
+    assert _profiled_deviance(lam, _Groups(y, X, Z)) == pytest.approx(dense, rel=1e-9, abs=1e-9)

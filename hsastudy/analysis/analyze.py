@@ -1,4 +1,4 @@
-"""Trial logs and questionnaires -> tidy tables -> statistics, with a cache keyed by file hash.
+"""Trial logs and questionnaires -> tidy tables -> statistics, with an index of the logs.
 
 Which attempt counts: for each scheduled trial, its latest *complete* attempt (`attempts`:
 success, crash or time-out in a file with its summary). Aborted, incomplete and unreadable
@@ -11,7 +11,6 @@ participant without a successful trial in some condition drops out of that measu
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from hsastudy.analysis import formatting, stats
+from hsastudy.analysis.logindex import AnalysisMemo, Indexed, LogIndex, read_log, write_if_changed
 from hsastudy.analysis.metrics import trial_metrics
 from hsastudy.analysis.replication import replication_table
 from hsastudy.errors import HsaStudyError
@@ -27,16 +27,16 @@ from hsastudy.logs.mcaplog import TrialLog, read_trial
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.attempts import assess, parse_trial_file_name
 from hsastudy.study.manifest import read_manifest
-from hsastudy.study.workspace import Workspace, atomic_write_text, file_sha256, json_text
+from hsastudy.study.workspace import Workspace, json_text
 from hsastudy.vocab import AttemptStatus, Outcome
-from hsastudy.workers import worker_pool
+from hsastudy.workers import one_blas_thread, worker_pool
 
 TASK_MEASURES = {
     "v_avg_mps": "V_avg (m/s)",
     "t_collision_s": "T_collision (s)",
     "disagreement": "Disagreement (m/s²)",
 }
-CACHE_VERSION = 3  # 3: the log's facts only; its status is judged where it lies
+PARALLEL_FROM = 8  # logs to read before a pool of processes pays for itself
 
 
 def log_metrics(log: TrialLog) -> dict:
@@ -123,26 +123,18 @@ def _recorded(manifest, name: str) -> str | None:
     return entry.sha256 if entry is not None else None
 
 
-def _read_cache(cache_path: Path | None) -> dict:
-    """The cache's entries, or none when it is missing, damaged or of another version."""
-    if not cache_path or not cache_path.exists():
-        return {}
-    try:
-        cache = json.loads(cache_path.read_text(encoding="utf-8"))
-        entries = cache["entries"] if cache.get("version") == CACHE_VERSION else {}
-        if isinstance(entries, dict) and all(
-            isinstance(e, dict) and "readable" in e for e in entries.values()
-        ):
-            return entries
-    except (ValueError, KeyError, TypeError, AttributeError, OSError):
-        pass
-    return {}  # rebuilt from the logs
+def _read_log(path: Path) -> Indexed:
+    return read_log(path, _facts_of_log)
 
 
 def collect_trials(
     root: Path, cache_path: Path | None = None, progress: Callable[[int, int], None] | None = None
 ) -> tuple[pd.DataFrame, dict]:
-    """One row per trial attempt under root/*/trials/. Returns (table, cache statistics)."""
+    """One row per trial attempt under root/*/trials/. Returns (table, cache statistics).
+
+    cache_path: the index of the logs (`logindex`): a log whose size and mtime are those of its
+    checked entry is neither read nor hashed; every other log is read (in worker processes when
+    there are several) and the index rewritten with exactly the logs found."""
     ws = Workspace(root)
     pids = ws.participants()
     files = [
@@ -150,46 +142,49 @@ def collect_trials(
         for pid in pids
         if ws.trials_dir(pid).is_dir()
         for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
-        if parse_trial_file_name(p.name)
+        if parse_trial_file_name(p.name) and p.is_file()
     ]
-    entries = _read_cache(cache_path)
-    digests = [file_sha256(p) for p in files]
-    todo = [(p, d) for p, d in zip(files, digests, strict=True) if d not in entries]
-    hits = len(files) - len(todo)
+    index = LogIndex(cache_path)
+    found: dict[str, Indexed] = {}
+    todo: list[tuple[str, Path]] = []
+    for p in files:
+        key = p.relative_to(root).as_posix()
+        entry, _ = index.lookup(key, p.stat(), p)
+        if entry is None:
+            todo.append((key, p))
+        else:
+            found[key] = entry
+    hits = len(found)
     if progress:
         progress(hits, len(files))
-    workers = min(len(todo), os.cpu_count() or 1)
+    workers = min(len(todo) // PARALLEL_FROM + 1, os.cpu_count() or 1)
+    paths = [p for _, p in todo]
     if workers > 1:  # decoding logs is CPU-bound: one process per core
         with worker_pool(workers) as pool:
-            for i, ((_, d), facts) in enumerate(
-                zip(todo, pool.map(_facts_of_log, [p for p, _ in todo], chunksize=4), strict=True)
-            ):
-                entries[d] = facts
+            read = pool.map(_read_log, paths, chunksize=4)
+            for i, ((key, _), state) in enumerate(zip(todo, read, strict=True)):
+                found[key] = state
                 if progress:
                     progress(hits + i + 1, len(files))
     else:
-        for i, (p, d) in enumerate(todo):
-            entries[d] = _facts_of_log(p)
+        for i, (key, p) in enumerate(todo):
+            found[key] = _read_log(p)
             if progress:
                 progress(hits + i + 1, len(files))
     schedules = {p: ws.read_schedule(p) for p in pids if ws.schedule_path(p).exists()}
     manifests = {p: read_manifest(ws.manifest_path(p), p) for p in pids}
-    rows = [
-        {**_row(entries[d], ws, p, d, schedules, manifests), "file": str(p.relative_to(root))}
-        for p, d in zip(files, digests, strict=True)
-    ]
-    if cache_path:
-        cache_path.parent.mkdir(parents=True, exist_ok=True)
-        seen = {d: entries[d] for d in digests}
-        atomic_write_text(
-            cache_path,
-            json_text({"version": CACHE_VERSION, "entries": seen}, indent=None),
-        )
+    rows = []
+    for p in files:
+        e = found[p.relative_to(root).as_posix()]
+        rows.append({**_row(e.facts, ws, p, e.sha256, schedules, manifests),
+                     "file": str(p.relative_to(root))})  # fmt: skip
+    if todo or index.rejected or len(index.entries) != len(found):
+        index.save(found)
     table = pd.DataFrame(rows)
+    info = {"files": len(files), "cached": hits, "damaged_entries": index.rejected}
     if table.empty:
-        return table, {"files": 0, "cached": 0}
-    table = _mark_used(table)
-    return table, {"files": len(files), "cached": hits}
+        return table, info
+    return _mark_used(table), info
 
 
 def _mark_used(table: pd.DataFrame) -> pd.DataFrame:
@@ -434,23 +429,41 @@ def analyse(
     Logs made under different protocols are refused unless mixed_protocols; a log that fails its
     checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
     """
+    with one_blas_thread():
+        return _analyse(root, out, conditions, progress, mixed_protocols)
+
+
+def _analyse(root, out, conditions, progress, mixed_protocols) -> dict:
     trials, cache_info = collect_trials(root, out / ".cache" / "metrics.json", progress)
     if trials.empty:
         raise HsaStudyError(f"no trial logs under {root}/*/trials/")
     trials = trials.reindex(columns=TRIAL_COLUMNS).sort_values(["participant", "trial", "attempt"])
     if not mixed_protocols:
         check_one_protocol(trials)
+    tlx, post, ranks = survey_tables(root, conditions)
+    inputs = {"trials": trials, "tlx": tlx, "post": post, "rankings": ranks}
+    texts = {f"{name}.csv": table.to_csv(index=False) for name, table in inputs.items()}
+    memo = AnalysisMemo(out / ".cache" / "analysis.json", texts, conditions)
+    found = memo.load()
+    if found is None:
+        found = _statistics(trials, tlx, post, ranks, conditions)
+        memo.save(*found)
+    outputs, summary = found
+    summary = {**summary, "cache": {**cache_info, "statistics_reused": memo.hit}}
+    # Everything is computed before anything is written: no half-updated results folder.
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in {**texts, **outputs, "stats.json": json_text(summary)}.items():
+        write_if_changed(out / name, text)
+    return summary
+
+
+def _statistics(trials, tlx, post, ranks, conditions) -> tuple[dict[str, str], dict]:
+    """({file name: text} of the derived tables and reports, the summary without "cache")."""
     fails = failures(trials, conditions)
     means = participant_means(trials)
     results = task_statistics(means, trials, conditions)
     mixed = task_mixed_models(trials, conditions)
-    tlx, post, ranks = survey_tables(root, conditions)
     surveys = survey_statistics(tlx, post, ranks, conditions)
-    # Everything is computed before anything is written: no half-updated results folder.
-    out.mkdir(parents=True, exist_ok=True)
-    tables = {"trials": trials, "failures": fails, "means": means, "tlx": tlx, "post": post}
-    for name, table in {**tables, "rankings": ranks}.items():
-        atomic_write_text(out / f"{name}.csv", table.to_csv(index=False))
     summary = {
         "measures": results,
         "lmm": mixed,
@@ -458,14 +471,11 @@ def analyse(
         "failures": fails[fails["participant"] == "all"].to_dict("records"),
         "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
         "protocols": sorted(trials.loc[trials["used"], "protocol_hash"].dropna().unique()),
-        "cache": cache_info,
         "conditions": conditions,
     }
     synthetic = bool(len(trials)) and trials["participant"].astype(str).str.startswith("S").all()
     replication = replication_table(summary, modelled_surveys=synthetic)
-    atomic_write_text(out / "replication.csv", replication.to_csv(index=False))
     summary["replication"] = replication.to_dict("records")
-    atomic_write_text(out / "stats.json", json_text(summary))
     every = {
         **results,
         **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
@@ -475,7 +485,12 @@ def analyse(
     md += "\nThe listwise rANOVA beside the trial-level mixed model (successful trials):\n\n"
     md += formatting.side_by_side(results, mixed, TASK_MEASURES)
     md += "\n" + formatting.lmm_markdown(mixed, TASK_MEASURES)
-    atomic_write_text(out / "stats.md", md)
     tex = formatting.latex(every, TASK_MEASURES) + "\n" + formatting.lmm_latex(mixed, TASK_MEASURES)
-    atomic_write_text(out / "stats.tex", tex)
-    return summary
+    outputs = {
+        "failures.csv": fails.to_csv(index=False),
+        "means.csv": means.to_csv(index=False),
+        "replication.csv": replication.to_csv(index=False),
+        "stats.md": md,
+        "stats.tex": tex,
+    }
+    return outputs, summary

@@ -73,18 +73,30 @@ def _design(data: pd.DataFrame, dv: str, within: str, subject: str, levels: list
     return y, X, Z, present, subjects
 
 
-def _profiled_deviance(lam: float, y, X, ZZt) -> float:
-    """The REML criterion with sigma^2 profiled out, up to a constant, at lambda."""
-    n, p = X.shape
-    H = np.eye(n) + lam * ZZt
-    L = np.linalg.cholesky(H)
-    Xs = np.linalg.solve(L, X)
-    ys = np.linalg.solve(L, y)
-    XtHX = Xs.T @ Xs
-    beta = np.linalg.solve(XtHX, Xs.T @ ys)
-    r = ys - Xs @ beta
-    s2 = max(float(r @ r) / (n - p), 1e-300)  # > 0 when lambda > 0 and fit() checked y
-    logdet_h = 2 * np.log(np.diag(L)).sum()
+class _Groups:
+    """What the profiled REML criterion needs of the data, summed per subject once: with one
+    random intercept H = I + lambda Z Z' is block diagonal, each block I + lambda 1 1' of
+    inverse I - w 1 1' (w = lambda / (1 + lambda n_g)), so every product with H^-1 is a sum
+    over the rows minus a sum over the subjects: O(n p^2) per evaluation, not O(n^3)."""
+
+    def __init__(self, y: np.ndarray, X: np.ndarray, Z: np.ndarray):
+        self.y, self.X = y, X
+        self.counts = Z.sum(axis=0)  # rows per subject
+        self.Sx, self.Sy = Z.T @ X, Z.T @ y  # per-subject sums (G x p, G)
+        self.XtX, self.Xty = X.T @ X, X.T @ y
+
+
+def _profiled_deviance(lam: float, g: _Groups) -> float:
+    """The REML criterion with sigma^2 profiled out, up to a constant, at lambda:
+    (n - p) log s2 + log det H + log det X'H^-1 X, s2 = r'H^-1 r / (n - p)."""
+    n, p = g.X.shape
+    w = lam / (1.0 + lam * g.counts)
+    XtHX = g.XtX - g.Sx.T @ (w[:, None] * g.Sx)
+    beta = np.linalg.solve(XtHX, g.Xty - g.Sx.T @ (w * g.Sy))
+    r = g.y - g.X @ beta
+    Sr = g.Sy - g.Sx @ beta
+    s2 = max((float(r @ r) - float(w @ (Sr * Sr))) / (n - p), 1e-300)  # > 0: fit() checked y
+    logdet_h = float(np.log1p(lam * g.counts).sum())
     return (n - p) * math.log(s2) + logdet_h + np.linalg.slogdet(XtHX)[1]
 
 
@@ -98,14 +110,15 @@ def fit(data: pd.DataFrame, dv: str, within: str, subject: str, levels=None) -> 
     if float(resid @ resid) <= 1e-20 * max(float(y @ y), 1e-300):
         raise NotTestable("not testable: no variation within the conditions")
     ZZt = Z @ Z.T
+    groups = _Groups(y, X, Z)
     # lambda on a sqrt scale (theta = sigma_b / sigma, as lme4), a grid first, then Brent
     thetas = np.concatenate([[0.0], np.geomspace(1e-4, math.sqrt(LAMBDA_MAX), 60)])
-    devs = [_profiled_deviance(t * t, y, X, ZZt) for t in thetas]
+    devs = [_profiled_deviance(t * t, groups) for t in thetas]
     i = int(np.argmin(devs))
     lo, hi = thetas[max(i - 1, 0)], thetas[min(i + 1, len(thetas) - 1)]
     if hi > lo:
         res = optimize.minimize_scalar(
-            lambda t: _profiled_deviance(t * t, y, X, ZZt),
+            lambda t: _profiled_deviance(t * t, groups),
             bounds=(lo, hi),
             method="bounded",
             options={"xatol": 1e-12, "maxiter": 500},

@@ -212,15 +212,17 @@ def box_panel(
     answers"). Returns the highest value drawn."""
     data = [values.get(c, []) for c in conditions]
     drawn = [k for k, d in enumerate(data) if d]
-    bp = ax.boxplot(
-        [data[k] for k in drawn],
-        positions=[k + 1 for k in drawn],
-        patch_artist=True,
-        widths=0.6,
-        medianprops={"color": "black"},
-        flierprops={"markersize": 2.5, "markeredgewidth": 0.6},
-    )
-    for patch, k in zip(bp["boxes"], drawn, strict=True):
+    boxes = []  # (matplotlib refuses a boxplot of no boxes: a study without questionnaires)
+    if drawn:
+        boxes = ax.boxplot(
+            [data[k] for k in drawn],
+            positions=[k + 1 for k in drawn],
+            patch_artist=True,
+            widths=0.6,
+            medianprops={"color": "black"},
+            flierprops={"markersize": 2.5, "markeredgewidth": 0.6},
+        )["boxes"]
+    for patch, k in zip(boxes, drawn, strict=True):
         patch.set_facecolor(color(conditions[k]))
         patch.set_alpha(0.85)
     for k in set(range(len(conditions))) - set(drawn):

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
-from hsastudy.logs.mcaplog import read_trial
 from hsastudy.study import integrity
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.attempts import Attempt, assess, parse_trial_file_name
@@ -61,6 +60,8 @@ def log_facts(path: Path) -> dict:
     """What a log's bytes say: readable, its header (HEADER_KEYS), complete, outcome, problem,
     corrupt, and the hash of the protocol it embeds (recomputed, not trusted)."""
     try:
+        from hsastudy.logs.mcaplog import read_trial  # (numpy, mcap: only when a log is read)
+
         log = read_trial(path, with_ticks=False)
     except HsaStudyError as exc:
         return {"readable": False, "reason": str(exc)}

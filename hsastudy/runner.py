@@ -43,7 +43,7 @@ from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.ledger import Attempt, AttemptIndex
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
-from hsastudy.study.attempts import parse_trial_file_name, trial_file_name
+from hsastudy.study.attempts import parse_trial_file_name, trial_file_name, trial_status
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
 from hsastudy.study.schedule import layout_seed
@@ -367,23 +367,6 @@ def scan_attempts(ws: Workspace, participant: str) -> list[Attempt]:
     """Every trial attempt on disk for a participant, judged (`ledger.AttemptIndex`)."""
     schedule = ws.read_schedule(participant) if ws.schedule_path(participant).exists() else None
     return AttemptIndex(ws, participant, schedule).attempts()
-
-
-def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
-    """Per scheduled trial: done or pending, its final outcome, and every attempt."""
-    rows = []
-    for t in schedule["trials"]:
-        mine = [a for a in attempts if a.trial == t["index"]]
-        done = [a for a in mine if a.status == AttemptStatus.COMPLETE]
-        rows.append(
-            {
-                **t,
-                "attempts": mine,
-                "done": bool(done),
-                "outcome": done[-1].outcome if done else None,
-            }
-        )
-    return rows
 
 
 def pending_trials(ws: Workspace, participant: str) -> list[int]:

@@ -9,7 +9,6 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import Progress
 from rich.table import Table
 
 from hsastudy.cli.common import (
@@ -40,6 +39,8 @@ def analyze(
 
     ctx = context(study, protocol, root, out_dir)
     out_dir = ctx.results
+    from rich.progress import Progress  # (lazy: rich.progress costs start-up)
+
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("reading trial logs", total=None)
         summary = analyse(

@@ -8,7 +8,6 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import Progress
 
 from hsastudy.cli.analysis import print_summary
 from hsastudy.cli.common import ProtocolOpt, StudyOpt, context, err, out
@@ -34,6 +33,8 @@ def demo(
     p = ctx.protocol
     out_dir = out_dir or ctx.results / "demo"
     t0 = time.perf_counter()
+    from rich.progress import Progress  # (lazy: rich.progress costs start-up)
+
     with Progress(console=err) as bar:
         task = bar.add_task("synthetic participants", total=participants)
         result = run_demo(

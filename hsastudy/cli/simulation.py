@@ -8,7 +8,6 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 from rich.table import Table
 
 from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
@@ -45,6 +44,13 @@ def sizes_option(text: str) -> list[int]:
 
 
 def progress_bar():
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TimeRemainingColumn,
+    )  # (lazy: rich.progress costs start-up)
+
     return Progress(
         "[progress.description]{task.description}",
         BarColumn(),

@@ -305,7 +305,8 @@ def status(
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
     from hsastudy.ledger import study_indexes
-    from hsastudy.runner import practice_flights, trial_status
+    from hsastudy.runner import practice_flights
+    from hsastudy.study.attempts import trial_status
     from hsastudy.study.surveys import SurveyStore
 
     ctx = context(study, protocol, root)

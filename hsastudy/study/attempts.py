@@ -142,3 +142,20 @@ def assess(
     elif recorded_sha256 is not None and recorded_sha256 != sha256:
         corrupt, problem = True, "its sha256 differs from the manifest: changed after it closed"
     return attempt_status(complete, outcome, problem, corrupt=corrupt, mismatch=mismatch)
+
+
+def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
+    """Per scheduled trial: done or pending, its final outcome, and every attempt."""
+    rows = []
+    for t in schedule["trials"]:
+        mine = [a for a in attempts if a.trial == t["index"]]
+        done = [a for a in mine if a.status == AttemptStatus.COMPLETE]
+        rows.append(
+            {
+                **t,
+                "attempts": mine,
+                "done": bool(done),
+                "outcome": done[-1].outcome if done else None,
+            }
+        )
+    return rows

@@ -50,13 +50,43 @@ TARGETS = {
     "power_4x100_two_cores_min": ("<=", 10.0),
     "cli_startup_s": ("<=", 0.3),
     "study_wall_s": ("<=", 180.0),
-    "analyze_cold_s": ("<=", 15.0),
-    "analyze_cached_s": ("<=", 3.0),
+    "analyze_cold_s": ("<=", 3.0),
+    "analyze_cached_s": ("<=", 0.3),
+    "status_192_s": ("<=", 1.0),
+    "verify_192_s": ("<=", 3.0),
     "layouts_192_s": ("<=", 5.0),
     "live_1khz_overrun_pct": ("<", 0.1),
     "live_1khz_p99_ms": ("<=", 0.3),
     "view_fps_1280x720": (">=", 60.0),
     "figures_s": ("<=", 5.0),
+}
+
+
+# The section of run() each target row is measured in (for its load); others: the row's name.
+SECTION_OF = {
+    "filter_exact_median_us": "filter_dt_0.01",
+    "filter_compiled_median_us": "filter_dt_0.01",
+    "filter_speedup_vs_osqp": "filter_dt_0.01",
+    "filter_exact_unsolved": "filter_dt_0.01",
+    "engine_rtf": "engine_compiled_loop",
+    "logged_trial_rtf": "logged_trial",
+    "study_metrics_only_one_core_s": "study_metrics_only",
+    "power_4x100_two_cores_min": "power",
+    "cli_startup_s": "cli_startup",
+    "view_fps_1280x720": "view",
+    "figures_s": "figures",
+    "live_1khz_overrun_pct": "live_1khz",
+    "live_1khz_p99_ms": "live_1khz",
+    **{
+        k: "study_and_analyze"
+        for k in (
+            "study_wall_s",
+            "analyze_cold_s",
+            "analyze_cached_s",
+            "status_192_s",
+            "verify_192_s",
+        )
+    },  # fmt: skip
 }
 
 
@@ -387,10 +417,15 @@ def bench_layouts(p: Protocol, repeats: int) -> float:
 
 
 def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
+    """The whole synthetic study flown with logs (12 x 16 trials), then on its 192 logs:
+    `analyse` cold (no index) and cached (3 more runs, nothing changed), and `hsastudy status`
+    and `hsastudy verify` as a lab runs them (a fresh process each, start-up included;
+    medians of 3)."""
     from hsastudy.analysis.analyze import analyse
     from hsastudy.demo import run_synthetic_study
 
-    walls, colds, cached = [], [], []
+    walls, colds, cached, status, verify = [], [], [], [], []
+    exe = str(Path(sys.executable).with_name("hsastudy"))
     for _ in range(repeats):
         tmp = Path(tempfile.mkdtemp())
         t0 = time.perf_counter()
@@ -403,13 +438,24 @@ def bench_study_and_analyze(p: Protocol, repeats: int) -> dict:
             t0 = time.perf_counter()
             analyse(tmp / "participants", tmp / "out", list(p.condition_names))
             cached.append(time.perf_counter() - t0)
+        for command, times in (("status", status), ("verify", verify)):
+            args = [exe, command, "--root", str(tmp / "participants")]
+            times.append(_median_time(lambda a=args: _run_quietly(a), 3))
         shutil.rmtree(tmp)
     return {
         "study_wall_s": statistics.median(walls),
         "analyze_cold_s": statistics.median(colds),
         "analyze_cached_s": statistics.median(cached),
+        "status_192_s": statistics.median(status),
+        "verify_192_s": statistics.median(verify),
         "study_repeats": repeats,
     }
+
+
+def _run_quietly(args: list[str]) -> None:
+    import subprocess
+
+    subprocess.run(args, check=True, capture_output=True)
 
 
 def bench_figures(p: Protocol, repeats: int) -> dict:
@@ -648,21 +694,32 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
         "machine": {"cores": os.cpu_count(), "platform": platform.platform()},
         "versions": versions(),
     }
-    results["filter_dt_0.01"] = bench_filter(p, 0.01, n, 100 if quick else 500)
-    results["filter_dt_0.001"] = bench_filter(p, 0.001, n, 100 if quick else 500)
-    results["engine"] = bench_engine(p, reps, log=False)
-    results["engine_compiled_loop"] = bench_compiled_trial(p, reps)
-    results["logged_trial"] = bench_engine(p, reps, log=True)
-    results["layouts_192_s"] = bench_layouts(p, reps)
-    results["study_metrics_only"] = bench_metrics_only_study(p, reps)
-    results["power"] = bench_power(p, 100 if power_full else 3 if quick else 10)
-    results["cli_startup"] = bench_cli_startup()
-    results.update(bench_study_and_analyze(p, 1))
-    results["live_1khz"] = bench_live(p, seconds=10.0 if quick else 30.0)
-    results["view"] = bench_view(p, 50 if quick else 300)
-    results["figures"] = bench_figures(p, 1 if quick else 3)
+    loads: dict[str, float] = {}  # the 1-minute load average as each section began
+
+    def section(name: str, value):
+        """Run value() with the load noted (the machine may be shared: read rows with it)."""
+        loads[name] = os.getloadavg()[0]
+        results[name] = value()
+
+    section("filter_dt_0.01", lambda: bench_filter(p, 0.01, n, 100 if quick else 500))
+    section("filter_dt_0.001", lambda: bench_filter(p, 0.001, n, 100 if quick else 500))
+    section("engine", lambda: bench_engine(p, reps, log=False))
+    section("engine_compiled_loop", lambda: bench_compiled_trial(p, reps))
+    section("logged_trial", lambda: bench_engine(p, reps, log=True))
+    section("layouts_192_s", lambda: bench_layouts(p, reps))
+    section("study_metrics_only", lambda: bench_metrics_only_study(p, reps))
+    section("power", lambda: bench_power(p, 100 if power_full else 3 if quick else 10))
+    section("cli_startup", bench_cli_startup)
+    section("study_and_analyze", lambda: bench_study_and_analyze(p, 1))
+    results.update(results["study_and_analyze"])
+    section("live_1khz", lambda: bench_live(p, seconds=10.0 if quick else 30.0))
+    section("view", lambda: bench_view(p, 50 if quick else 300))
+    section("figures", lambda: bench_figures(p, 1 if quick else 3))
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # (the live view's window, offscreen)
-    results["live_operator"] = bench_live_operator(p, 5.0 if quick else 20.0, 1 if quick else 2)
+    section(
+        "live_operator", lambda: bench_live_operator(p, 5.0 if quick else 20.0, 1 if quick else 2)
+    )
+    results["load_1min"] = {**loads, "end": os.getloadavg()[0]}
     f = results["filter_dt_0.01"]
     headline = {
         "filter_exact_median_us": f["exact"]["median_us"],
@@ -677,6 +734,8 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
         "study_wall_s": results["study_wall_s"],
         "analyze_cold_s": results["analyze_cold_s"],
         "analyze_cached_s": results["analyze_cached_s"],
+        "status_192_s": results["status_192_s"],
+        "verify_192_s": results["verify_192_s"],
         "layouts_192_s": results["layouts_192_s"],
     }
     headline["view_fps_1280x720"] = results["view"]["window_fps"]
@@ -686,7 +745,12 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
         headline["live_1khz_overrun_pct"] = live["overrun_pct"]
         headline["live_1khz_p99_ms"] = live["p99_tick_ms"]
     results["targets"] = {
-        k: {"value": v, "target": f"{TARGETS[k][0]} {TARGETS[k][1]}", "met": _meets(v, *TARGETS[k])}
+        k: {
+            "value": v,
+            "target": f"{TARGETS[k][0]} {TARGETS[k][1]}",
+            "met": _meets(v, *TARGETS[k]),
+            "load_1min": loads[SECTION_OF.get(k, k)],
+        }  # fmt: skip
         for k, v in headline.items()
     }
     return results
@@ -745,9 +809,10 @@ def main(argv=None) -> int:
                 f"{r.get('ratio_to_exact', 1):.3g}",
             )
         con.print(t)
-    t = Table("what", "value", "target", "met", title="targets (this machine)")
+    t = Table("what", "value", "target", "met", "load", title="targets (this machine)")
     for k, v in results["targets"].items():
-        t.add_row(k, f"{v['value']:.4g}", v["target"], "yes" if v["met"] else "[red]no[/]")
+        met = "yes" if v["met"] else "[red]no[/]"
+        t.add_row(k, f"{v['value']:.4g}", v["target"], met, f"{v['load_1min']:.1f}")
     con.print(t)
     e, c = results["engine"], results["engine_compiled_loop"]
     con.print(

@@ -43,7 +43,13 @@ from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.ledger import Attempt, AttemptIndex
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
-from hsastudy.study.attempts import parse_trial_file_name, trial_file_name, trial_status
+from hsastudy.study import attempts as attempts_mod
+from hsastudy.study.attempts import (
+    PRACTICE,
+    PRACTICE_DIR,
+    trial_file_name,
+    trial_status,
+)
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
 from hsastudy.study.schedule import layout_seed
@@ -62,8 +68,6 @@ class TrialObserver(_Protocol):
         ...
 
 
-PRACTICE = "practice"  # the practice flight's name in its file name and record
-PRACTICE_DIR = "practice"  # its folder in the participant's (beside trials/)
 # the paper's practice flight: no assistance, no force (the NA condition's mapping)
 PRACTICE_CONDITION = Condition(PRACTICE, command="u_ref", haptic=False)
 
@@ -82,13 +86,7 @@ def practice_row(schedule: dict) -> dict:
 
 def practice_flights(ws: Workspace, participant: str) -> list[Path]:
     """The practice flights on disk, in the order flown (participants/P07/practice/)."""
-    folder = ws.participant_dir(participant) / PRACTICE_DIR
-    found = []
-    for f in folder.glob("t00_*.mcap"):
-        parsed = parse_trial_file_name(f.name)
-        if parsed is not None and parsed[1] == PRACTICE:
-            found.append((parsed[2], f))
-    return [f for _, f in sorted(found)]
+    return attempts_mod.practice_flights(ws.participant_dir(participant))
 
 
 def practice_layout(seed: int, protocol: Protocol) -> Layout:

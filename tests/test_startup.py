@@ -26,6 +26,7 @@ print("loaded:" + ",".join(m for m in {heavy!r} if m in sys.modules), file=sys.s
         ["protocol", "show"],
         ["run", "--bogus"],
         ["power", "--workers", "0"],
+        ["status"],
     ],
 )
 def test_a_quick_command_loads_no_heavy_library(args, tmp_path):

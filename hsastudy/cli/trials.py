@@ -305,8 +305,7 @@ def status(
 ):
     """Trials done / pending / incomplete per participant, outcomes, questionnaires missing."""
     from hsastudy.ledger import study_indexes
-    from hsastudy.runner import practice_flights
-    from hsastudy.study.attempts import trial_status
+    from hsastudy.study.attempts import practice_flights, trial_status
     from hsastudy.study.surveys import SurveyStore
 
     ctx = context(study, protocol, root)
@@ -336,7 +335,7 @@ def status(
         for r in done:
             outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
         unrecorded = [a for a in attempts if not a.recorded]
-        flown = len(practice_flights(ws, pid))
+        flown = len(practice_flights(ws.participant_dir(pid)))
         table.add_row(
             pid,
             f"{flown} flown" if flown else "–",

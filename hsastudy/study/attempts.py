@@ -159,3 +159,18 @@ def trial_status(schedule: dict, attempts: list[Attempt]) -> list[dict]:
             }
         )
     return rows
+
+
+PRACTICE = "practice"  # the practice flight's name in its file name and record
+PRACTICE_DIR = "practice"  # its folder in the participant's (beside trials/)
+
+
+def practice_flights(participant_dir: Path) -> list[Path]:
+    """The practice flights on disk, in the order flown (participants/P07/practice/)."""
+    folder = participant_dir / PRACTICE_DIR
+    found = []
+    for f in folder.glob("t00_*.mcap"):
+        parsed = parse_trial_file_name(f.name)
+        if parsed is not None and parsed[1] == PRACTICE:
+            found.append((parsed[2], f))
+    return [f for _, f in sorted(found)]

@@ -83,10 +83,25 @@ RULES = {
 
 
 def _pairwise_min(points: np.ndarray) -> float:
+    """The smallest distance between two of the points (m; inf for fewer than two)."""
     if len(points) < 2:
         return np.inf
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    return float(d[np.triu_indices(len(points), 1)].min())
+    return float(np.sqrt(_pairwise_min_sq(np.ascontiguousarray(points, dtype=np.float64))))
+
+
+@njit(cache=True)
+def _pairwise_min_sq(points) -> float:
+    """min over i < j of dx^2 + dy^2 (the sum numpy's norm takes the root of; the root of
+    the minimum is the minimum of the roots). Compiled: with the n x n matrix and triu_indices
+    it was a tenth of a metrics-only study (cProfile of fly_study)."""
+    best = np.inf
+    for i in range(points.shape[0]):
+        for j in range(i + 1, points.shape[0]):
+            dx, dy = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1]
+            d = dx * dx + dy * dy
+            if d < best:
+                best = d
+    return best
 
 
 def check_layout(layout: Layout, p: Protocol, *, reachability: bool = True) -> list[str]:

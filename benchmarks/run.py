@@ -174,12 +174,10 @@ def _bench_compiled(problems, ref, dt: float) -> dict:
     states = []
     for (B, pos, vel, u), r in zip(problems, ref, strict=True):
         if id(B) not in prepared:
-            walls = np.column_stack([B.wall_normals, B.wall_offsets]).reshape(-1, 3)
-            scratch = tuple(np.empty(B.count) for _ in range(4))
-            prepared[id(B)] = (np.ascontiguousarray(B.trees), B.r_m, walls, B.k1, B.k2, scratch)
-        trees, r_m, walls, k1, k2, scratch = prepared[id(B)]
+            prepared[id(B)] = (*kernel.filter_arrays(B, dt), kernel.scratch(B.count))
+        trees, walls, fp, scratch = prepared[id(B)]
         args = (float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u[0]),
-                float(u[1]), trees, r_m, walls, k1, k2, dt, *scratch)  # fmt: skip
+                float(u[1]), trees, walls, fp, *scratch)  # fmt: skip
         kernel.exact_filter(*args)  # (compiled already: this only warms the caches)
         t0 = time.perf_counter_ns()
         u0, u1, _, _, status = kernel.exact_filter(*args)
@@ -189,20 +187,20 @@ def _bench_compiled(problems, ref, dt: float) -> dict:
             err = max(err, math.hypot(u0 - r.u[0], u1 - r.u[1]))
         states.append(args[:6])
     row = _timing_row(times, err, unsolved)
-    trees, r_m, walls, k1, k2, scratch = next(iter(prepared.values()))
+    trees, walls, fp, scratch = next(iter(prepared.values()))
     first = [
         st for (B, *_), st in zip(problems, states, strict=True) if id(B) == id(problems[0][0])
     ]
     batch = np.array(first, dtype=float)
-    _loop(batch[:10], trees, r_m, walls, k1, k2, dt, *scratch)
+    _loop(batch[:10], trees, walls, fp, *scratch)
     t0 = time.perf_counter_ns()
-    _loop(batch, trees, r_m, walls, k1, k2, dt, *scratch)
+    _loop(batch, trees, walls, fp, *scratch)
     row["in_compiled_loop_us"] = (time.perf_counter_ns() - t0) / 1000 / len(batch)
     return row
 
 
-def _loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
-    return _compiled_loop()(states, trees, r, walls, k1, k2, dt, ax, ay, b, h)
+def _loop(states, trees, walls, fp, ax, ay, b, h):
+    return _compiled_loop()(states, trees, walls, fp, ax, ay, b, h)
 
 
 @functools.cache
@@ -212,12 +210,12 @@ def _compiled_loop():
     from hsastudy.engine import kernel
 
     @njit
-    def loop(states, trees, r, walls, k1, k2, dt, ax, ay, b, h):
+    def loop(states, trees, walls, fp, ax, ay, b, h):
         acc = 0.0
         for i in range(states.shape[0]):
             s = states[i]
-            u0, u1, _, _, _ = kernel.exact_filter(s[0], s[1], s[2], s[3], s[4], s[5], trees, r,
-                                                  walls, k1, k2, dt, ax, ay, b, h)  # fmt: skip
+            u0, u1, _, _, _ = kernel.exact_filter(s[0], s[1], s[2], s[3], s[4], s[5], trees,
+                                                  walls, fp, ax, ay, b, h)  # fmt: skip
             acc += u0 + u1
         return acc
 

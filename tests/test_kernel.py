@@ -15,21 +15,23 @@ from tests.helpers import random_states
 
 
 def _compiled_filter(B, pos, vel, u_ref, dt=0.01):
-    walls = np.column_stack([B.wall_normals, B.wall_offsets]).reshape(-1, 3)
-    m = B.count
-    scratch = [np.empty(m) for _ in range(4)]
     return kernel.exact_filter(
         float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u_ref[0]),
-        float(u_ref[1]), np.ascontiguousarray(B.trees), B.r_m, walls, B.k1, B.k2, dt, *scratch,
+        float(u_ref[1]), *kernel.filter_arrays(B, dt), *kernel.scratch(B.count),
     )  # fmt: skip
 
 
-def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
-    """Random states in real layouts (often unsafe commands, many corners of two constraints)."""
+ZOH = {"sampling": "zoh", "dt_s": 0.01, "max_accel_mps2": 20.0}
+
+
+@pytest.mark.parametrize("sampling", [{}, ZOH], ids=["continuous", "zoh"])
+def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol, sampling):
+    """Random states in real layouts (often unsafe commands, many corners of two constraints;
+    under zoh many answers that fail the check, and brake)."""
     seen = {0: 0, 1: 0, 2: 0, "infeasible": 0}
     barriers = {}
     for layout, pos, vel, u_ref in random_states(protocol, 3000, seed=11):
-        B = barriers.setdefault(id(layout), cbf.Barriers.from_layout(layout, 4.0, 4.0))
+        B = barriers.setdefault(id(layout), cbf.Barriers.from_layout(layout, 4.0, 4.0, **sampling))
         ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
         u0, u1, active, h_min, status = _compiled_filter(B, pos, vel, u_ref)
         scale = 1.0 + np.abs(u_ref).sum()
@@ -41,7 +43,7 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol):
     # both brake
     rng = np.random.default_rng(12)
     trees = np.array([[5.0, 5.0], [6.0, 5.0], [5.5, 5.8]])
-    B = cbf.Barriers(trees, 0.75, np.zeros((0, 2)), np.zeros(0), 4.0, 4.0)
+    B = cbf.Barriers(trees, 0.75, np.zeros((0, 2)), np.zeros(0), 4.0, 4.0, **sampling)
     for _ in range(1000):
         pos = np.array([5.5, 5.2]) + rng.normal(0, 0.15, 2)
         vel, u_ref = rng.normal(0, 2.0, 2), rng.normal(0, 200, 2)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hsastudy.engine import sim
+from hsastudy.engine import cbf, sim
 from hsastudy.study.layout import Layout, empty_layout
 from hsastudy.vocab import Outcome
 
@@ -135,18 +135,27 @@ def test_haptic_force_is_kf_times_disagreement(protocol):
     # Head-on at a trunk 0.5 m ahead (surface to surface) at 3 m/s, holding 3 m/s (u_ref = 0):
     # the filter brakes to the barrier's closed form; HSC feels it, NA does not.
     c = protocol.control
+    assert c.cbf_sampling == "zoh"
     for cond, haptic in (("NA", False), ("HSC", True), ("SA", False), ("HSA", True)):
         e = _engine(protocol, cond, trees=[(6.25, 7.5)], start=(5.0, 7.5, 0.0))
         e.vel = np.array([3.0, 0.0])
         e.start_tick = 0
         tick, _ = e.step(forward(2.5))
-        # h = d^2 - r^2, h' = 2 (p - c).v, h'' = 2|v|^2 + 2 (p - c).u >= -k2 h' - k1 h
-        r = 0.5 + 0.25 + c.cbf_margin_m
-        h, hd = 1.25**2 - r**2, 2 * -1.25 * 3.0
+        # h = d^2 - r^2, h' = 2 d.v, h'' = 2|v|^2 + 2 d.u >= -k2 h' - k1 h at the tick (d = -1.25,
+        # v = 3, on the QP's barrier r = contact + margin + guard), and at its end, d and v
+        # carried over dt with u held, the |u|^2 terms dropped (docs/safety.md, zoh):
+        #   c(T) >= c(0) + T (6 v u + 2 k2 d u + 2 k2 v^2 + 2 k1 d v) + T^2 ((3 k2 v + k1 d) u
+        #           + k1 v^2) + T^3 k1 v u  >= 0
+        k1, k2, T = c.cbf_k1, c.cbf_k2, c.dt_s
+        r = 0.5 + 0.25 + c.cbf_margin_m + cbf.ZOH_GUARD_M
+        d, v = -1.25, 3.0
+        h, hd = d**2 - r**2, 2 * d * v
+        c0 = 2 * v**2 + k2 * hd + k1 * h  # c(0) = c0 + 2 d u
+        slope_t = 2 * d + T * (6 * v + 2 * k2 * d) + T**2 * (3 * k2 * v + k1 * d) + T**3 * k1 * v
+        c_t = c0 + T * (2 * k2 * v**2 + 2 * k1 * d * v) + T**2 * k1 * v**2
+        u_max = min(c0 / (-2 * d), c_t / -slope_t)  # both rows bound u from above (d < 0)
         assert tick.u_ref == pytest.approx((0.0, 0.0), abs=1e-9)
-        assert tick.u_cbf[0] == pytest.approx(
-            (2 * 3.0**2 + c.cbf_k2 * hd + c.cbf_k1 * h) / (2 * 1.25), rel=1e-9
-        )
+        assert tick.u_cbf[0] == pytest.approx(u_max, rel=1e-9)
         dux = tick.u_cbf[0] - tick.u_ref[0]
         assert dux < -1.0 and tick.active == 1
         kf = c.haptic_gain_n_per_mps2

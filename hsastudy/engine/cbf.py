@@ -1,11 +1,27 @@
 """The CBF safety filter: second-order exponential barriers for trunks and walls, and the QP.
 
-For the double integrator x1' = x2, x2' = u, each barrier h gives one half-plane constraint on u
-(paper, eq. CBF-QP):  Lf²h + LgLf h · u + k1 h + k2 Lf h ≥ 0, written here as  a · u ≥ b.
+For the double integrator x1' = x2, x2' = u, each barrier h gives the exponential-CBF condition
+(paper, eq. CBF-QP)  c = ḧ + k2 ḣ + k1 h = Lf²h + LgLf h · u + k1 h + k2 Lf h ≥ 0,  a half-plane
+a · u ≥ b in u.
 
 - trunk o:  h = |x1 − x_o|² − r²,  Lf h = 2 (x1 − x_o)·x2,  Lf²h = 2 |x2|²,  LgLf h = 2 (x1 − x_o)
 - wall:     h = n·x1 − c (n the inward normal, c = wall offset + UAV radius),  Lf h = n·x2,
             Lf²h = 0,  LgLf h = n
+
+Two samplings (`control.cbf_sampling`; the proof is docs/safety.md):
+
+- "continuous" (hsastudy ≤ 0.3): the condition at the tick only. u is held for Δt, so h can dip
+  below 0 inside a tick; kept so the falsifier can be pointed at it.
+- "zoh" (default): the plant as it is integrated, u held over Δt. (1) The QP holds the condition
+  at both ends of the tick, c(0) ≥ 0 and a lower bound of c(Δt) that is affine in u (c(t) is
+  convex in u, so its linearisation at u = 0 bounds it from below), on barriers `ZOH_GUARD_M`
+  outside the checked ones. (2) The answer is then *checked* on the exact ZOH path: h along the
+  parabola of this tick (a polynomial in t: all its Bernstein coefficients ≥ 0 on [0, Δt]) and
+  along the straight braking path from the next state (a segment of length
+  |v|²/(2 a_max) + |v| Δt/2) must stay ≥ 0. (3) An answer that fails the check, or an empty QP,
+  gives the **brake** u = −min(a_max, |x2|/Δt) x2/|x2|: it moves the UAV along the braking segment
+  that the previous tick checked, and leaves a shorter segment inside it, so the invariant "the
+  braking segment is free" holds at every tick and h ≥ 0 along every path, between ticks too.
 
 u_CBF = argmin ½|u − u_ref|² s.t. every constraint. Two back ends share one interface:
 
@@ -20,22 +36,29 @@ u_CBF = argmin ½|u − u_ref|² s.t. every constraint. Two back ends share one 
   constraints checked; an unsolved or inaccurate answer is replaced by the exact one.
 
 When the constraints cannot all hold (possible after a light contact, or fast between two trunks),
-the filter returns the **braking** command u = −x2/Δt (the ideal plant stops in one tick; with
-x2 = 0 every trunk constraint reduces to 2(x1 − x_o)·u + k1 h ≥ 0, which u = 0 satisfies, so
-the next tick is feasible again) and flags the tick `infeasible`.
+or (zoh) the answer fails the check, the filter returns the brake and flags the tick `infeasible`.
+Under "continuous" the brake is u = −x2/Δt (the ideal plant stops in one tick).
 
 Trees are never pruned: with unbounded u a distant trunk's constraint can still bind.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from hsastudy.study.protocol_model import SAMPLINGS
 from hsastudy.vocab import FilterStatus
 
 FEAS_TOL = 1e-9  # relative: a·u − b ≥ −FEAS_TOL (1 + |b|) counts as satisfied
+# zoh: the QP's barriers sit this far outside the checked ones (m), so that a QP answer on its
+# barrier passes the exact check rather than braking (ours, measured: docs/safety.md).
+ZOH_GUARD_M = 1e-4
+# zoh: h along the checked paths must be ≥ −CHECK_TOL (m² for trunks, m for walls): rounding of
+# |x1 − x_o|² at arena scale (~1e-13 m²); 1e-9 m² is 0.7 nm of clearance at r = 0.75 m.
+CHECK_TOL = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,7 +70,11 @@ class FilterResult:
 
 
 class Barriers:
-    """The obstacles of one layout, in the form the constraints need."""
+    """The obstacles of one layout, in the form the constraints need.
+
+    r_m and wall_offsets are the *checked* barriers (contact surfaces + margin). sampling "zoh"
+    needs dt_s (s) and max_accel_mps2 (the brake's deceleration, m/s²).
+    """
 
     def __init__(
         self,
@@ -57,30 +84,42 @@ class Barriers:
         wall_offsets: np.ndarray,
         k1: float,
         k2: float,
+        sampling: str = "continuous",
+        dt_s: float = 0.0,
+        max_accel_mps2: float = np.inf,
     ):
+        if sampling not in SAMPLINGS:
+            raise ValueError(f"unknown sampling {sampling!r}")  # the protocol validates it
         self.trees = np.asarray(trees, dtype=float).reshape(-1, 2)  # (n, 2) trunk centres, m
-        self.r_m = float(r_m)  # barrier radius: trunk + UAV radius
+        self.r_m = float(r_m)  # barrier radius: trunk + UAV radius (+ margin)
         self.wall_normals = np.asarray(wall_normals, dtype=float).reshape(-1, 2)  # inward, unit
         self.wall_offsets = np.asarray(wall_offsets, dtype=float)  # n·x1 ≥ offset: inside
         self.k1, self.k2 = float(k1), float(k2)
+        self.sampling = sampling
+        self.zoh = sampling == "zoh"
+        self.dt_s = float(dt_s)
+        self.max_accel_mps2 = float(max_accel_mps2)
+        if self.zoh and not (self.dt_s > 0 and self.max_accel_mps2 > 0):
+            raise ValueError("zoh sampling needs dt_s > 0 and max_accel_mps2 > 0")
+        self.guard_m = ZOH_GUARD_M if self.zoh else 0.0
         self._tx = np.ascontiguousarray(self.trees[:, 0])
         self._ty = np.ascontiguousarray(self.trees[:, 1])
-        self._walls = [
-            (float(n[0]), float(n[1]), float(c))
-            for n, c in zip(self.wall_normals, self.wall_offsets, strict=True)
-        ]
         self._wall_ax = self.wall_normals[:, 0].copy()
         self._wall_ay = self.wall_normals[:, 1].copy()
 
     @classmethod
     def from_layout(
-        cls, layout, k1: float, k2: float, walls: bool = True, margin_m: float = 0.0
+        cls,
+        layout,
+        k1: float,
+        k2: float,
+        walls: bool = True,
+        margin_m: float = 0.0,
+        sampling: str = "continuous",
+        dt_s: float = 0.0,
+        max_accel_mps2: float = np.inf,
     ) -> Barriers:
-        """Barriers of a layout: trunks at r = tree + UAV radius + margin, walls likewise.
-
-        margin_m keeps the barriers outside the contact surface, so the sampled-data error of a
-        CBF enforced only at the ticks cannot reach the trunk.
-        """
+        """Barriers of a layout: trunks at r = tree + UAV radius + margin, walls likewise."""
         w, h = layout.arena_m
         inset = layout.uav_radius_m + margin_m
         if walls:
@@ -89,40 +128,135 @@ class Barriers:
         else:
             normals, offsets = np.zeros((0, 2)), np.zeros(0)
         r = layout.tree_radius_m + layout.uav_radius_m + margin_m
-        return cls(layout.trees, r, normals, offsets, k1, k2)
+        return cls(layout.trees, r, normals, offsets, k1, k2, sampling, dt_s, max_accel_mps2)
+
+    @classmethod
+    def for_trial(cls, protocol, layout, dt_s: float) -> Barriers:
+        """The barriers a trial of this protocol flies with, at control period dt_s."""
+        c = protocol.control
+        return cls.from_layout(
+            layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m,
+            c.cbf_sampling, dt_s, protocol.plant.max_accel_mps2,
+        )  # fmt: skip
 
     @property
     def count(self) -> int:
+        """Barriers (trunks + walls); the QP has `rows` constraints."""
         return len(self.trees) + len(self.wall_offsets)
 
+    @property
+    def rows(self) -> int:
+        return 2 * self.count if self.zoh else self.count
+
+    def barrier_values(self, pos) -> np.ndarray:
+        """h of every checked barrier at pos (m,): m² for trunks, m for walls."""
+        px, py = float(pos[0]), float(pos[1])
+        h = (px - self._tx) ** 2 + (py - self._ty) ** 2 - self.r_m * self.r_m
+        return np.concatenate((h, self._wall_ax * px + self._wall_ay * py - self.wall_offsets))
+
     def constraints(self, pos, vel):
-        """(ax, ay, b, h), each (m,): the half-planes ax·u0 + ay·u1 ≥ b, trunks then walls.
+        """(ax, ay, b, h): the QP's half-planes ax·u0 + ay·u1 ≥ b ((rows,) each: trunks then
+        walls, and under zoh the same again for the end of the tick), and h (count,), the
+        checked barriers' values (m² for trunks, m for walls).
 
         Rows are scaled to unit normals (a positive scaling: the same half-planes), so slacks
-        are distances in m/s². h is the barrier value (m² for trunks, m for walls).
+        are distances in m/s².
         """
         px, py = float(pos[0]), float(pos[1])
         vx, vy = float(vel[0]), float(vel[1])
-        k1, k2 = self.k1, self.k2
+        k1, k2, g = self.k1, self.k2, self.guard_m
+        rq = self.r_m + g
         dx = px - self._tx
         dy = py - self._ty
         dist2 = dx * dx + dy * dy
         dist = np.sqrt(dist2)
-        h = dist2 - self.r_m * self.r_m
-        # b = −(Lf²h + k1 h + k2 Lf h) with Lf h = 2 d·v, Lf²h = 2|v|², divided by |2d|.
-        b = (k1 * h + (2.0 * k2) * (dx * vx + dy * vy) + 2.0 * (vx * vx + vy * vy)) / (-2.0 * dist)
+        hq = dist2 - rq * rq
+        dv, vv = dx * vx + dy * vy, vx * vx + vy * vy
+        # c(0) = 2|v|² + 2 d·u + 2 k2 d·v + k1 h:  b = −(2|v|² + 2 k2 d·v + k1 h) / |2d|
+        e0 = k1 * hq + (2.0 * k2) * dv + 2.0 * vv
+        b = e0 / (-2.0 * dist)
         ax, ay = dx / dist, dy / dist
-        if self._walls:
-            hw = [n0 * px + n1 * py - c for n0, n1, c in self._walls]
-            bw = [
-                -(k1 * hh + k2 * (n0 * vx + n1 * vy))
-                for hh, (n0, n1, _) in zip(hw, self._walls, strict=True)
+        nx, ny = self._wall_ax, self._wall_ay
+        hw = nx * px + ny * py - (self.wall_offsets + g)
+        nv = nx * vx + ny * vy
+        ax = np.concatenate((ax, nx))
+        ay = np.concatenate((ay, ny))
+        b = np.concatenate((b, -(k1 * hw + k2 * nv)))
+        if self.zoh:
+            T = self.dt_s
+            # c(T) ≥ aT·u + eT (the |u|² terms of c(T), all ≥ 0, dropped: docs/safety.md)
+            cd, cv = 2.0 + 2.0 * k2 * T + k1 * T * T, T * (6.0 + 3.0 * k2 * T + k1 * T * T)
+            tx, ty = cd * dx + cv * vx, cd * dy + cv * vy
+            tn = np.hypot(tx, ty)
+            eT = e0 + T * (2.0 * k2 * vv + 2.0 * k1 * dv) + (k1 * T * T) * vv
+            cw = 1.0 + k2 * T + 0.5 * k1 * T * T
+            ax = np.concatenate((ax, tx / tn, nx))
+            ay = np.concatenate((ay, ty / tn, ny))
+            b = np.concatenate((b, -eT / tn, -(k1 * hw + k2 * nv + k1 * T * nv) / cw))
+        return ax, ay, b, self.barrier_values(pos)
+
+    # ---- zoh: the exact check of a command and the brake ---------------------------------
+    def brake(self, vel, dt_s: float) -> tuple[float, float]:
+        """The brake: u = −min(a_max, |v|/Δt) v/|v| (zoh), u = −v/Δt (continuous)."""
+        vx, vy = float(vel[0]), float(vel[1])
+        if not self.zoh:
+            return -vx / dt_s, -vy / dt_s
+        speed = math.hypot(vx, vy)
+        if speed == 0.0:
+            return 0.0, 0.0
+        k = min(self.max_accel_mps2, speed / dt_s) / speed
+        return -k * vx, -k * vy
+
+    def braking_length(self, speed: float) -> float:
+        """How far the brake, applied from speed (m/s), moves the UAV at most (m)."""
+        return speed * speed / (2.0 * self.max_accel_mps2) + 0.5 * speed * self.dt_s
+
+    def tick_is_safe(self, pos, vel, u) -> bool:
+        """Does u, held over Δt, keep every checked barrier ≥ −CHECK_TOL along this tick's path
+        and along the braking segment from the next state? (zoh; docs/safety.md)"""
+        T = self.dt_s
+        px, py, vx, vy = float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1])
+        u0, u1 = float(u[0]), float(u[1])
+        # this tick: x1(sT) = d + s A1 + s² A2, s in [0, 1]
+        a1x, a1y, a2x, a2y = vx * T, vy * T, 0.5 * u0 * T * T, 0.5 * u1 * T * T
+        qx, qy = px + a1x + a2x, py + a1y + a2y  # the next state
+        wx, wy = vx + u0 * T, vy + u1 * T
+        speed = math.hypot(wx, wy)
+        ell = self.braking_length(speed)
+        ex, ey = (wx * ell / speed, wy * ell / speed) if speed > 0 else (0.0, 0.0)
+        r2 = self.r_m * self.r_m
+        dx, dy = px - self._tx, py - self._ty
+        c0 = dx * dx + dy * dy - r2
+        c1 = 2.0 * (dx * a1x + dy * a1y)
+        c2 = a1x * a1x + a1y * a1y + 2.0 * (dx * a2x + dy * a2y)
+        c3 = 2.0 * (a1x * a2x + a1y * a2y)
+        c4 = a2x * a2x + a2y * a2y
+        bern = np.minimum.reduce(
+            [
+                c0,
+                c0 + c1 / 4.0,
+                c0 + c1 / 2.0 + c2 / 6.0,
+                c0 + 0.75 * c1 + c2 / 2.0 + c3 / 4.0,
+                c0 + c1 + c2 + c3 + c4,
             ]
-            ax = np.concatenate((ax, self._wall_ax))
-            ay = np.concatenate((ay, self._wall_ay))
-            b = np.concatenate((b, bw))
-            h = np.concatenate((h, hw))
-        return ax, ay, b, h
+        )
+        if len(bern) and bern.min() < -CHECK_TOL:
+            return False
+        # the braking segment q + s e, s in [0, 1]: its nearest point to each centre
+        fx, fy = qx - self._tx, qy - self._ty
+        ee = ex * ex + ey * ey
+        s = np.clip(-(fx * ex + fy * ey) / ee, 0.0, 1.0) if ee > 0 else np.zeros_like(fx)
+        gx, gy = fx + s * ex, fy + s * ey
+        if len(gx) and (gx * gx + gy * gy - r2).min() < -CHECK_TOL:
+            return False
+        nx, ny, off = self._wall_ax, self._wall_ay, self.wall_offsets
+        h0 = nx * px + ny * py - off
+        w1 = nx * a1x + ny * a1y
+        w2 = nx * a2x + ny * a2y
+        walls = np.minimum.reduce(
+            [h0, h0 + 0.5 * w1, h0 + w1 + w2, h0 + w1 + w2 + nx * ex + ny * ey]
+        )
+        return not (len(walls) and walls.min() < -CHECK_TOL)
 
 
 def _small_qp(r0: float, r1: float, cons: list[tuple[float, float, float]]):
@@ -247,18 +381,22 @@ class ExactFilter:
 
     def __call__(self, pos, vel, u_ref) -> FilterResult:
         ax, ay, b, h = self.barriers.constraints(pos, vel)
-        return self.solve(ax, ay, b, float(h.min()) if len(h) else np.inf, vel, u_ref)
+        return self.solve(ax, ay, b, float(h.min()) if len(h) else np.inf, pos, vel, u_ref)
 
-    def solve(self, ax, ay, b, h_min, vel, u_ref) -> FilterResult:
+    def solve(self, ax, ay, b, h_min, pos, vel, u_ref) -> FilterResult:
         u, active = (
             solve_halfplanes(ax, ay, b, u_ref)
             if len(b)
             else ((float(u_ref[0]), float(u_ref[1])), 0)
         )
-        if u is None:  # braking: the ideal plant stops in one tick
-            brake = (-float(vel[0]) / self.dt_s, -float(vel[1]) / self.dt_s)
-            return FilterResult(brake, 0, h_min, FilterStatus.INFEASIBLE)
-        return FilterResult(u, active, h_min, FilterStatus.SOLVED)
+        return checked(self.barriers, self.dt_s, u, active, h_min, pos, vel, FilterStatus.SOLVED)
+
+
+def checked(barriers: Barriers, dt_s, u, active, h_min, pos, vel, status) -> FilterResult:
+    """The filter's answer: u if there is one and (zoh) it passes the check, else the brake."""
+    if u is not None and (not barriers.zoh or barriers.tick_is_safe(pos, vel, u)):
+        return FilterResult((float(u[0]), float(u[1])), active, h_min, status)
+    return FilterResult(barriers.brake(vel, dt_s), 0, h_min, FilterStatus.INFEASIBLE)
 
 
 class OsqpFilter:
@@ -280,7 +418,7 @@ class OsqpFilter:
 
         self.exact = ExactFilter(barriers, dt_s)
         self.barriers = barriers
-        m = barriers.count
+        m = barriers.rows
         # Dense pattern with placeholder ones, so every later Ax update has the same layout
         # (CSC, column-major: column 0 rows 0..m-1, then column 1 — i.e. concat(ax, ay)).
         A = sparse.csc_matrix(
@@ -312,8 +450,9 @@ class OsqpFilter:
             slack = ax * u0 + ay * u1 - b
             if slack.min() >= -self.CHECK_TOL:
                 active = min(int((slack <= self.CHECK_TOL).sum()), 2)
-                return FilterResult((u0, u1), active, h_min, FilterStatus.SOLVED)
-        exact = self.exact.solve(ax, ay, b, h_min, vel, u_ref)
+                return checked(self.barriers, self.exact.dt_s, (u0, u1), active, h_min, pos,
+                               vel, FilterStatus.SOLVED)  # fmt: skip
+        exact = self.exact.solve(ax, ay, b, h_min, pos, vel, u_ref)
         infeasible = exact.status is FilterStatus.INFEASIBLE
         status = FilterStatus.INFEASIBLE if infeasible else FilterStatus.SOLVER_FAILED
         return FilterResult(exact.u, exact.active, h_min, status)

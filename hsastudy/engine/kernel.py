@@ -10,7 +10,7 @@ Everything is compiled with `cache=True`: once per machine, not per run. Arrays 
 
 - engine state `s` (ES_* indices), params `prm` (EP_*), trees (n, 2), walls (w, 3) as
   (normal x, normal y, offset), targets (k, 2), inspected order `insp` (k,) int64 (-1 = none)
-- a tick's outputs `o` (EO_*), scratch arrays for the constraints (n + w,)
+- a tick's outputs `o` (EO_*), scratch arrays for the constraints (`scratch`)
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from numba import njit
 from hsastudy.vocab import OUTCOME_BY_CODE, STATUS_BY_CODE, FilterStatus, Outcome
 
 FEAS_TOL = 1e-9
+CHECK_TOL = 1e-9
 MAX_ITERATIONS = 64
 CONTACT_TOL_M = 1e-9
 # The integer codes of the filter status and the outcome (`vocab`: positions in its tuples;
@@ -37,16 +38,21 @@ ABORTED = OUTCOME_BY_CODE.index(Outcome.ABORTED)
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4
 
 # fmt: off
+# the safety filter's parameters: the first entries of the engine's parameters too, so the
+# filter reads either array (`filter_params`)
+FP_K1, FP_K2, FP_DT, FP_R, FP_ZOH, FP_ACCEL, FP_GUARD = 0, 1, 2, 3, 4, 5, 6
+FP_SIZE = 7
 # engine state
 ES_PX, ES_PY, ES_VX, ES_VY, ES_AX, ES_AY, ES_YAW = 0, 1, 2, 3, 4, 5, 6
 ES_TICK, ES_START, ES_IN_CONTACT, ES_OUTCOME, ES_N_INSPECTED, ES_AT_WALL = 7, 8, 9, 10, 11, 12
 ES_SIZE = 13
 # engine parameters
-EP_DT, EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 0, 1, 2, 3, 4, 5
-EP_K1, EP_K2, EP_R_BARRIER, EP_HAPTIC, EP_COMMAND_CBF, EP_KF = 6, 7, 8, 9, 10, 11
-EP_FORCE_LIMIT, EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H = 12, 13, 14, 15, 16, 17
-EP_R_UAV, EP_CRASH_SPEED, EP_TIMEOUT, EP_INSPECT_RADIUS, EP_TAU = 18, 19, 20, 21, 22
-EP_SIZE = 23
+EP_DT = FP_DT
+EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 7, 8, 9, 10, 11
+EP_HAPTIC, EP_COMMAND_CBF, EP_KF = 12, 13, 14
+EP_FORCE_LIMIT, EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H = 15, 16, 17, 18, 19, 20
+EP_R_UAV, EP_CRASH_SPEED, EP_TIMEOUT, EP_INSPECT_RADIUS, EP_TAU = 21, 22, 23, 24, 25
+EP_SIZE = 26
 # a tick's outputs (sim.Engine.step unpacks them in this order)
 EO_T, EO_X2D, EO_POS, EO_VEL, EO_YAW, EO_UREF, EO_UCBF, EO_UAPP = 0, 1, 3, 5, 7, 8, 10, 12
 EO_FORCE, EO_HMIN, EO_ACTIVE, EO_CONTACT, EO_STATUS = 14, 17, 18, 19, 20
@@ -58,35 +64,125 @@ EO_SIZE = 30
 
 # ---- the safety filter ------------------------------------------------------------------------
 @njit(cache=True)
-def constraints(px, py, vx, vy, trees, r, walls, k1, k2, ax, ay, b, h):
-    """Fill ax, ay, b, h ((m,) each) with the unit half-planes ax·u0 + ay·u1 ≥ b of every trunk
-    then every wall (as `cbf.Barriers.constraints`); returns the smallest barrier value h."""
-    nt = trees.shape[0]
+def constraints(px, py, vx, vy, trees, walls, fp, ax, ay, b, h):
+    """Fill ax, ay, b with the QP's unit half-planes ax·u0 + ay·u1 ≥ b (trunks, walls, and under
+    zoh both again for the end of the tick) and h (count,) with the checked barriers' values (as
+    `cbf.Barriers.constraints`); returns (smallest h, number of rows)."""
+    nt, nw = trees.shape[0], walls.shape[0]
+    m = nt + nw
+    k1, k2, T, g = fp[FP_K1], fp[FP_K2], fp[FP_DT], fp[FP_GUARD]
+    zoh = fp[FP_ZOH] != 0.0
+    r = fp[FP_R]
+    rq = r + g
+    cd, cv = 2.0 + 2.0 * k2 * T + k1 * T * T, T * (6.0 + 3.0 * k2 * T + k1 * T * T)
+    cw = 1.0 + k2 * T + 0.5 * k1 * T * T
+    vv = vx * vx + vy * vy
     h_min = np.inf
     for i in range(nt):
         dx = px - trees[i, 0]
         dy = py - trees[i, 1]
         dist2 = dx * dx + dy * dy
         dist = math.sqrt(dist2)
-        hh = dist2 - r * r
-        b[i] = (k1 * hh + (2.0 * k2) * (dx * vx + dy * vy) + 2.0 * (vx * vx + vy * vy)) / (
-            -2.0 * dist
-        )
+        dv = dx * vx + dy * vy
+        e0 = k1 * (dist2 - rq * rq) + (2.0 * k2) * dv + 2.0 * vv
+        b[i] = e0 / (-2.0 * dist)
         ax[i] = dx / dist
         ay[i] = dy / dist
+        hh = dist2 - r * r
         h[i] = hh
         if hh < h_min:
             h_min = hh
-    for j in range(walls.shape[0]):
+        if zoh:
+            tx, ty = cd * dx + cv * vx, cd * dy + cv * vy
+            tn = math.hypot(tx, ty)
+            eT = e0 + T * (2.0 * k2 * vv + 2.0 * k1 * dv) + (k1 * T * T) * vv
+            ax[m + i], ay[m + i], b[m + i] = tx / tn, ty / tn, -eT / tn
+    for j in range(nw):
         n0, n1, c = walls[j, 0], walls[j, 1], walls[j, 2]
         hh = n0 * px + n1 * py - c
-        b[nt + j] = -(k1 * hh + k2 * (n0 * vx + n1 * vy))
+        hq = hh - g
+        nv = n0 * vx + n1 * vy
+        b[nt + j] = -(k1 * hq + k2 * nv)
         ax[nt + j] = n0
         ay[nt + j] = n1
         h[nt + j] = hh
         if hh < h_min:
             h_min = hh
-    return h_min
+        if zoh:
+            q = m + nt + j
+            ax[q], ay[q], b[q] = n0, n1, -(k1 * hq + k2 * nv + k1 * T * nv) / cw
+    return h_min, (2 * m if zoh else m)
+
+
+@njit(cache=True)
+def braking_length(speed, fp):
+    """How far the brake moves the UAV at most from speed (m/s), in m (as `cbf.Barriers`)."""
+    return speed * speed / (2.0 * fp[FP_ACCEL]) + 0.5 * speed * fp[FP_DT]
+
+
+@njit(cache=True)
+def brake(vx, vy, fp):
+    """The brake (as `cbf.Barriers.brake`)."""
+    dt = fp[FP_DT]
+    if fp[FP_ZOH] == 0.0:
+        return -vx / dt, -vy / dt
+    speed = math.hypot(vx, vy)
+    if speed == 0.0:
+        return 0.0, 0.0
+    k = min(fp[FP_ACCEL], speed / dt) / speed
+    return -k * vx, -k * vy
+
+
+@njit(cache=True)
+def tick_is_safe(px, py, vx, vy, u0, u1, trees, walls, fp):
+    """u held over Δt keeps every checked barrier ≥ −CHECK_TOL along this tick's parabola and the
+    braking segment from the next state (as `cbf.Barriers.tick_is_safe`)."""
+    T = fp[FP_DT]
+    r = fp[FP_R]
+    r2 = r * r
+    a1x, a1y, a2x, a2y = vx * T, vy * T, 0.5 * u0 * T * T, 0.5 * u1 * T * T
+    qx, qy = px + a1x + a2x, py + a1y + a2y
+    wx, wy = vx + u0 * T, vy + u1 * T
+    speed = math.hypot(wx, wy)
+    ell = braking_length(speed, fp)
+    if speed > 0:
+        ex, ey = wx * ell / speed, wy * ell / speed
+    else:
+        ex, ey = 0.0, 0.0
+    ee = ex * ex + ey * ey
+    # no point of either path is farther than this from x1 (a cheap, exact skip)
+    reach = r + math.hypot(a1x, a1y) + math.hypot(a2x, a2y) + ell + 1e-6
+    reach2 = reach * reach
+    for i in range(trees.shape[0]):
+        dx, dy = px - trees[i, 0], py - trees[i, 1]
+        d2 = dx * dx + dy * dy
+        if d2 > reach2:
+            continue
+        c0 = d2 - r2
+        c1 = 2.0 * (dx * a1x + dy * a1y)
+        c2 = a1x * a1x + a1y * a1y + 2.0 * (dx * a2x + dy * a2y)
+        c3 = 2.0 * (a1x * a2x + a1y * a2y)
+        c4 = a2x * a2x + a2y * a2y
+        lo = min(c0, c0 + c1 / 4.0, c0 + c1 / 2.0 + c2 / 6.0,
+                 c0 + 0.75 * c1 + c2 / 2.0 + c3 / 4.0, c0 + c1 + c2 + c3 + c4)  # fmt: skip
+        if lo < -CHECK_TOL:
+            return False
+        fx, fy = qx - trees[i, 0], qy - trees[i, 1]
+        s = 0.0
+        if ee > 0:
+            s = min(max(-(fx * ex + fy * ey) / ee, 0.0), 1.0)
+        gx, gy = fx + s * ex, fy + s * ey
+        if gx * gx + gy * gy - r2 < -CHECK_TOL:
+            return False
+    for j in range(walls.shape[0]):
+        n0, n1 = walls[j, 0], walls[j, 1]
+        h0 = n0 * px + n1 * py - walls[j, 2]
+        w1 = n0 * a1x + n1 * a1y
+        w2 = n0 * a2x + n1 * a2y
+        lo = min(h0, h0 + 0.5 * w1, h0 + w1 + w2, h0 + w1 + w2 + n0 * ex + n1 * ey)
+        if lo < -CHECK_TOL:
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -220,14 +316,42 @@ def solve_halfplanes(ax, ay, b, r0, r1):
 
 
 @njit(cache=True)
-def exact_filter(px, py, vx, vy, r0, r1, trees, r, walls, k1, k2, dt, ax, ay, b, h):
-    """u_CBF of one tick (as `cbf.ExactFilter`): (u0, u1, n_active, h_min, status); braking
-    u = −x2/Δt when the constraints cannot all hold."""
-    h_min = constraints(px, py, vx, vy, trees, r, walls, k1, k2, ax, ay, b, h)
-    ok, u0, u1, na = solve_halfplanes(ax, ay, b, r0, r1)
-    if not ok:
-        return -vx / dt, -vy / dt, 0, h_min, INFEASIBLE
-    return u0, u1, na, h_min, SOLVED
+def exact_filter(px, py, vx, vy, r0, r1, trees, walls, fp, ax, ay, b, h):
+    """u_CBF of one tick (as `cbf.ExactFilter`): (u0, u1, n_active, h_min, status); the brake
+    when the constraints cannot all hold or (zoh) the answer fails the check. fp: the filter's
+    parameters (FP_*; the engine's parameters start with them); ax, ay, b (2 m,), h (m,)."""
+    h_min, rows = constraints(px, py, vx, vy, trees, walls, fp, ax, ay, b, h)
+    ok, u0, u1, na = solve_halfplanes(ax[:rows], ay[:rows], b[:rows], r0, r1)
+    if ok and (fp[FP_ZOH] == 0.0 or tick_is_safe(px, py, vx, vy, u0, u1, trees, walls, fp)):
+        return u0, u1, na, h_min, SOLVED
+    u0, u1 = brake(vx, vy, fp)
+    return u0, u1, 0, h_min, INFEASIBLE
+
+
+def filter_params(barriers, dt_s: float) -> np.ndarray:
+    """The filter's parameters (FP_*) of `cbf.Barriers` at control period dt_s."""
+    fp = np.zeros(FP_SIZE)
+    write_filter_params(fp, barriers, dt_s)
+    return fp
+
+
+def write_filter_params(fp: np.ndarray, barriers, dt_s: float) -> None:
+    fp[FP_K1], fp[FP_K2], fp[FP_DT], fp[FP_R] = barriers.k1, barriers.k2, dt_s, barriers.r_m
+    fp[FP_ZOH], fp[FP_GUARD] = (1.0 if barriers.zoh else 0.0), barriers.guard_m
+    fp[FP_ACCEL] = barriers.max_accel_mps2
+
+
+def filter_arrays(barriers, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(trees (n, 2), walls (w, 3) as normal x, normal y, offset, filter params) of
+    `cbf.Barriers` for `exact_filter`; its scratch: `scratch(barriers)`."""
+    walls = np.column_stack([barriers.wall_normals, barriers.wall_offsets]).reshape(-1, 3)
+    trees = np.ascontiguousarray(barriers.trees, dtype=float).reshape(-1, 2)
+    return trees, np.ascontiguousarray(walls, dtype=float), filter_params(barriers, dt_s)
+
+
+def scratch(count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The filter's work arrays (ax, ay, b, h) for `count` barriers (zoh has two rows each)."""
+    return np.empty(2 * count), np.empty(2 * count), np.empty(2 * count), np.empty(count)
 
 
 # ---- the engine step --------------------------------------------------------------------------
@@ -345,9 +469,8 @@ def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay
     tau = prm[EP_TAU]  # the velocity tracker's time constant (the paper: tau = dt)
     ur0, ur1 = (x2d0 - v0) / tau, (x2d1 - v1) / tau
     uc0, uc1, active, h_min, status = exact_filter(
-        s[ES_PX], s[ES_PY], v0, v1, ur0, ur1, trees, prm[EP_R_BARRIER], walls,
-        prm[EP_K1], prm[EP_K2], dt, ax, ay, b, h,
-    )  # fmt: skip
+        s[ES_PX], s[ES_PY], v0, v1, ur0, ur1, trees, walls, prm, ax, ay, b, h
+    )
     if prm[EP_COMMAND_CBF] != 0.0:
         ua0, ua1 = uc0, uc1
     else:
@@ -428,16 +551,15 @@ def engine_step(s, prm, trees, walls, targets, insp, x, y, z, buttons, o, ax, ay
 
 
 # ---- parameter arrays, from the protocol (plain Python) ---------------------------------------
-def engine_params(protocol, layout, condition, dt_s: float, plant: str) -> np.ndarray:
-    """The engine's parameters (EP_*) for one trial of a protocol, layout and condition."""
+def engine_params(protocol, layout, condition, barriers, dt_s: float, plant: str) -> np.ndarray:
+    """The engine's parameters (EP_*, the filter's FP_* first) for one trial of a protocol,
+    layout, condition and its `cbf.Barriers`."""
     p, c = protocol, protocol.control
     prm = np.zeros(EP_SIZE)
-    prm[EP_DT] = dt_s
+    write_filter_params(prm, barriers, dt_s)
     prm[EP_KV], prm[EP_DEAD_ZONE] = p.kv_per_s, p.dead_zone_m
     prm[EP_SPEED_LIMIT], prm[EP_YAW_RATE] = p.stylus.speed_limit_mps, p.stylus.yaw_rate_radps
     prm[EP_RESTORING] = p.stylus.restoring_force_n
-    prm[EP_K1], prm[EP_K2] = c.cbf_k1, c.cbf_k2
-    prm[EP_R_BARRIER] = layout.tree_radius_m + layout.uav_radius_m + c.cbf_margin_m
     prm[EP_HAPTIC] = 1.0 if condition.haptic else 0.0
     prm[EP_COMMAND_CBF] = 1.0 if condition.command == "u_cbf" else 0.0
     prm[EP_KF], prm[EP_FORCE_LIMIT] = c.haptic_gain_n_per_mps2, c.force_limit_n
@@ -461,6 +583,5 @@ def warm_up() -> None:
     prm[EP_TAU] = 1.0
     trees, walls, targets = np.array([[5.0, 5.0]]), np.zeros((0, 3)), np.array([[2.0, 2.0]])
     insp = np.full(1, -1, np.int64)
-    scratch = [np.empty(1) for _ in range(4)]
     engine_step(s, prm, trees, walls, targets, insp, 0.0, 0.0, -0.02, 0, np.empty(EO_SIZE),
-                *scratch)  # fmt: skip
+                *scratch(1))  # fmt: skip

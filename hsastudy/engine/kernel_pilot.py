@@ -178,7 +178,7 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
     rng: the pilot's numpy Generator; its motor noise is two standard normals per tick, drawn
     as the trial goes (numba's Generator gives numpy's numbers and advances the same state)."""
     m = trees.shape[0] + walls.shape[0]
-    ax, ay, b, h = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    ax, ay, b, h = np.empty(2 * m), np.empty(2 * m), np.empty(2 * m), np.empty(m)
     o = np.empty(EO_SIZE)
     n = 0
     v_sum, dis_sum, contact_ticks, path, onsets, infeasible = 0.0, 0.0, 0, 0.0, 0, 0

@@ -50,11 +50,8 @@ class ReferenceEngine:
         self.condition = condition
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
-        c = protocol.control
-        self.barriers = Barriers.from_layout(
-            layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m
-        )
-        self.filter = make_filter(filter_kind or c.filter, self.barriers, self.dt)
+        self.barriers = Barriers.for_trial(protocol, layout, self.dt)
+        self.filter = make_filter(filter_kind or protocol.control.filter, self.barriers, self.dt)
         # State as Python floats (2-vectors in numpy cost more than they compute).
         self.px, self.py = float(layout.start[0]), float(layout.start[1])
         self.vx = self.vy = 0.0

@@ -128,23 +128,18 @@ class Engine:
         self.p, self.layout, self.condition = protocol, layout, condition
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
-        c = protocol.control
-        self.barriers = Barriers.from_layout(
-            layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m
-        )
-        self.trees = np.ascontiguousarray(layout.trees, dtype=float).reshape(-1, 2)
-        self.walls = np.ascontiguousarray(
-            np.column_stack([self.barriers.wall_normals, self.barriers.wall_offsets]), dtype=float
-        ).reshape(-1, 3)
+        self.barriers = Barriers.for_trial(protocol, layout, self.dt)
+        self.trees, self.walls, _ = kernel.filter_arrays(self.barriers, self.dt)
         self.targets = np.ascontiguousarray(layout.targets, dtype=float).reshape(-1, 2)
         self.insp = np.full(max(1, len(self.targets)), -1, np.int64)
-        self.params = kernel.engine_params(protocol, layout, condition, self.dt, self.plant)
+        self.params = kernel.engine_params(
+            protocol, layout, condition, self.barriers, self.dt, self.plant
+        )
         self.state = np.zeros(kernel.ES_SIZE)
         k = kernel
         self.state[[k.ES_PX, k.ES_PY, k.ES_YAW]] = layout.start
         self.state[k.ES_START] = -1.0
-        m = len(self.trees) + len(self.walls)
-        self._scratch = tuple(np.empty(m) for _ in range(4))
+        self._scratch = kernel.scratch(self.barriers.count)
         self._o = np.empty(kernel.EO_SIZE)
         self._inspected: tuple[int, ...] = ()
 

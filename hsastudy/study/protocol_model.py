@@ -20,6 +20,7 @@ from hsastudy.errors import ProtocolError
 
 COMMANDS = ("u_ref", "u_cbf")
 FILTERS = ("exact", "osqp")
+SAMPLINGS = ("zoh", "continuous")  # the CBF condition on the held input, or at the tick only
 PLANTS = ("ideal", "lag")
 SQUARES = ("williams", "cyclic")
 
@@ -83,12 +84,14 @@ class Control:
     force_limit_n: float
     filter: str
     velocity_tau_s: float  # the velocity tracker: u_ref = (x2d − x2) / tau (the paper: tau = dt)
+    cbf_sampling: str  # "zoh": safe between ticks (docs/safety.md); "continuous": at ticks only
 
 
 @dataclass(frozen=True)
 class Plant:
     model: str
     lag_tau_s: float
+    max_accel_mps2: float  # the brake's deceleration (the safety filter's backup), m/s²
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,9 @@ LATER_KEYS: dict[tuple[str, str], tuple[typing.Any, str]] = {
     ("stylus", "workspace_m"): (0.2, "0.2"),
     # The paper's u_ref = (x2d − x2)/Δt: a file written before the key flies tau = its dt_s.
     ("control", "velocity_tau_s"): (lambda control: control.get("dt_s"), "0.2"),
+    # A file written before the sampled-data filter flies the filter it was written for.
+    ("control", "cbf_sampling"): ("continuous", "0.3"),
+    ("plant", "max_accel_mps2"): (20.0, "0.3"),
     # The participant's view (a whole section; a file without it has these).
     ("view", "fov_deg"): (90.0, "0.3"),
     ("view", "camera_height_m"): (1.0, "0.3"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from hsastudy.study.protocol_model import COMMANDS, FILTERS, PLANTS, SQUARES, Protocol
+from hsastudy.study.protocol_model import COMMANDS, FILTERS, PLANTS, SAMPLINGS, SQUARES, Protocol
 
 MAX_CONDITIONS = 10  # the rankings template names its places first .. tenth
 MIN_DT_S = 1e-4  # 10 kHz
@@ -43,6 +43,7 @@ def _upper_bounds(p: Protocol):
         ("live.device_timeout_s", p.live.device_timeout_s, 10.0, "a pause must come quickly"),
         ("live.abort_after_s", p.live.abort_after_s, 3600.0, "an hour paused"),
         ("plant.lag_tau_s", p.plant.lag_tau_s, 10.0, "a lag over 10 s is not a UAV"),
+        ("plant.max_accel_mps2", p.plant.max_accel_mps2, 1000.0, "100 g is not a UAV"),
         ("stylus.workspace_m", p.stylus.workspace_m, 1.0, "no stylus reaches a metre"),
         ("stylus.speed_limit_mps", p.stylus.speed_limit_mps, 50.0, "a forest UAV"),
     ]
@@ -88,6 +89,7 @@ def validate(p: Protocol) -> list[str]:
         ("control.dt_s", p.control.dt_s),
         ("control.force_limit_n", p.control.force_limit_n),
         ("plant.lag_tau_s", p.plant.lag_tau_s),
+        ("plant.max_accel_mps2", p.plant.max_accel_mps2),
         ("trial.crash_speed_mps", p.trial.crash_speed_mps),
         ("trial.timeout_s", p.trial.timeout_s),
         ("layout.reachability_cell_m", p.layout.reachability_cell_m),
@@ -214,6 +216,12 @@ def validate(p: Protocol) -> list[str]:
         "control.filter",
         p.control.filter,
         f"must be one of {', '.join(FILTERS)}",
+    )
+    need(
+        p.control.cbf_sampling in SAMPLINGS,
+        "control.cbf_sampling",
+        p.control.cbf_sampling,
+        f"must be one of {', '.join(SAMPLINGS)}",
     )
     need(
         p.plant.model in PLANTS, "plant.model", p.plant.model, f"must be one of {', '.join(PLANTS)}"

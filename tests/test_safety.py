@@ -1,12 +1,14 @@
 """The guarantee: with the ideal plant, SA and HSA never touch a trunk or a wall, for any input.
 
 Checked after every tick on the true state: the clearance |x1 − x_o| − r to every trunk and the
-distance of the disc to every wall is ≥ −TOL_M, TOL_M = 1e-9 m (the engine's CONTACT_TOL_M:
-the filter holds a pushing UAV at the surface asymptotically, so rounding reaches it).
+distance of the disc to every wall (r, walls: the contact surfaces) is ≥ the barrier margin −
+TOL_M, TOL_M = 1e-6 m (the acceptance of #24; the proof's tolerance is far smaller, CHECK_TOL).
+The steps of the proof (docs/safety.md) are tested one by one at the end of this file.
 The adversaries ignore the force (a stiff hand), so HSA moves exactly as SA; under NA the same
 inputs do hit trunks, which shows the adversaries are real.
 """
 
+import dataclasses
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -14,13 +16,13 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from hsastudy.engine import sim
+from hsastudy.engine import cbf, sim
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import Outcome
-from tests.helpers import PROTOCOL_PATH
+from tests.helpers import PROTOCOL_PATH, random_states
 
-TOL_M = sim.CONTACT_TOL_M
+TOL_M = 1e-6
 FULL = 0.05  # stylus deflection, m: far past the 3 m/s cap
 ADVERSARIES = ("aim", "random_walk", "spin")
 
@@ -60,8 +62,11 @@ POLICIES = {"aim": _aim, "random_walk": _random_walk, "spin": _spin}
 def adversarial_run(
     seed: int, condition: str, adversary: str, dt: float, duration_s: float, protocol=None
 ):
-    """(min clearance over ticks in m, contact ticks, outcome) of one adversarial flight."""
+    """(min clearance beyond the margin over ticks in m, contact ticks, outcome) of one
+    adversarial flight."""
     p = protocol or protocol_mod.load(PROTOCOL_PATH)
+    if p.control.velocity_tau_s < dt:  # the protocol rule: the tracker no faster than the loop
+        p = dataclasses.replace(p, control=dataclasses.replace(p.control, velocity_tau_s=dt))
     layout = generate_layout(seed, p)
     e = sim.Engine(p, layout, p.condition(condition), dt_s=dt, plant="ideal")
     rng = np.random.default_rng(seed)
@@ -69,13 +74,14 @@ def adversarial_run(
     tx, ty = layout.trees[:, 0], layout.trees[:, 1]
     r = p.barrier_radius_m
     lo, hi = 0.25, np.array([25.0 - 0.25, 15.0 - 0.25])
+    margin = p.control.cbf_margin_m
     h_min, contacts = np.inf, 0
     for k in range(int(round(duration_s / dt))):
         tick, _ = e.step(policy(e, rng, k))
         px, py = tick.pos_m
         h_tree = float(np.sqrt(((px - tx) ** 2 + (py - ty) ** 2).min()) - r)
         h_wall = float(min(px - lo, py - lo, hi[0] - px, hi[1] - py))
-        h_min = min(h_min, h_tree, h_wall)
+        h_min = min(h_min, h_tree - margin, h_wall - margin)
         contacts += tick.contact or tick.wall_contact
         if e.done:
             break
@@ -92,7 +98,8 @@ def _runs(seeds, dt, duration_s, condition, adversaries=ADVERSARIES):
 
 @pytest.mark.parametrize("condition", ["SA", "HSA"])
 @pytest.mark.parametrize(
-    ("dt", "seeds", "duration_s"), [(0.01, range(6), 10.0), (0.001, range(2), 3.0)]
+    ("dt", "seeds", "duration_s"),
+    [(0.01, range(6), 10.0), (0.001, range(2), 3.0), (0.02, range(4), 10.0)],
 )
 def test_assisted_never_touches_sample(condition, dt, seeds, duration_s):
     for seed, adversary, h_min, contacts, outcome in _runs(seeds, dt, duration_s, condition):
@@ -135,7 +142,7 @@ def _sweep_chunk(args):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("dt", [0.01, 0.001])
+@pytest.mark.parametrize("dt", [0.01, 0.001, 0.02])
 def test_assisted_never_touches_1000_layouts_60s(dt):
     """1,000 random layouts x 60 s, each under one adversary in turn (SA; HSA moves the same)."""
     n = int(os.environ.get("HSA_SAFETY_LAYOUTS", "1000"))
@@ -148,18 +155,142 @@ def test_assisted_never_touches_1000_layouts_60s(dt):
 
 
 @pytest.mark.parametrize(("k1", "k2"), [(64.0, 12.0), (16.0, 4.0)])
-def test_gains_with_complex_roots_let_the_adversaries_through(protocol, k1, k2):
-    """Why the protocol rules demand k2^2 >= 4 k1: with complex roots of s^2 + k2 s + k1, h
-    overshoots through zero and SA touches trunks; the real-root gains shipped (and k1 = k2 = 4)
-    hold every flight at the 2 mm margin."""
-    import dataclasses
+def test_gains_with_complex_roots_let_the_adversaries_through_the_old_filter(protocol, k1, k2):
+    """Why the protocol rules demand k2^2 >= 4 k1: under the condition at the ticks only
+    ("continuous"), with complex roots of s^2 + k2 s + k1 h overshoots through zero and SA touches
+    trunks. The sampled-data filter ("zoh") does not rest on the gains: the same adversaries keep
+    the margin with these gains too."""
 
-    def runs(k1, k2):
-        gains = dataclasses.replace(protocol.control, cbf_k1=k1, cbf_k2=k2)  # (past the rules)
-        p = dataclasses.replace(protocol, control=gains)
+    def runs(k1, k2, sampling):
+        gains = dataclasses.replace(protocol.control, cbf_k1=k1, cbf_k2=k2, cbf_sampling=sampling)
+        p = dataclasses.replace(protocol, control=gains)  # (past the rules)
         return [adversarial_run(s, "SA", a, 0.01, 10.0, p) for s in range(3) for a in ADVERSARIES]
 
     assert k2 * k2 < 4 * k1
-    assert sum(contacts for _, contacts, _ in runs(k1, k2)) > 0
-    for real in ((protocol.control.cbf_k1, protocol.control.cbf_k2), (4.0, 4.0)):
-        assert all(h >= -TOL_M and contacts == 0 for h, contacts, _ in runs(*real)), real
+    assert sum(contacts for _, contacts, _ in runs(k1, k2, "continuous")) > 0
+    assert all(h >= -TOL_M and contacts == 0 for h, contacts, _ in runs(k1, k2, "zoh"))
+
+
+# ---- the proof's steps (docs/safety.md), each checked on the exact ZOH path ---------------------
+ZOH_DT = (0.001, 0.01, 0.02)
+
+
+def _zoh_barriers(protocol, layout, dt):
+    return cbf.Barriers.for_trial(protocol, layout, dt)
+
+
+def _path(pos, vel, u, dt, n=64):
+    """Points of the exact ZOH path x1(t) = x1 + v t + u t²/2, t in [0, dt], (n, 2)."""
+    t = np.linspace(0.0, dt, n)[:, None]
+    return pos + vel * t + 0.5 * np.asarray(u) * t * t
+
+
+def _h_min_along(B, points):
+    """The smallest checked barrier value over points (n, 2): trunks m², walls m."""
+    p = np.asarray(points)[:, None, :]
+    trunks = ((p - B.trees[None]) ** 2).sum(axis=2) - B.r_m**2
+    walls = p[:, 0] @ B.wall_normals.T - B.wall_offsets
+    return float(min(trunks.min(initial=np.inf), walls.min(initial=np.inf)))
+
+
+def _brake_to_rest(B, pos, vel, dt, max_ticks=100_000):
+    """Every ZOH path point of the brake applied from (pos, vel) until the UAV stops, and the
+    distance it travelled."""
+    pts, start = [], np.array(pos, dtype=float)
+    pos, vel = start.copy(), np.array(vel, dtype=float)
+    for _ in range(max_ticks):
+        if not vel.any():
+            break
+        u = np.array(B.brake(vel, dt))
+        pts.append(_path(pos, vel, u, dt, 8))
+        pos, vel = pos + vel * dt + 0.5 * u * dt * dt, vel + u * dt
+        if vel @ (vel - u * dt) <= 0:  # stopped (the last tick brakes to exactly zero)
+            vel = np.zeros(2)
+    return np.concatenate(pts) if pts else start[None], float(np.hypot(*(pos - start)))
+
+
+def _random_ticks(protocol, n, seed, dt):
+    """Random states and commands; every other one close to a trunk, heading at it."""
+    rng = np.random.default_rng(seed)
+    for k, (layout, pos, vel, u_ref) in enumerate(random_states(protocol, n, seed)):
+        B = _zoh_barriers(protocol, layout, dt)
+        if k % 2:
+            tree = B.trees[k % len(B.trees)]
+            ang = rng.uniform(0, 2 * np.pi)
+            out = np.array([math.cos(ang), math.sin(ang)])
+            pos = tree + out * (B.r_m + rng.uniform(0.0, 0.3))
+            vel = -out * rng.uniform(0, 3) + rng.normal(0, 1.0, 2)
+        yield B, pos, vel, u_ref
+
+
+@pytest.mark.parametrize("dt", ZOH_DT)
+def test_the_end_of_tick_row_bounds_the_exact_condition_from_below(protocol, dt):
+    """Step 1: c(t) = h'' + k2 h' + k1 h of the exact state at t = dt, for u on the QP's end-of-
+    tick row (a lower bound of c(dt), affine in u), is >= 0 (to rounding): the bound is sound."""
+    checked = 0
+    for B, pos, vel, u_ref in _random_ticks(protocol, 400, 3, dt):
+        ax, ay, b, _ = B.constraints(pos, vel)
+        m = B.count
+        rq = B.r_m + B.guard_m
+        for i in range(len(B.trees)):
+            a = np.array([ax[m + i], ay[m + i]])
+            u = u_ref - (a @ u_ref - b[m + i]) * a  # onto the row's line
+            d = pos + vel * dt + 0.5 * u * dt * dt - B.trees[i]
+            v = vel + u * dt
+            c = 2 * v @ v + 2 * d @ u + 2 * B.k2 * d @ v + B.k1 * (d @ d - rq * rq)
+            assert c >= -1e-9 * (1 + abs(u).sum() + d @ d), (i, c)
+            checked += 1
+    assert checked > 10_000
+
+
+@pytest.mark.parametrize("dt", ZOH_DT)
+def test_a_command_that_passes_the_check_is_safe_along_the_tick_and_the_brake(protocol, dt):
+    """Step 2: the check is sound. Where it passes, h >= -CHECK_TOL on the exact path of the
+    tick (dense samples) and on the whole brake to rest from the next state; random commands
+    (many unsafe) make it pass and fail often."""
+    passed = failed = 0
+    for k, (B, pos, vel, u_ref) in enumerate(_random_ticks(protocol, 600, 4, dt)):
+        u = u_ref * (0.02 if k % 2 else 1.0)  # gentle and wild commands
+        if not B.tick_is_safe(pos, vel, u):
+            failed += 1
+            continue
+        passed += 1
+        assert _h_min_along(B, _path(pos, vel, u, dt)) >= -cbf.CHECK_TOL
+        nxt, v = pos + vel * dt + 0.5 * u * dt * dt, vel + u * dt
+        pts, travelled = _brake_to_rest(B, nxt, v, dt)
+        assert travelled <= B.braking_length(float(np.hypot(*v))) + 1e-12
+        assert _h_min_along(B, pts) >= -cbf.CHECK_TOL
+    assert passed > 50 and failed > 50, (passed, failed)
+
+
+@pytest.mark.parametrize("dt", ZOH_DT)
+def test_the_filter_answer_is_always_safe_from_a_checked_state(protocol, dt):
+    """Step 3, the induction: from a state whose braking segment is free (the start at rest, and
+    every state the filter leaves), the filter's answer (passed, or the brake) keeps h >= 0 along
+    the tick and leaves a state whose braking segment is free again."""
+    rng = np.random.default_rng(5)
+    flights = 0
+    for B, pos, vel, _ in _random_ticks(protocol, 120, 6, dt):
+        if not _segment_free(B, pos, vel, dt):
+            continue  # not a state the filter leaves
+        flights += 1
+        _fly_adversary(B, pos, vel, dt, rng, 20)
+    assert flights > 50, flights
+
+
+def _fly_adversary(B, pos, vel, dt, rng, ticks):
+    """Full speed at the nearest trunk with a wild command on top, from (pos, vel), checked."""
+    f = cbf.ExactFilter(B, dt)
+    for k in range(ticks):
+        d = B.trees[np.argmin(np.hypot(*(B.trees - pos).T))] - pos
+        x2d = 3.0 * d / np.hypot(*d)
+        u_ref = (x2d - vel) / 0.01 + rng.normal(0, 100, 2)
+        res = f(pos, vel, u_ref)
+        assert _h_min_along(B, _path(pos, vel, res.u, dt)) >= -cbf.CHECK_TOL, k
+        pos, vel = pos + vel * dt + 0.5 * np.array(res.u) * dt * dt, vel + np.array(res.u) * dt
+        assert _segment_free(B, pos, vel, dt), k
+
+
+def _segment_free(B, pos, vel, dt):
+    pts, _ = _brake_to_rest(B, pos, vel, dt)
+    return _h_min_along(B, pts) >= -cbf.CHECK_TOL

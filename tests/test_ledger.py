@@ -74,7 +74,7 @@ def test_status_reads_no_log_when_nothing_changed(protocol, flown, monkeypatch):
     monkeypatch.setattr(ledger, "read_file", fail)
     res = run_cli("status", "--root", flown.root)
     assert res.exit_code == 0, res.stderr
-    assert re.search(r"S01 *│ *– *│ *3 *│ *13 *│", res.stdout), res.stdout  # practice, done, pending
+    assert re.search(r"S01 *│ *– *│ *3 *│ *13 *│", res.stdout), res.stdout  # practice done pending
 
 
 def test_a_legacy_manifest_is_read_and_upgraded(protocol, flown):

@@ -54,6 +54,7 @@ class Snapshot:
     key_down: bool  # written by the view: while the space bar is held
     view_fps: float  # written by the view: frames per second since its first frame
     view_state: int  # written by the view: 0 starting, 1 open, -1 could not open
+    foreign: int  # live: of the rejected, datagrams from senders that do not hold the link
 
     @property
     def inspected_targets(self) -> list[int]:
@@ -81,6 +82,7 @@ _T, _INSPECTED, _CONTACTS, _WALLS, _PAUSED, _PAUSES, _ENDED, _OUTCOME = (
     )
 )
 _X, _Y, _YAW, _MASK = (_AT[n] for n in ("x_m", "y_m", "yaw_rad", "inspected_mask"))
+_FOREIGN = _AT["foreign"]
 _WALL_S, _AGE, _ACCEPTED, _REJECTED, _LOST, _LINK_WALL_S, _OVERRUNS, _TICKS = (
     _AT[n]
     for n in ("wall_s", "sample_age_s", "accepted", "rejected", "lost", "link_wall_s",
@@ -170,8 +172,9 @@ class StatusBoard:
             self._shm.unlink()
 
 
-# link counters: (accepted, rejected, lost, overruns) of a live source's `LinkStats`, or None
-LinkCounters = Callable[[], tuple[int, int, int, int] | None]
+# link counters: (accepted, rejected, lost, overruns, foreign) of a live source's `LinkStats`,
+# or None
+LinkCounters = Callable[[], tuple[int, int, int, int, int] | None]
 
 
 class StatusSink:
@@ -209,7 +212,7 @@ class StatusSink:
         counts = self.link() if self.link is not None else None
         if counts is not None:
             v = self.values
-            v[_ACCEPTED], v[_REJECTED], v[_LOST], v[_OVERRUNS] = counts
+            v[_ACCEPTED], v[_REJECTED], v[_LOST], v[_OVERRUNS], v[_FOREIGN] = counts
             v[_LINK_WALL_S] = v[_WALL_S]
 
     def event(self, event: Event) -> None:

@@ -26,7 +26,7 @@ def snap(**kw) -> Snapshot:
                 pauses=0, ended=False, outcome="", wall_s=0.0, sample_age_s=0.001, accepted=0,
                 rejected=0, lost=0, link_wall_s=0.0, overruns=0, ticks=0, x_m=1.0, y_m=2.0,
                 yaw_rad=0.0, inspected_mask=0, shown=0, closing=False, key_presses=0,
-                key_down=False, view_fps=0.0, view_state=0)  # fmt: skip
+                key_down=False, view_fps=0.0, view_state=0, foreign=0)  # fmt: skip
     return Snapshot(**{**base, **kw})
 
 

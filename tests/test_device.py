@@ -10,7 +10,15 @@ import pytest
 
 from hsastudy.inputs.live.check import failures
 from hsastudy.inputs.live.fake import run_fake_device
-from hsastudy.inputs.live.wire import SAMPLE, pack_force, pack_sample, receive_forces
+from hsastudy.inputs.live.wire import (
+    HANDSHAKE,
+    SAMPLE,
+    BridgeLink,
+    pack_force,
+    pack_hello,
+    pack_sample,
+    pack_welcome,
+)
 from tests.helpers import free_port, run_cli
 
 
@@ -35,18 +43,18 @@ def _slow_bridge(port: int, delay_s: float, stop: threading.Event) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
+    link = BridgeLink(sock, "127.0.0.1", port, 77)
     heard: list[tuple[float, int]] = []
     seq = ack = 0
     try:
         while not stop.is_set():
             now = time.perf_counter()
-            heard += [(now, fseq) for fseq, *_ in receive_forces(sock)]
+            heard += [(now, fseq) for fseq, *_ in link.receive()]
             while heard and now - heard[0][0] >= delay_s:
                 ack = max(ack, heard.pop(0)[1])
+            link.hello_if_due(time.monotonic())
             seq += 1
-            sock.sendto(
-                pack_sample(seq, ack, time.monotonic(), 0.0, 0.0, 0.0, 0, 77), ("127.0.0.1", port)
-            )
+            link.send(pack_sample(seq, ack, time.monotonic(), 0.0, 0.0, 0.0, 0, 77))
             time.sleep(0.002)
     finally:
         sock.close()
@@ -91,6 +99,10 @@ def test_the_fake_acknowledges_each_force_with_its_next_sample():
     try:
         while len(samples) < 8:
             data, addr = sock.recvfrom(512)
+            if len(data) == HANDSHAKE.size:  # its hello: welcomed
+                _, _, session, nonce = HANDSHAKE.unpack(data)
+                sock.sendto(pack_welcome(session, nonce), addr)
+                continue
             _, _, session, seq, ack, *_ = SAMPLE.unpack(data)
             samples.append((seq, ack))
             sock.sendto(pack_force(seq, (0.1, 0.0, 0.0)), addr)  # answered at once
@@ -125,6 +137,10 @@ def test_a_new_trial_on_the_same_link_starts_with_fresh_link_statistics():
     live = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.1)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        sender.sendto(pack_hello(5, 1), ("127.0.0.1", port))
+        time.sleep(0.05)
+        live.poll()
+        assert live.linked
         for seq in range(1, 6):  # a first trial's samples
             sender.sendto(pack_sample(seq, 0, 0.0, 0.0, 0.0, 0.0, 0, 5), ("127.0.0.1", port))
         time.sleep(0.05)

@@ -17,14 +17,14 @@ from mcap.reader import make_reader
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.live import LiveInput
-from hsastudy.inputs.live.wire import FORCE, pack_sample
+from hsastudy.inputs.live.wire import FORCE, WELCOME_MAGIC, pack_hello, pack_sample
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import Pause
 from hsastudy.runner import run_trial
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.helpers import free_port, protocol_text_with
+from tests.helpers import free_port, protocol_text_with, run_cli
 
 
 def _protocol(tmp_path, dt, timeout_s):
@@ -70,6 +70,12 @@ def _until(condition, timeout_s: float = 30.0) -> bool:
             return False
         time.sleep(0.005)
     return True
+
+
+def _shake(dev, src, session: int = 1) -> None:
+    """A bridge's handshake from dev's socket (`wire`): its hello, until the source holds it."""
+    dev.sendto(pack_hello(session, 42), src.address)
+    assert _until(lambda: src.poll() == [] and src.linked and src.session == session, 10.0)
 
 
 def _sa_trial(p, ws):
@@ -122,12 +128,13 @@ def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
         pass
 
     seq = 0
+    _shake(dev, src)
 
     def tick(sending: bool):
         nonlocal seq
         if sending:
             seq += 1
-            dev.sendto(pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0), src.address)
+            dev.sendto(pack_sample(seq, 0, time.monotonic(), 0.0, 0.0, -0.02, 0, 1), src.address)
             assert select.select([src.sock], [], [], 5.0)[0]  # it has arrived: this tick reads it
         s = src.next_sample(E())
         src.feel((0.1, 0.0, 0.2))  # what the engine would send
@@ -149,6 +156,7 @@ def test_device_loss_pauses_with_zero_force_and_resumes(tmp_path):
                 forces.append(dev.recv(512))
             except BlockingIOError:
                 break
+        forces = [f for f in forces if f[:4] != WELCOME_MAGIC]
         zero = [FORCE.unpack(f)[4:] for f in forces[-10:]]
         assert all(f == (0.0, 0.0, 0.0) for f in zero)  # paused: zero force
         assert not isinstance(tick(True), Pause)  # the device is back: resumed
@@ -206,14 +214,15 @@ def test_garbage_datagrams_are_counted_not_raised(tmp_path):
     dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     addr = src.address
     try:
-        good = pack_sample(5, 0, 0.0, 0.0, 0.0, -0.02, 0)
+        _shake(dev, src)
+        good = pack_sample(5, 0, 0.0, 0.0, 0.0, -0.02, 0, 1)
         dev.sendto(good, addr)
         dev.sendto(os.urandom(52), addr)  # random bytes of the right size
         dev.sendto(good[:20], addr)  # truncated
         dev.sendto(b"XXXX" + good[4:], addr)  # wrong magic
         dev.sendto(good[:4] + (9).to_bytes(2, "little") + good[6:], addr)  # wrong version
-        dev.sendto(pack_sample(3, 0, 0.0, 0.0, 0.0, -0.02, 0), addr)  # out of order
-        dev.sendto(pack_sample(6, 0, 0.0, float("nan"), 0.0, 0.0, 0), addr)  # not a position
+        dev.sendto(pack_sample(3, 0, 0.0, 0.0, 0.0, -0.02, 0, 1), addr)  # out of order
+        dev.sendto(pack_sample(6, 0, 0.0, float("nan"), 0.0, 0.0, 0, 1), addr)  # not a position
         time.sleep(0.05)
         s = src.next_sample(None)
         st = src.stats
@@ -280,27 +289,129 @@ def test_a_second_sender_cannot_take_over_the_link(tmp_path):
 
 
 def test_a_restarted_bridge_takes_the_link_back_only_after_it_was_lost():
+    """Only a hello takes the link; while it is held, another bridge's hello is foreign; once
+    it is lost, a bridge saying hello anew (it started again) takes it over."""
     port = free_port()
     src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.05)
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        _shake(a, src, session=3)
         for seq in range(1, 6):
-            a.sendto(pack_sample(seq, 0, 0.0, 0.001, 0.0, -0.02, 0), src.address)
+            a.sendto(pack_sample(seq, 0, 0.0, 0.001, 0.0, -0.02, 0, 3), src.address)
+        b.sendto(pack_hello(9, 1), src.address)
         b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
         time.sleep(0.02)
         got = src.poll()
-        assert [r.seq for r in got] == [1, 2, 3, 4, 5] and src.stats.foreign == 1
+        assert [r.seq for r in got] == [1, 2, 3, 4, 5] and src.stats.foreign == 2
         time.sleep(0.08)  # the link is lost (no sample for longer than the time-out)
         b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
         time.sleep(0.02)
-        (r,) = src.poll()
-        assert r.sample.x_m == 0.002 and src.stats.restarts == 1  # a new session: taken over
-        a.sendto(pack_sample(6, 0, 0.0, 0.001, 0.0, -0.02, 0), src.address)
-        b.sendto(pack_sample(0xFFFF, 0, 0.0, 0.5, 0.0, 0.0, 0, session=9), src.address)
+        assert src.poll() == [] and src.stats.foreign == 3  # no hello: never adopted
+        b.sendto(pack_hello(9, 1), src.address)
+        b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
         time.sleep(0.02)
-        assert src.poll() == [] and src.stats.foreign == 2 and src.stats.out_of_workspace == 1
+        (r,) = src.poll()
+        assert r.sample.x_m == 0.002 and src.stats.restarts == 1  # said hello anew: taken over
+        a.sendto(pack_sample(6, 0, 0.0, 0.001, 0.0, -0.02, 0, 3), src.address)
+        b.sendto(pack_sample(2, 0, 0.0, 0.5, 0.0, 0.0, 0, session=9), src.address)
+        time.sleep(0.02)
+        assert src.poll() == [] and src.stats.foreign == 4 and src.stats.out_of_workspace == 1
     finally:
         a.close()
         b.close()
         src.close()
+
+
+def test_a_sender_before_the_bridge_or_during_a_dropout_never_holds_the_link():
+    """A stray sender streaming samples (no hello) from before the bridge starts, and on
+    through a dropout of the bridge: every one of its samples refused; the bridge's hello
+    takes the link, and after the dropout the bridge has it again."""
+    port = free_port()
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.05)
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    bridge = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+
+    def stray_sends(n):
+        nonlocal sent
+        for _ in range(n):
+            sent += 1
+            stray.sendto(pack_sample(sent, 0, 0.0, 0.05, 0.0, 0.05, 0, 7), src.address)
+
+    try:
+        stray_sends(20)
+        time.sleep(0.02)
+        assert src.poll() == [] and not src.linked and src.stats.foreign == 20
+        _shake(bridge, src, session=5)
+        bridge.sendto(pack_sample(1, 0, 0.0, 0.001, 0.0, -0.02, 0, 5), src.address)
+        stray_sends(20)
+        time.sleep(0.02)
+        assert [r.sample.x_m for r in src.poll()] == [0.001]
+        time.sleep(0.1)  # the bridge drops out: the link is lost
+        stray_sends(20)
+        time.sleep(0.02)
+        assert src.poll() == [] and src.peer[1] == bridge.getsockname()[1]
+        bridge.sendto(pack_sample(2, 0, 0.0, 0.002, 0.0, -0.02, 0, 5), src.address)
+        time.sleep(0.02)
+        assert [r.sample.x_m for r in src.poll()] == [0.002]  # the bridge, back
+        assert src.stats.foreign == 60 and src.stats.restarts == 0
+    finally:
+        stray.close()
+        bridge.close()
+        src.close()
+
+
+def test_run_without_a_bridge_waits_then_exits_2_with_nothing_flown(tmp_path, protocol_with):
+    proto = protocol_with(trial__timeout_s=2.0)
+    study = tmp_path / "s"
+    assert run_cli("init", study, "--protocol", proto).exit_code == 0
+    assert run_cli("schedule", "--participants", "1", "--study", study).exit_code == 0
+    port = free_port()
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stop = threading.Event()
+
+    def strays():  # a sender with samples and no hello: it is not a bridge
+        while not stop.is_set():
+            stray.sendto(pack_sample(1, 0, 0.0, 0.0, 0.0, -0.02, 0, 3), ("127.0.0.1", port))
+            time.sleep(0.01)
+
+    t = threading.Thread(target=strays, daemon=True)
+    t.start()
+    try:
+        res = run_cli("run", "P01", "--input", "live", "--device", f"udp://127.0.0.1:{port}",
+                      "--wait-device", "0.5", "--study", study)  # fmt: skip
+    finally:
+        stop.set()
+        t.join(5)
+        stray.close()
+    assert res.exit_code == 2
+    assert "waiting for the device bridge" in res.stderr and "no device bridge" in res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+    assert not list((study / "participants" / "P01").glob("trials/*.mcap"))  # nothing flown
+
+
+def test_run_waits_for_a_bridge_that_starts_later_and_flies(tmp_path, protocol_with):
+    proto = protocol_with(trial__timeout_s=1.0)
+    study = tmp_path / "s"
+    assert run_cli("init", study, "--protocol", proto).exit_code == 0
+    assert run_cli("schedule", "--participants", "1", "--study", study).exit_code == 0
+    port = free_port()
+    run = subprocess.Popen(
+        [sys.executable, "-m", "hsastudy", "run", "P01", "--input", "live", "--device",
+         f"udp://127.0.0.1:{port}", "--wait-device", "120"],
+        cwd=study, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    fake = None
+    try:
+        waiting = run.stderr.readline()
+        assert "waiting for the device bridge" in waiting, waiting
+        fake = _fake(port, 100, 120.0, tmp_path / "forces.csv")
+        out, errs = run.communicate(timeout=300)
+    finally:
+        if fake is not None:
+            _stop(fake)
+    assert run.returncode == 0, errs
+    assert "device bridge linked" in errs and "P01 trial 1: " in out
+    [path] = (study / "participants" / "P01" / "trials").glob("*.mcap")
+    assert read_trial(path).complete

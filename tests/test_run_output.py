@@ -113,3 +113,34 @@ def test_practice_flies_as_often_as_wanted_and_is_never_a_trial(tmp_path, protoc
     assert verify.exit_code == 0, verify.stdout + verify.stderr
     res = run_cli("run", "S01", "--practice", "--all", "--study", study)
     assert res.exit_code == 2
+
+
+def test_the_trial_starts_at_the_first_velocity_command(tmp_path, protocol_with):
+    """A recording that rests 2 s in the dead-zone, then pushes: the clock, the time-out and
+    the metrics count from the first non-zero command, and the log marks it."""
+    from hsastudy.analysis.analyze import log_metrics
+
+    study = _study(tmp_path, protocol_with, trial__timeout_s=3.0)
+    rows = ["t_s,x_m,y_m,z_m,buttons"]
+    rows += [f"{k * 0.01:.2f},0.0,0.0,0.0,0" for k in range(200)]  # at rest: no command
+    rows += [f"{k * 0.01:.2f},0.0,0.0,-0.012,0" for k in range(200, 1200)]  # slowly forward
+    rec = tmp_path / "rest_then_go.csv"
+    rec.write_text("\n".join(rows) + "\n")
+    res = run_cli("run", "S01", "--input", "recorded", "--recording", rec, "--study", study)
+    assert res.exit_code == 0, res.stderr
+    [path] = Workspace(study / "participants").trials_dir("S01").glob("*.mcap")
+    log = read_trial(path)
+    t = log.ticks["t_s"]
+    moving = np.flatnonzero((log.ticks["x2d_mps"] != 0).any(axis=1))
+    first = int(moving[0])
+    assert 195 <= first <= 205  # the recording's 2 s at rest, at Δt = 0.01 s
+    assert (t[:first] == 0).all() and t[first] == 0.0 and t[first + 1] > 0
+    assert (log.ticks["pos_m"][:first] == log.ticks["pos_m"][0]).all()  # waiting at the start
+    starts = [e for e in log.events if e["kind"] == EventKind.TRIAL_START]
+    assert len(starts) == 1 and starts[0]["t_s"] == 0.0
+    assert log.outcome == "timeout"
+    assert len(t) - first == 300  # the time-out: 3 s from the first command, not from the log's
+    m = log_metrics(log)
+    assert m["duration_s"] == 3.0
+    speeds = np.linalg.norm(log.ticks["vel_mps"][first:], axis=1)
+    assert abs(m["v_avg_mps"] - speeds.mean()) < 1e-12  # V_avg over the trial, not the wait

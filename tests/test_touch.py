@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from hsastudy.inputs.live.touch import LIBRARY_ENV, clamp, run_touch_bridge
-from hsastudy.inputs.live.wire import SAMPLE, pack_force
+from hsastudy.inputs.live.wire import HANDSHAKE, HELLO_MAGIC, SAMPLE, pack_force
 from tests.helpers import ROOT, run_cli
 
 STUB = ROOT / "tests" / "touch_stub" / "hd_stub.c"
@@ -66,10 +66,16 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
         stub.stub_applied_force(f)
         return tuple(f)
 
+    hellos = []
+
     def sample():
-        data, peer = host.recvfrom(512)
-        fields = SAMPLE.unpack(data)
-        return fields, peer
+        """The next sample (the bridge's hellos, `wire.BridgeLink`, noted and passed over)."""
+        while True:
+            data, peer = host.recvfrom(512)
+            if len(data) == HANDSHAKE.size:
+                hellos.append(HANDSHAKE.unpack(data))
+                continue
+            return SAMPLE.unpack(data), peer
 
     def drain():
         """Every sample waiting, dropped: the socket's buffer holds a few hundred, then drops
@@ -89,7 +95,7 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
 
     try:
         (_, _, session, seq, _, _, x, y, z, buttons), peer = sample()
-        assert session != 0
+        assert session != 0 and hellos and hellos[0][:3] == (HELLO_MAGIC, 1, session)
         assert (x, y, z) == pytest.approx((0.010, -0.003, -0.025))  # mm -> m, minus the origin
         assert buttons == 0b11  # button 1 -> yaw left (1), button 2 -> yaw right (2)
         stub.stub_set_state(0.0, 0.0, 0.0, 0b10)
@@ -142,6 +148,8 @@ def test_a_reduced_library_without_a_force_limit_gets_the_touchs(tmp_path, monke
     bridge.start()
     try:
         data, peer = host.recvfrom(512)
+        while len(data) != SAMPLE.size:  # its hellos
+            data, peer = host.recvfrom(512)
         seq = SAMPLE.unpack(data)[3]
         for k in range(20):
             host.sendto(pack_force(seq + k, (0.0, 5.0, 0.0)), peer)

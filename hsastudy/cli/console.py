@@ -144,8 +144,14 @@ def panel(info: TrialInfo, snap: Snapshot, rate_hz: float | None) -> Panel:
         rate = "–" if rate_hz is None else f"{rate_hz:.0f} Hz"
         grid.add_row(
             "link",
-            f"{rate}, newest sample {age} old, {snap.lost} lost, {snap.rejected} rejected, "
-            f"{snap.overruns} overruns of {snap.ticks} ticks",
+            f"{rate}, newest sample {age} old, {snap.lost} lost, {snap.rejected} rejected "
+            f"({snap.foreign} from other senders), {snap.overruns} overruns of {snap.ticks} "
+            "ticks",
+        )
+    if snap.foreign:
+        grid.add_row(
+            "[yellow]senders[/]",
+            f"[yellow]{snap.foreign} datagrams from senders that do not hold the link: refused[/]",
         )
     if snap.paused:
         grid.add_row("[red]PAUSED[/]", f"[red]{PAUSE_TEXT} (pause {snap.pauses})[/]")

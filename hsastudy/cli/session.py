@@ -37,6 +37,12 @@ def session(
         str | None,
         typer.Option(metavar="[HOST:]PORT", help="Serve each trial live to Foxglove."),
     ] = None,
+    wait_device: Annotated[
+        float,
+        typer.Option(
+            min=0.0, max=3600.0, help="Live: seconds to wait for the device bridge, then exit 2."
+        ),
+    ] = 60.0,
     realtime: Annotated[
         bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
     ] = False,
@@ -82,7 +88,7 @@ def session(
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
     attended = input_kind is InputKind.live
     seed = int(prun.schedule.get("study_seed", 1))
-    choice = InputChoice(input_kind, recording, seed, device, allow_remote, realtime)
+    choice = InputChoice(input_kind, recording, seed, device, allow_remote, realtime, wait_device)
     n = psession.n_blocks
     tries: dict[str, int] = {}
     with Flight(prun, choice, foxglove, view) as flight:

@@ -48,6 +48,12 @@ def run(
         bool,
         typer.Option(help="Allow a non-loopback address for --device or --foxglove."),
     ] = False,
+    wait_device: Annotated[
+        float,
+        typer.Option(
+            min=0.0, max=3600.0, help="Live: seconds to wait for the device bridge, then exit 2."
+        ),
+    ] = 60.0,
     realtime: Annotated[
         bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
     ] = False,
@@ -92,7 +98,7 @@ def run(
             out.print(f"{participant}: every scheduled trial is complete")
             return
         todo = todo if run_all else todo[:1]
-    source = InputChoice(input_kind, recording, seed, device, allow_remote, realtime)
+    source = InputChoice(input_kind, recording, seed, device, allow_remote, realtime, wait_device)
     with Flight(prun, source, foxglove, view) as flight, flight.held():
         note_kept_attempts(prun, todo)
         if practice:
@@ -111,6 +117,7 @@ class InputChoice:
     device: str = "udp://127.0.0.1:9870"
     allow_remote: bool = False
     realtime: bool = False
+    wait_device_s: float = 60.0  # live: how long a trial waits for the bridge's hello (ours)
 
 
 def note_kept_attempts(prun, todo: list[int]) -> None:
@@ -136,6 +143,7 @@ class Flight:
     def __init__(self, prun, choice: InputChoice, foxglove: str | None, view: bool):
         self.prun, self.choice, self.foxglove, self.view = prun, choice, foxglove, view
         self.stack = ExitStack()
+        self.live = None
         self.window: ParticipantView | None = None
         self.console: OperatorConsole | None = None
 
@@ -147,6 +155,7 @@ class Flight:
         try:
             prun.make_source, live = _source(p, prun.participant, c.kind, c.recording, c.seed,
                                              c.device, c.allow_remote, c.realtime)  # fmt: skip
+            self.live = live
             if live is not None:
                 self.stack.callback(live.close)
             stream = None
@@ -192,6 +201,7 @@ class Flight:
 
     def trial(self, index: int, again: bool = False):
         """Fly one scheduled trial; prints and returns its `runner.TrialResult`."""
+        self._device_ready()
         with self.held():
             result = self.prun.fly(index, again=again)
         self._after(result.link)
@@ -204,6 +214,7 @@ class Flight:
 
     def practice(self):
         """Fly the practice flight once; prints and returns its `runner.PracticeResult`."""
+        self._device_ready()
         with self.held():
             result = self.prun.fly_practice()
         self._after(None)
@@ -213,6 +224,24 @@ class Flight:
             soft_wrap=True,
         )
         return result
+
+    def _device_ready(self) -> None:
+        """With live input, a trial starts only once a device bridge holds the link: wait for
+        its hello (at most `choice.wait_device_s`), else refuse with nothing flown."""
+        live, wait = self.live, self.choice.wait_device_s
+        if live is None or live.linked:
+            return
+        err.print(
+            f"waiting for the device bridge at {live.url} (at most {wait:g} s): start it, "
+            f"e.g. `hsastudy device touch --port {live.port}` or `hsastudy device fake --port "
+            f"{live.port}`"
+        )
+        if not live.wait_for_bridge(wait):
+            raise HsaStudyError(
+                f"no device bridge said hello at {live.url} in {wait:g} s: nothing was flown "
+                "(is the bridge running, with this port?)"
+            )
+        err.print(f"device bridge linked (session {live.session})")
 
     def _after(self, link: dict | None) -> None:
         if self.console is not None:

@@ -1,7 +1,7 @@
 """A stand-in device: the reference bridge, for rehearsals and tests.
 
-It streams a recording or a scripted stylus motion to hsastudy at a fixed rate and records the
-forces it receives (a CSV of t_s, seq, fx_n, fy_n, fz_n).
+It says hello (`wire.BridgeLink`), streams a recording or a scripted stylus motion to hsastudy
+at a fixed rate and records the forces it receives (a CSV of t_s, seq, fx_n, fy_n, fz_n).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 
 from hsastudy.inputs.deadline import Deadline
-from hsastudy.inputs.live.wire import pack_sample, receive_forces
+from hsastudy.inputs.live.wire import BridgeLink, pack_sample
 
 
 def scripted_motion(t: float) -> tuple[float, float, float, int]:
@@ -46,6 +46,7 @@ def run_fake_device(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
+    link = BridgeLink(sock, host, port, session)
     if announce is not None:
         announce(sock.getsockname(), session)
     clock = Deadline(1.0 / rate_hz)
@@ -73,16 +74,13 @@ def run_fake_device(
             # the forces that came in since the last sample first, so that this sample
             # acknowledges them (read after sending, each ack waited a period more: the 20 ms
             # round trip at 100 Hz that `device check` measured was the fake's own)
-            for fseq, fx, fy, fz in receive_forces(sock):
+            for fseq, fx, fy, fz in link.receive():
                 ack = max(ack, fseq)
                 forces.append((clock.elapsed(), fseq, fx, fy, fz))
+            now = time.monotonic()
+            link.hello_if_due(now)
             seq += 1
-            try:
-                sock.sendto(
-                    pack_sample(seq, ack, time.monotonic(), x, y, z, b, session), (host, port)
-                )
-            except OSError:
-                pass
+            link.send(pack_sample(seq, ack, now, x, y, z, b, session))
     except KeyboardInterrupt:  # Ctrl-C ends a stand-in device: its summary still counts
         interrupted = True
     finally:

@@ -1,8 +1,9 @@
 """The real-time input source: paces ticks at Δt on the wall clock, newest sample wins.
 
-Malformed, wrong-version, out-of-order, out-of-workspace and foreign datagrams (from anything but
-the bridge that holds the link: see `wire`) are counted and dropped, never raised; a device
-silent for longer than the protocol's timeout pauses the trial (`records.Pause`).
+The link belongs to the bridge that shook hands (`wire`: its hello, our welcome). Malformed,
+wrong-version, out-of-order, out-of-workspace and foreign datagrams (from anything but that
+bridge) are counted and dropped, never raised; a device silent for longer than the protocol's
+timeout pauses the trial (`records.Pause`).
 """
 
 from __future__ import annotations
@@ -23,11 +24,13 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.inputs import SourceBase
 from hsastudy.inputs.deadline import Deadline
 from hsastudy.inputs.live.wire import (
-    RESTART_SEQ,
+    HANDSHAKE,
+    HELLO_MAGIC,
     SAMPLE,
     SAMPLE_MAGIC,
     VERSION,
     pack_force,
+    pack_welcome,
     parse_url,
 )
 from hsastudy.records import Pause, Sample
@@ -61,8 +64,8 @@ class LinkStats:
     wrong_version: int = 0
     out_of_order: int = 0
     out_of_workspace: int = 0
-    foreign: int = 0  # from another address, port or session than the link's bridge
-    restarts: int = 0  # the bridge started again (after the link was lost) and took it back
+    foreign: int = 0  # samples or hellos from anything but the bridge that holds the link
+    restarts: int = 0  # a bridge said hello anew while the link was lost, and took it
     lost: int = 0  # samples never received (gaps in the link's sequence numbers)
     ticks: int = 0  # ticks the engine ran (the log's ticks)
     paused_ticks: int = 0  # periods the loop waited for the lost device (no engine tick)
@@ -78,9 +81,9 @@ class LinkStats:
             + self.foreign
         )  # fmt: skip
 
-    def counters(self) -> tuple[int, int, int, int]:
-        """(accepted, rejected, lost, overruns) so far: cheap, for a status display."""
-        return self.accepted, self.rejected(), self.lost, self.overruns
+    def counters(self) -> tuple[int, int, int, int, int]:
+        """(accepted, rejected, lost, overruns, foreign) so far: cheap, for a status display."""
+        return self.accepted, self.rejected(), self.lost, self.overruns, self.foreign
 
     def summary(self) -> dict:
         """JSON-able counts and percentiles (null where nothing was measured)."""
@@ -170,6 +173,9 @@ class LiveInput(SourceBase):
                 return got
             except OSError:
                 return got
+            if len(data) == HANDSHAKE.size and data[:4] == HELLO_MAGIC:
+                self._hello(data, addr)
+                continue
             if len(data) != SAMPLE.size or data[:4] != SAMPLE_MAGIC:
                 self.stats.malformed += 1
                 continue
@@ -193,27 +199,53 @@ class LiveInput(SourceBase):
             self.last = Received(seq, ack, Sample(x, y, z, int(buttons) & 7), now)
             got.append(self.last)
 
+    def _hello(self, data: bytes, addr) -> None:
+        """A bridge's hello (`wire`): the first one takes the link; the link's own bridge is
+        welcomed again; while the link is lost, a bridge saying hello anew takes it over (it
+        started again: its samples count from its first); anything else is foreign."""
+        _, version, session, nonce = HANDSHAKE.unpack(data)
+        if version != VERSION:
+            self.stats.wrong_version += 1
+            return
+        if session == 0:
+            self.stats.malformed += 1
+            return
+        if self.peer is not None and (addr, session) != (self.peer, self.session):
+            lost = self.last is None or time.perf_counter() - self.last.rx_s > self.timeout
+            if not lost:
+                self.stats.foreign += 1
+                return
+            self.stats.restarts += 1
+            self.last = None
+        self.peer, self.session = addr, session
+        try:
+            self.sock.sendto(pack_welcome(session, nonce), addr)
+        except OSError:
+            pass
+
     def _from_the_link(self, addr, session: int, seq: int, now: float) -> bool:
-        """Whether a valid sample belongs to the link (see `wire`): the first bridge holds it;
-        while the link is lost, a bridge that started again (a new session, or a sequence that
-        starts again) takes it over."""
-        if self.peer is None:
-            self.peer, self.session = addr, session
-            return True
-        lost = self.last is None or now - self.last.rx_s > self.timeout
-        same = addr == self.peer and session == self.session
-        restarted = (session != 0 and session != self.session) or seq <= RESTART_SEQ
-        if not same and not (lost and restarted):
+        """Whether a valid sample belongs to the link: from the bridge that shook hands (its
+        address, port and session), in order."""
+        if self.peer is None or addr != self.peer or session != self.session:
             self.stats.foreign += 1
             return False
         if self.last is not None and seq <= self.last.seq:
-            if not (lost and restarted):
-                self.stats.out_of_order += 1
-                return False
-        if not same or (self.last is not None and seq <= self.last.seq):
-            self.stats.restarts += 1
-            self.peer, self.session = addr, session
+            self.stats.out_of_order += 1
+            return False
         return True
+
+    @property
+    def linked(self) -> bool:
+        """Whether a bridge has shaken hands (it holds the link)."""
+        return self.peer is not None
+
+    def wait_for_bridge(self, timeout_s: float) -> bool:
+        """Listen until a bridge has shaken hands (at most timeout_s); whether one has."""
+        deadline = time.monotonic() + timeout_s
+        while not self.linked and time.monotonic() < deadline:
+            self.poll()
+            time.sleep(0.005)
+        return self.linked
 
     def send_force(self, seq: int, force_n) -> None:
         """Send a force (device frame, N) answering sample `seq` to the device, if one is known."""
@@ -259,7 +291,7 @@ class LiveInput(SourceBase):
     def link_summary(self) -> dict:
         return self.stats.summary()
 
-    def stats_counters(self) -> tuple[int, int, int, int]:
+    def stats_counters(self) -> tuple[int, int, int, int, int]:
         """The current trial's `LinkStats.counters()` (its stats are replaced at each restart)."""
         return self.stats.counters()
 

@@ -27,7 +27,7 @@ import time
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.deadline import Deadline
-from hsastudy.inputs.live.wire import pack_sample, receive_forces
+from hsastudy.inputs.live.wire import BridgeLink, pack_sample
 
 LIBRARY_ENV = "HSASTUDY_LIBHD"
 # OpenHaptics hdDefines.h
@@ -193,6 +193,7 @@ def run_touch_bridge(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setblocking(False)
     session = random.randrange(1, 1 << 16)
+    link = BridgeLink(sock, host, port, session)
     seq, received = 0, 0
     clock = Deadline(1.0 / rate_hz)
     try:
@@ -204,12 +205,10 @@ def run_touch_bridge(
                 break
             seq += 1
             x, y, z = servo.stylus
-            try:
-                sock.sendto(pack_sample(seq, servo.applied_seq, time.monotonic(), x, y, z,
-                                        servo.buttons, session), (host, port))  # fmt: skip
-            except OSError:
-                pass  # no host yet: keep streaming
-            received += _take_forces(sock, servo)
+            now = time.monotonic()
+            link.hello_if_due(now)
+            link.send(pack_sample(seq, servo.applied_seq, now, x, y, z, servo.buttons, session))
+            received += _take_forces(link, servo)
     except KeyboardInterrupt:
         pass
     finally:
@@ -225,11 +224,11 @@ def run_touch_bridge(
             "force_limit_n": servo.limit_n}  # fmt: skip
 
 
-def _take_forces(sock: socket.socket, servo: _Servo) -> int:
+def _take_forces(link: BridgeLink, servo: _Servo) -> int:
     """Read every force datagram waiting; each one no older (by seq) than the servo's force
     replaces it (a host faster than the bridge answers one sample more than once)."""
     n = 0
-    for fseq, fx, fy, fz in receive_forces(sock):
+    for fseq, fx, fy, fz in link.receive():
         if not all(math.isfinite(v) for v in (fx, fy, fz)) or fseq < servo.force_seq:
             continue
         servo.force, servo.force_seq, servo.force_rx = (fx, fy, fz), fseq, time.monotonic()

@@ -10,14 +10,24 @@
       magic b"HSAF", version u16 = 1, reserved u16 = 0, seq u32 (echo of the sample it answers),
       fx_n, fy_n, fz_n f64 (device frame, already saturated)
 
+  device -> hsastudy  "HSAH" hello, 12 bytes: struct "<4sHHI"
+      magic b"HSAH", version u16 = 1, session u16 (the bridge's, 1-65535), nonce u32 (random)
+  hsastudy -> device  "HSAW" welcome, 12 bytes: struct "<4sHHI"
+      magic b"HSAW", version u16 = 1, session u16 and nonce u32 (echoes of the hello's)
+
 The host binds loopback unless another address is explicitly allowed. The link belongs to one
-bridge: the first valid sample fixes its address, port and session; datagrams from anything else
-are counted and ignored. Only while the link is lost may another bridge take it over, and only
-if it shows that it started again: a new session number, or a sequence that starts again.
+bridge, the one that shook hands: a bridge says hello (every HELLO_EVERY_S until it is welcomed,
+then every HELLO_AGAIN_S, so a new `run` finds it), and the first hello fixes the link's
+address, port and session, answered by a welcome. Samples from anything else (a sender that
+never said hello, another session, another port) are counted as foreign and ignored, whenever
+they come: a stray sender cannot move the stylus or take the forces, before the bridge, during
+a dropout or after it. Only while the link is lost (no sample for the device time-out) may a
+bridge that says hello anew (it started again) take it over.
 """
 
 from __future__ import annotations
 
+import random
 import socket
 import struct
 from urllib.parse import urlparse
@@ -27,8 +37,11 @@ from hsastudy.netaddr import listen_ip
 
 SAMPLE = struct.Struct("<4sHHII4dI")
 FORCE = struct.Struct("<4sHHI3d")
+HANDSHAKE = struct.Struct("<4sHHI")
 SAMPLE_MAGIC, FORCE_MAGIC, VERSION = b"HSAS", b"HSAF", 1
-RESTART_SEQ = 100  # a sequence number this low, after the link was lost, is a bridge restarting
+HELLO_MAGIC, WELCOME_MAGIC = b"HSAH", b"HSAW"
+HELLO_EVERY_S = 0.05  # a bridge's hello, until it is welcomed (ours)
+HELLO_AGAIN_S = 0.5  # ... and afterwards, so that the next `run` finds it (ours)
 
 
 def parse_url(url: str, allow_remote: bool = False) -> tuple[str, int]:
@@ -56,15 +69,58 @@ def pack_force(seq: int, f) -> bytes:
     return FORCE.pack(FORCE_MAGIC, VERSION, 0, seq, *f)
 
 
-def receive_forces(sock: socket.socket) -> list[tuple[int, float, float, float]]:
-    """Every force datagram waiting on a non-blocking socket, as (seq, fx, fy, fz) in arrival
-    order (a device bridge's side); datagrams of another size or magic are dropped."""
-    got: list[tuple[int, float, float, float]] = []
-    while True:
+def pack_hello(session: int, nonce: int) -> bytes:
+    return HANDSHAKE.pack(HELLO_MAGIC, VERSION, session, nonce)
+
+
+def pack_welcome(session: int, nonce: int) -> bytes:
+    return HANDSHAKE.pack(WELCOME_MAGIC, VERSION, session, nonce)
+
+
+class BridgeLink:
+    """A device bridge's side of the link (the fake device, the Touch bridge): its hellos, and
+    the forces and welcome that come back, on a non-blocking socket.
+
+    session: the bridge's session number (1-65535, drawn when it starts).
+    """
+
+    def __init__(self, sock: socket.socket, host: str, port: int, session: int):
+        if not 1 <= session <= 0xFFFF:
+            raise ValueError(f"session must be 1-65535, got {session}")  # a programming error
+        self.sock, self.to, self.session = sock, (host, port), session
+        self.nonce = random.randrange(1, 1 << 32)
+        self.welcomed = False
+        self._next_hello = 0.0
+
+    def hello_if_due(self, now: float) -> None:
+        """Say hello if it is time (now: time.monotonic())."""
+        if now < self._next_hello:
+            return
+        self._next_hello = now + (HELLO_AGAIN_S if self.welcomed else HELLO_EVERY_S)
         try:
-            data = sock.recv(512)
-        except OSError:  # nothing more waiting (BlockingIOError), or no host (refused)
-            return got
-        if len(data) == FORCE.size and data[:4] == FORCE_MAGIC:
-            _, _, _, seq, fx, fy, fz = FORCE.unpack(data)
-            got.append((seq, fx, fy, fz))
+            self.sock.sendto(pack_hello(self.session, self.nonce), self.to)
+        except OSError:
+            pass  # no host yet: it is said again
+
+    def send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.to)
+        except OSError:
+            pass  # no host yet: keep streaming
+
+    def receive(self) -> list[tuple[int, float, float, float]]:
+        """Every force datagram waiting, as (seq, fx, fy, fz) in arrival order; a welcome that
+        answers this bridge's hello marks it welcomed; anything else is dropped."""
+        got: list[tuple[int, float, float, float]] = []
+        while True:
+            try:
+                data = self.sock.recv(512)
+            except OSError:  # nothing more waiting (BlockingIOError), or no host (refused)
+                return got
+            if len(data) == FORCE.size and data[:4] == FORCE_MAGIC:
+                _, _, _, seq, fx, fy, fz = FORCE.unpack(data)
+                got.append((seq, fx, fy, fz))
+            elif len(data) == HANDSHAKE.size and data[:4] == WELCOME_MAGIC:
+                _, version, session, nonce = HANDSHAKE.unpack(data)
+                if (version, session, nonce) == (VERSION, self.session, self.nonce):
+                    self.welcomed = True

@@ -151,3 +151,18 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     used = [row for row in table[1:] if ",complete,True," in row]
     assert len(used) == 4
     assert AttemptStatus.INCOMPLETE in "".join(table)  # the killed attempt, excluded
+
+
+def test_status_counts_a_ranking_complete_only_with_every_criterion(tmp_path, protocol):
+    from hsastudy.study.surveys import SurveyStore
+
+    study = tmp_path / "s"
+    assert run_cli("init", study).exit_code == 0
+    assert (
+        run_cli("schedule", "--participants", "1", "--prefix", "S", "--study", study).exit_code == 0
+    )
+    store = SurveyStore(Workspace(study / "participants"))
+    order = ["HSA", "SA", "HSC", "NA"]
+    store.save("S01", "rank", None, {"favourite": order}, protocol.hash)
+    res = run_cli("status", "--study", study)
+    assert res.exit_code == 0 and "rank (1 of 5" in res.stdout.replace("\n", " ")

@@ -1,5 +1,6 @@
 """A study folder: init, its own protocol, the packaged defaults, and a wheel that works alone."""
 
+import json
 import os
 import subprocess
 import sys
@@ -23,7 +24,7 @@ def test_the_packaged_protocol_is_the_file_in_protocols():
 def test_init_makes_a_study_folder_whose_gitignore_keeps_data_out(tmp_path):
     study = init_study(tmp_path / "s")
     root = study.root
-    for name in ("study.json", "protocol.toml", ".gitignore", "README.md"):
+    for name in ("study.json", "protocol.toml", ".gitignore", "README.md", "foxglove_layout.json"):
         assert (root / name).is_file(), name
     assert (root / "protocol.toml").read_text() == PROTOCOL_PATH.read_text()
     templates = sorted(p.name for p in (root / "templates").iterdir())
@@ -132,6 +133,8 @@ def test_the_wheel_alone_runs_init_schedule_a_trial_and_analyze(tmp_path):
     assert where.startswith(site), where  # the wheel's copy, not the repository's
     run("init", "lab", cwd=work)
     lab = work / "lab"
+    shipped = json.loads((lab / "foxglove_layout.json").read_text())  # where the README says
+    assert shipped == json.loads((ROOT / "hsastudy" / "foxglove_layout.json").read_text())
     run("schedule", "--participants", "3", "--prefix", "S", cwd=lab)
     run("run", "S01", cwd=lab)
     run("analyze", cwd=lab)

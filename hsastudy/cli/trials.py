@@ -307,7 +307,7 @@ def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
     stream = LiveStream(*parse_address(address, allow_remote))
     err.print(
         f"serving the trial to Foxglove at {stream.url} (open connection: Foxglove "
-        "WebSocket; layout: hsastudy/foxglove_layout.json)"
+        "WebSocket; layout: the study folder's foxglove_layout.json, which init copies)"
     )
     if not paced:
         err.print("[yellow]note:[/] without --realtime the trial flies faster than real time")
@@ -372,7 +372,7 @@ def status(
             str(len(rows) - len(done)),
             ", ".join(f"t{a.trial}a{a.attempt} {a.status}" for a in kept) or "–",
             ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())) or "–",
-            ", ".join(store.missing(pid, p.condition_names)) or "–",
+            ", ".join(_missing(store, pid, p.condition_names)) or "–",
         )
         if unrecorded or ix.manifest.problems:
             err.print(
@@ -381,6 +381,22 @@ def status(
                 " (`hsastudy verify` says more; `verify --repair` re-admits them)"
             )
     out.print(table)
+
+
+def _missing(store, participant: str, conditions: tuple[str, ...]) -> list[str]:
+    """The questionnaires missing; a ranking counts only with every criterion answered."""
+    from hsastudy.procedure import ranking_complete
+    from hsastudy.study.surveys import RANK_CRITERIA
+
+    gaps = store.missing(participant, conditions)
+    rank = store.load(participant, "rank")
+    if "rank" not in gaps and not ranking_complete(rank):
+        answers = (rank or {}).get("answers")
+        answered = (
+            sum(bool(answers.get(c)) for c in RANK_CRITERIA) if isinstance(answers, dict) else 0
+        )
+        gaps.append(f"rank ({answered} of {len(RANK_CRITERIA)} criteria)")
+    return gaps
 
 
 def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):

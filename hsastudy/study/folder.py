@@ -6,6 +6,7 @@
       participants/       raw data (personal data: never committed)
       results/            tables, statistics, figures (regenerated)
       templates/          the questionnaires' CSV templates for `survey import`
+      foxglove_layout.json  the Foxglove layout for a log or a live trial (Import layout)
       .gitignore          keeps participants/ and results/ out of git, whatever they hold
       README.md           what is where
 
@@ -29,6 +30,7 @@ from hsastudy.study.workspace import atomic_write_text, read_json, write_json
 MARKER = "study.json"
 PROTOCOL_FILE = "protocol.toml"
 DEFAULT_PROTOCOL = "hsa2021.toml"
+FOXGLOVE_LAYOUT = "foxglove_layout.json"  # shipped in the package; init copies it
 
 GITIGNORE = """\
 # Participant data is personal data, and results are regenerated from it: neither is ever
@@ -49,6 +51,7 @@ is accepted.
 - `participants/`: schedules, trial logs, questionnaires, manifests (personal data, git-ignored)
 - `results/`: tables, statistics and figures (`hsastudy analyze`, `hsastudy figures`)
 - `templates/`: CSV templates for `hsastudy survey import`
+- `foxglove_layout.json`: Foxglove's layout for a log or a live trial (*Import layout*)
 
 Start with `hsastudy schedule --participants 12 --seed 1`, then `hsastudy run P01`;
 `hsastudy verify` checks every log against its manifest and schedule.
@@ -129,6 +132,8 @@ def init_study(root: Path, protocol_file: Path | None = None) -> StudyFolder:
             atomic_write_text(d / "README.md", readme or RESULTS_README)
         (root / "templates").mkdir()
         write_templates(root / "templates", p.condition_names)
+        layout = resources.files("hsastudy").joinpath(FOXGLOVE_LAYOUT).read_text("utf-8")
+        atomic_write_text(root / FOXGLOVE_LAYOUT, layout)
         atomic_write_text(root / ".gitignore", GITIGNORE)
         atomic_write_text(root / "README.md", README.format(name=root.name, version=__version__))
         write_json(

@@ -33,7 +33,7 @@ from hsastudy.inputs.pilot_surveys import answer_surveys
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import ParticipantRun, practice_flights
 from hsastudy.study.schedule import participant_number
-from hsastudy.study.surveys import RANK_CRITERIA, SurveyStore
+from hsastudy.study.surveys import SurveyStore, ranking_complete
 from hsastudy.vocab import AttemptStatus, Outcome
 
 JOURNAL_NAME = "session.jsonl"
@@ -294,12 +294,6 @@ class ParticipantSession:
         if step.kind is StepKind.RANKING:
             return answers["rank"]
         return answers[str(step.kind)][step.condition]
-
-
-def ranking_complete(record: dict | None) -> bool:
-    """Whether a stored ranking answers every criterion (`surveys.RANK_CRITERIA`)."""
-    answers = (record or {}).get("answers")
-    return isinstance(answers, dict) and all(answers.get(c) for c in RANK_CRITERIA)
 
 
 def _mean(values) -> float:

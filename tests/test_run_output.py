@@ -144,3 +144,18 @@ def test_the_trial_starts_at_the_first_velocity_command(tmp_path, protocol_with)
     assert m["duration_s"] == 3.0
     speeds = np.linalg.norm(log.ticks["vel_mps"][first:], axis=1)
     assert abs(m["v_avg_mps"] - speeds.mean()) < 1e-12  # V_avg over the trial, not the wait
+
+
+def test_a_superseded_attempt_is_noted_once_where_it_matters(tmp_path, protocol_with):
+    study = _study(tmp_path, protocol_with)
+    rec = tmp_path / "short.csv"  # ends after 0.5 s: the attempt is aborted (input ended)
+    rec.write_text("t_s,x_m,y_m,z_m,buttons\n" + "".join(
+        f"{k * 0.01:.2f},0.0,0.0,-0.02,0\n" for k in range(50)))  # fmt: skip
+    res = run_cli("run", "S01", "--input", "recorded", "--recording", rec, "--study", study)
+    assert res.exit_code == 0 and "trial 1: aborted" in res.stdout
+    again = run_cli("run", "S01", "--study", study)  # trial 1 again, as a new attempt
+    assert again.exit_code == 0 and "t01_" in again.stdout and "_a2.mcap" in again.stdout
+    assert again.stderr.count("t01_") == 1 and "aborted" in again.stderr  # said, once
+    later = run_cli("run", "S01", "--study", study)  # trial 2: trial 1's old attempt is history
+    assert later.exit_code == 0 and "trial 2:" in later.stdout
+    assert "t01_" not in later.stderr

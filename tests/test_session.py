@@ -12,9 +12,9 @@ import time
 import pytest
 
 from hsastudy.logs.mcaplog import read_trial
-from hsastudy.procedure import Journal, StepKind, ranking_complete, steps
+from hsastudy.procedure import Journal, StepKind, steps
 from hsastudy.study.schedule import participant_schedule
-from hsastudy.study.surveys import RANK_CRITERIA
+from hsastudy.study.surveys import RANK_CRITERIA, ranking_complete
 from hsastudy.study.workspace import Workspace
 from hsastudy.vocab import AttemptStatus
 from tests.helpers import run_cli
@@ -77,12 +77,25 @@ def _session(study, participant):
     )
 
 
+@pytest.mark.parametrize(
+    "keys",
+    [
+        pytest.param(
+            {"design__trials_per_condition": 1, "trial__practice_s": 20.0}, id="one-per-block"
+        ),
+        pytest.param({}, marks=pytest.mark.slow, id="shipped"),  # 16 trials: minutes
+    ],
+)
 def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_missing(
-    tmp_path, protocol_with
+    tmp_path, protocol_with, keys
 ):
-    proto = protocol_with(design__trials_per_condition=1, trial__practice_s=20.0)
+    """In a fresh study, `session S01 --input synthetic` with stdin closed, killed with SIGKILL
+    while block 2's first trial flies, and run again: consent to ranking, nothing twice."""
     study = tmp_path / "s"
-    assert run_cli("init", study, "--protocol", proto).exit_code == 0
+    if keys:
+        assert run_cli("init", study, "--protocol", protocol_with(**keys)).exit_code == 0
+    else:
+        assert run_cli("init", study).exit_code == 0  # the shipped protocol
     assert (
         run_cli("schedule", "--participants", "1", "--prefix", "S", "--study", study).exit_code == 0
     )
@@ -93,7 +106,7 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     seen = []
     for line in proc.stdout:  # until the block's trial has started flying
         seen.append(line)
-        if f"trial {second[0]}/4 [" in line:
+        if f"trial {second[0]}/{len(schedule['trials'])} [" in line:
             break
     else:
         pytest.fail("the session ended before block 2: " + "".join(seen) + proc.stderr.read())
@@ -123,7 +136,8 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
             complete.setdefault(log.trial["trial"], []).append(path.name)
         else:
             assert log.trial["trial"] == second[0]  # only the trial that was killed
-    assert sorted(complete) == [1, 2, 3, 4] and all(len(v) == 1 for v in complete.values())
+    n = len(schedule["trials"])
+    assert sorted(complete) == list(range(1, n + 1)) and all(len(v) == 1 for v in complete.values())
     # in the schedule's order
     flown = sorted(logs, key=lambda p: p.stat().st_mtime_ns)
     order = [read_trial(p, with_ticks=False).trial["trial"] for p in flown]
@@ -149,7 +163,7 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     table = (study / "results" / "trials.csv").read_text().splitlines()
     assert not any("practice" in row for row in table)
     used = [row for row in table[1:] if ",complete,True," in row]
-    assert len(used) == 4
+    assert len(used) == n
     assert AttemptStatus.INCOMPLETE in "".join(table)  # the killed attempt, excluded
 
 
@@ -166,3 +180,33 @@ def test_status_counts_a_ranking_complete_only_with_every_criterion(tmp_path, pr
     store.save("S01", "rank", None, {"favourite": order}, protocol.hash)
     res = run_cli("status", "--study", study)
     assert res.exit_code == 0 and "rank (1 of 5" in res.stdout.replace("\n", " ")
+
+
+def test_a_live_session_records_consent_refused_and_stops_with_nothing_flown(tmp_path):
+    from tests.helpers import free_port
+
+    study = tmp_path / "s"
+    assert run_cli("init", study).exit_code == 0
+    assert run_cli("schedule", "--participants", "1", "--study", study).exit_code == 0
+    device = f"udp://127.0.0.1:{free_port()}"
+    res = run_cli("session", "P01", "--device", device, "--study", study, input="maybe\nn\n")
+    assert res.exit_code == 1 and "consent not given" in res.stdout
+    journal = Journal(study / "participants" / "P01" / "session.jsonl")
+    [entry] = journal.entries
+    assert entry["step"] == "consent" and entry["answer"] == "no" and entry["at"]
+    assert set(entry) == {"step", "what", "answer", "at"}  # no names: nothing else is kept
+    # stdin closed: one line, exit 2, nothing recorded beyond what was answered
+    closed = run_cli("session", "P01", "--device", device, "--study", study, input="")
+    assert closed.exit_code == 2 and "input ended" in closed.stderr
+    assert "Traceback" not in closed.stderr + closed.stdout
+    assert len(Journal(journal.path).entries) == 1
+    # skipping needs a reason, and is recorded
+    assert run_cli("session", "P01", "--skip", "practice", "--study", study).exit_code == 2
+    res = run_cli("session", "P01", "--skip", "practice", "--reason", "device fault",
+                  "--study", study)  # fmt: skip
+    assert res.exit_code == 0
+    assert Journal(journal.path).skipped("practice") == "device fault"
+    assert (
+        run_cli("session", "P01", "--skip", "trial-99", "--reason", "x", "--study", study).exit_code
+        == 2
+    )

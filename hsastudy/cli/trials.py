@@ -385,8 +385,7 @@ def status(
 
 def _missing(store, participant: str, conditions: tuple[str, ...]) -> list[str]:
     """The questionnaires missing; a ranking counts only with every criterion answered."""
-    from hsastudy.procedure import ranking_complete
-    from hsastudy.study.surveys import RANK_CRITERIA
+    from hsastudy.study.surveys import RANK_CRITERIA, ranking_complete
 
     gaps = store.missing(participant, conditions)
     rank = store.load(participant, "rank")

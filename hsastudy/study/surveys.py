@@ -145,6 +145,12 @@ def rank_scores(order: list[str]) -> dict[str, int]:
     return {c: k - i for i, c in enumerate(order)}
 
 
+def ranking_complete(record: dict | None) -> bool:
+    """Whether a stored ranking answers every criterion (RANK_CRITERIA)."""
+    answers = (record or {}).get("answers")
+    return isinstance(answers, dict) and all(answers.get(c) for c in RANK_CRITERIA)
+
+
 @dataclass(frozen=True)
 class SurveyStore:
     ws: Workspace

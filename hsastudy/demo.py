@@ -6,13 +6,12 @@ from collections.abc import Callable
 from concurrent.futures import as_completed
 from pathlib import Path
 
-import numpy as np
-
 from hsastudy.errors import HsaStudyError
-from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
+from hsastudy.inputs.pilot import SyntheticPilot, participant_skill
 from hsastudy.inputs.recorded import RecordedInput
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import pending_trials, run_trial
+from hsastudy.study import streams
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
 from hsastudy.study.workspace import Workspace, read_json, write_json
@@ -26,12 +25,7 @@ def synthetic_source(protocol: Protocol, participant: str, study_seed: int):
     """A factory of pilots for one synthetic participant (skill seeded by the participant)."""
     if not participant.startswith("S"):
         raise HsaStudyError(f"{participant} is a person: synthetic input is only for S.. ids")
-    seed = int(
-        np.random.SeedSequence(
-            study_seed, spawn_key=(participant_number(participant),)
-        ).generate_state(1)[0]
-    )
-    skill = draw_skill(protocol, seed)
+    skill = participant_skill(protocol, study_seed, participant)
 
     def make(layout, row):
         return SyntheticPilot(protocol, layout, skill.for_trial(row["index"]), row["layout_seed"])
@@ -84,9 +78,7 @@ def answer_synthetic_surveys(protocol: Protocol, root: Path, trials, study_seed:
                 "t_collision": float(sub["t_collision_s"].mean()) if len(sub) else 0.0,
                 "v_avg": float(ok["v_avg_mps"].mean()) if len(ok) else float("nan"),
             }
-        rng = np.random.default_rng(
-            np.random.SeedSequence(study_seed, spawn_key=(participant_number(pid), 99))
-        )
+        rng = streams.ANSWERS.generator(study_seed, participant=participant_number(pid))
         answers = answer_surveys(per, haptic, rng)
         extra = {"source": "synthetic (hsastudy.inputs.pilot_surveys)"}
         for kind in ("tlx", "post"):

@@ -15,10 +15,11 @@ import pandas as pd
 
 from hsastudy.engine import kernel_pilot
 from hsastudy.engine.sim import Engine
-from hsastudy.inputs.pilot import Skill, SyntheticPilot, draw_skill
+from hsastudy.inputs.pilot import Skill, SyntheticPilot, participant_skill
+from hsastudy.study import streams
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
-from hsastudy.study.schedule import participant_ids, participant_number, participant_schedule
+from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.vocab import OUTCOME_BY_CODE, AttemptStatus, Outcome
 
 METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
@@ -57,16 +58,10 @@ def fly_trial(
     return row
 
 
-def participant_seed(study_seed: int, participant: str) -> int:
-    """The seed of a synthetic participant's skill (as `study.synthetic_source`)."""
-    ss = np.random.SeedSequence(study_seed, spawn_key=(participant_number(participant),))
-    return int(ss.generate_state(1)[0])
-
-
 def fly_participant(protocol: Protocol, participant: str, position: int, study_seed: int):
     """Every scheduled trial of one synthetic participant: a list of trials.csv-like rows."""
     schedule = participant_schedule(protocol, participant, position, study_seed)
-    skill = draw_skill(protocol, participant_seed(study_seed, participant))
+    skill = participant_skill(protocol, study_seed, participant)
     rows = []
     for t in schedule["trials"]:
         layout = generate_layout(t["layout_seed"], protocol)
@@ -127,7 +122,6 @@ def study_seeds(base_seed: int, n_participants: int, studies: int) -> list[int]:
     """The seeds of `studies` studies of a size: each study its own, from (base, size, index),
     so every study of a power analysis can be flown again on its own (and logged)."""
     return [
-        int(np.random.SeedSequence(base_seed, spawn_key=(n_participants, k)).generate_state(1)[0])
-        & 0x7FFFFFFF
+        streams.POWER_STUDIES.seed(base_seed, participants=n_participants, study=k)
         for k in range(studies)
     ]

@@ -23,8 +23,10 @@ from numba import njit
 from hsastudy.engine import kernel_pilot
 from hsastudy.inputs import SourceBase
 from hsastudy.records import Sample
+from hsastudy.study import streams
 from hsastudy.study.layout import Layout, block_discs
 from hsastudy.study.protocol import Protocol
+from hsastudy.study.schedule import participant_number
 
 GRID_M = 0.2  # planning grid cell
 YAW_DEADBAND_RAD = math.radians(15)  # heading error the pilot tolerates before turning
@@ -59,8 +61,18 @@ class Skill:
         )
 
 
-def draw_skill(protocol: Protocol, participant_seed: int) -> Skill:
-    rng = np.random.default_rng(np.random.SeedSequence(participant_seed, spawn_key=(7,)))
+def participant_skill(protocol: Protocol, study_seed: int, participant: str) -> Skill:
+    """The skill of synthetic participant `participant` (S07) of the study of `study_seed`:
+    the one place its seed is derived (`streams.SKILL`)."""
+    return draw_skill(
+        protocol, streams.SKILL.seed(study_seed, participant=participant_number(participant))
+    )
+
+
+def draw_skill(protocol: Protocol, skill_seed: int) -> Skill:
+    """A participant's skill from the protocol's [pilot] population (skill_seed:
+    `streams.SKILL`'s seed of the participant)."""
+    rng = streams.SKILL_DRAWS.generator(skill_seed)
     values = {}
     for f in fields(Skill):
         mean, sd = getattr(protocol.pilot, f.name)

@@ -12,6 +12,7 @@ import re
 from typing import TYPE_CHECKING
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.study import streams
 from hsastudy.study.protocol import Protocol
 
 if TYPE_CHECKING:
@@ -19,7 +20,6 @@ if TYPE_CHECKING:
 
 # P07: a person; S07: a synthetic participant. ASCII digits only, matched in full (no newline).
 PARTICIPANT_ID = re.compile(r"[PS][0-9]{2,3}", re.ASCII)
-SEED_MASK = (1 << 53) - 1  # seeds stay exact in every JSON reader (JavaScript's doubles too)
 
 
 def williams_square(n: int) -> list[list[int]]:
@@ -87,16 +87,11 @@ def check_participant_id(participant: str) -> None:
 def layout_seed(study_seed: int, participant: str, trial_index: int) -> int:
     """The layout seed of one trial, from the study seed, the participant and the trial index.
 
-    SeedSequence mixes the three into well-separated streams; the same inputs give the same seed
-    on every machine. trial_index 0 is the practice flight.
+    A stream of its own (`streams.LAYOUT_PERSON`, `LAYOUT_SYNTHETIC`); the same inputs give
+    the same seed on every machine. trial_index 0 is the practice flight.
     """
-    import numpy as np
-
-    kind = 0 if participant.startswith("P") else 1
-    ss = np.random.SeedSequence(
-        study_seed, spawn_key=(kind, participant_number(participant), trial_index)
-    )
-    return int(ss.generate_state(1, dtype=np.uint64)[0]) & SEED_MASK
+    stream = streams.LAYOUT_PERSON if participant.startswith("P") else streams.LAYOUT_SYNTHETIC
+    return stream.seed(study_seed, participant=participant_number(participant), trial=trial_index)
 
 
 def build_square(protocol: Protocol, kind: str, randomize: bool, study_seed: int):
@@ -105,10 +100,7 @@ def build_square(protocol: Protocol, kind: str, randomize: bool, study_seed: int
     rows = williams_square(n) if kind == "williams" else cyclic_square(n)
     record = {"kind": kind, "randomized": randomize}
     if randomize:
-        import numpy as np
-
-        rng = np.random.default_rng(np.random.SeedSequence(study_seed, spawn_key=(2,)))
-        rows, row_perm, label_perm = randomize_square(rows, rng)
+        rows, row_perm, label_perm = randomize_square(rows, streams.SQUARE.generator(study_seed))
         record |= {"row_permutation": row_perm, "label_permutation": label_perm}
     record["rows"] = [[protocol.conditions[c].name for c in row] for row in rows]
     return rows, record

@@ -1,0 +1,116 @@
+"""Every random stream of hsastudy, named once: the spawn keys of numpy's `SeedSequence`.
+
+A stream is `SeedSequence(root seed, spawn_key)`. The same root and key give the same numbers,
+so two streams that share both are one stream drawn twice: the Latin square's randomisation and
+synthetic participant S02's skill once were (both `(study seed, (2,))`), and a synthetic pilot's
+motor noise was the very generator its forest was drawn from (both `default_rng(layout seed)`).
+Every draw starts from a `Stream` of this registry, and `STREAMS` keeps the keys of one root
+apart by construction: two templates of the same length differ in a fixed position
+(`disjoint`, checked by tests/test_streams.py). PCG64 from a SeedSequence gives the same
+numbers on every machine.
+
+| stream                            | root           | spawn key               |
+|-----------------------------------|----------------|-------------------------|
+| a person's trial layout           | study seed     | (0, participant, trial) |
+| a synthetic participant's layout  | study seed     | (1, participant, trial) |
+| the Latin square's randomisation  | study seed     | (2, 0, 0)               |
+| a synthetic participant's skill   | study seed     | (participant,)          |
+| a synthetic participant's answers | study seed     | (participant, 99)       |
+| the forest of a trial             | layout seed    | ()                      |
+| the synthetic pilot's motor noise | layout seed    | (1,)                    |
+| the skill's draws                 | skill seed     | (7,)                    |
+| the studies of a power analysis   | power seed     | (participants, study)   |
+
+participant: the number of the id (P07, S07: 7); trial: its index in the schedule (0 is the
+practice flight). A seed handed on as an integer (a layout seed, a skill seed, a power
+study's seed) is the root of the streams below it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+SEED_BITS = 53  # seeds stay exact in every JSON reader (JavaScript's doubles too)
+SEED_MASK = (1 << SEED_BITS) - 1
+
+
+class Root(StrEnum):
+    """The seed a stream is spawned from."""
+
+    STUDY = "study seed"  # `schedule --seed`, recorded in every schedule
+    LAYOUT = "layout seed"  # one trial's, in the schedule (LAYOUT_* below)
+    SKILL = "skill seed"  # one synthetic participant's (SKILL below)
+    POWER = "power seed"  # `power --seed`
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One named stream: its root and its spawn key's template, a tuple of fixed integers and
+    field names (each filled in by `key`)."""
+
+    name: str
+    root: Root
+    template: tuple[int | str, ...]
+    seed_bits: int = SEED_BITS  # the width of `seed` (the widths first issued are kept)
+
+    def key(self, **values: int) -> tuple[int, ...]:
+        """The spawn key with the template's fields filled in (every field, nothing else)."""
+        fields = {f for f in self.template if isinstance(f, str)}
+        if set(values) != fields:
+            raise TypeError(f"{self.name}: the key needs {sorted(fields)}, got {sorted(values)}")
+        for field, value in values.items():
+            if value < 0:
+                raise ValueError(f"{self.name}: {field} = {value} is negative")
+        return tuple(values[f] if isinstance(f, str) else f for f in self.template)
+
+    def sequence(self, root_seed: int, **values: int) -> np.random.SeedSequence:
+        return np.random.SeedSequence(root_seed, spawn_key=self.key(**values))
+
+    def generator(self, root_seed: int, **values: int) -> np.random.Generator:
+        """A PCG64 generator of the stream."""
+        return np.random.default_rng(self.sequence(root_seed, **values))
+
+    def seed(self, root_seed: int, **values: int) -> int:
+        """The low `seed_bits` bits of the stream's first 64-bit word: the root seed of the
+        streams below it (32 bits: the first 32-bit word)."""
+        words = self.sequence(root_seed, **values).generate_state(1, dtype=np.uint64)
+        return int(words[0]) & ((1 << self.seed_bits) - 1)
+
+
+LAYOUT_PERSON = Stream("a person's trial layout", Root.STUDY, (0, "participant", "trial"))
+LAYOUT_SYNTHETIC = Stream("a synthetic trial layout", Root.STUDY, (1, "participant", "trial"))
+SQUARE = Stream("the Latin square's randomisation", Root.STUDY, (2, 0, 0))
+SKILL = Stream("a synthetic participant's skill", Root.STUDY, ("participant",), seed_bits=32)
+ANSWERS = Stream("a synthetic participant's answers", Root.STUDY, ("participant", 99))
+FOREST = Stream("the forest of a trial", Root.LAYOUT, ())
+MOTOR_NOISE = Stream("the synthetic pilot's motor noise", Root.LAYOUT, (1,))
+SKILL_DRAWS = Stream("the skill's draws", Root.SKILL, (7,))
+POWER_STUDIES = Stream(
+    "the studies of a power analysis", Root.POWER, ("participants", "study"), seed_bits=31
+)
+
+STREAMS: tuple[Stream, ...] = (
+    LAYOUT_PERSON,
+    LAYOUT_SYNTHETIC,
+    SQUARE,
+    SKILL,
+    ANSWERS,
+    FOREST,
+    MOTOR_NOISE,
+    SKILL_DRAWS,
+    POWER_STUDIES,
+)
+
+
+def disjoint(a: Stream, b: Stream) -> bool:
+    """Whether no filling-in of the two templates gives one key: another root, another length,
+    or two different fixed integers in one position."""
+    if a.root != b.root or len(a.template) != len(b.template):
+        return True
+    return any(
+        isinstance(x, int) and isinstance(y, int) and x != y
+        for x, y in zip(a.template, b.template, strict=True)
+    )

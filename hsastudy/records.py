@@ -8,10 +8,18 @@ along the arena's long side; device x right, y up, z toward the user (metres). S
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 
 from hsastudy.vocab import EventKind, FilterStatus
+
+
+def finite_or_none(value):
+    """value, or None where it is a float that is not finite (NaN, ±inf): what a log's JSON
+    holds for a number that has no value (null)."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
 
 YAW_CCW, YAW_CW, INSPECT = 1, 2, 4  # stylus button bits
 KEY_INSPECT = 8  # with INSPECT: the inspection came from the keyboard (the view's space bar)

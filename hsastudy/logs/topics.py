@@ -26,7 +26,7 @@ from importlib import resources
 
 import orjson
 
-from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField
+from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField, finite_or_none
 from hsastudy.vocab import EventKind, Outcome, Topic
 
 VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
@@ -183,10 +183,6 @@ _TICK_NAMES = tuple(f.name for f in TICK_FIELDS)
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
-def _finite_or_none(v):
-    return None if isinstance(v, float) and not math.isfinite(v) else v
-
-
 def encode_tick(tick: Tick, extra: dict | None = None) -> bytes:
     """The /hsa/tick message of a tick: JSON (orjson), fields in table order, then the extras.
 
@@ -271,6 +267,6 @@ class TopicEncoder:
     def event(self, event: Event, ns: int | None = None) -> None:
         if ns is None:
             ns = self.now_ns()
-        data = {k: _finite_or_none(v) for k, v in event.data.items()}
+        data = {k: finite_or_none(v) for k, v in event.data.items()}
         msg = {"t_s": event.t_s, "kind": event.kind, **data}
         self._put(Topic.EVENT, ns, orjson.dumps(msg, option=_NUMPY))

@@ -33,7 +33,7 @@ from hsastudy.inputs.live.wire import (
     pack_welcome,
     parse_url,
 )
-from hsastudy.records import Pause, Sample
+from hsastudy.records import Pause, Sample, finite_or_none
 from hsastudy.vocab import EventKind
 
 SPIN_S = 0.0002  # the last part of each wait is spun, not slept (sleep overshoots ~0.1 ms)
@@ -49,10 +49,6 @@ class Received:
     ack: int
     sample: Sample
     rx_s: float
-
-
-def _finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None
 
 
 @dataclass
@@ -286,7 +282,7 @@ class LiveInput(SourceBase):
             self.stats.overruns += 1
 
     def tick_extra(self) -> dict:
-        return {"wall_s": self.wall_s, "sample_age_s": _finite_or_none(self.sample_age_s)}
+        return {"wall_s": self.wall_s, "sample_age_s": finite_or_none(self.sample_age_s)}
 
     def link_summary(self) -> dict:
         return self.stats.summary()

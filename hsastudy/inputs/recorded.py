@@ -10,12 +10,12 @@ file name (a file name can carry a person's name).
 from __future__ import annotations
 
 import csv
-import hashlib
 import math
 from pathlib import Path
 
 import numpy as np
 
+from hsastudy.csvfile import read_csv_file
 from hsastudy.engine.sim import Engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs import SourceBase
@@ -26,40 +26,17 @@ CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
 
 
-def _text(path: Path) -> tuple[str, dict]:
-    """A recording's text and its origin for the log ({"sha256", "bytes"}; no file name)."""
-    try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise HsaStudyError(f"{path}: a folder, not a recording") from None
-    except OSError as exc:
-        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
-    origin = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
-    if b"\0" in data:
-        raise HsaStudyError(f"{path}: a binary file, not a recording CSV")
-    try:
-        return data.decode("utf-8-sig"), origin
-    except UnicodeDecodeError as exc:
-        raise HsaStudyError(
-            f"{path}: not UTF-8 text (byte {exc.start}): not a recording CSV"
-        ) from None
-
-
 def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:
     """(times (n,) in s, samples, origin) from a recording CSV; HsaStudyError naming the line
     on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
     path = Path(path)
-    text, origin = _text(path)
+    csv_file = read_csv_file(path, "a recording CSV")
+    origin = {"sha256": csv_file.sha256, "bytes": csv_file.size_bytes}
     times: list[float] = []
     samples: list[Sample] = []
-    reader = csv.reader(text.splitlines())
-    header = next(reader, None)
-    if header is None or tuple(h.strip() for h in header) != CSV_COLUMNS:
+    if csv_file.header != CSV_COLUMNS:
         raise HsaStudyError(f"{path}:1: header must be {','.join(CSV_COLUMNS)}")
-    for row in reader:
-        line = reader.line_num
-        if not row or all(not c.strip() for c in row):
-            continue
+    for line, row in csv_file.rows:
         if len(row) != 5:
             raise HsaStudyError(f"{path}:{line}: expected 5 columns, got {len(row)}")
         try:

@@ -13,11 +13,11 @@ missing answer (None). The participant meets blocks, not condition codes: see `b
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 from dataclasses import dataclass
 from pathlib import Path
 
+from hsastudy.csvfile import read_csv_file
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.schedule import check_participant_id
 from hsastudy.study.workspace import Workspace, id_list, read_json, write_json
@@ -242,24 +242,6 @@ def templates(conditions: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
     }
 
 
-def _read_text(path: Path) -> str:
-    """A CSV's text: UTF-8 (a byte-order mark is accepted); anything else is refused by name."""
-    try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise HsaStudyError(f"{path}: a folder, not a CSV file") from None
-    except OSError as exc:
-        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
-    if b"\0" in data:
-        raise HsaStudyError(f"{path}: a binary file, not a CSV file")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise HsaStudyError(
-            f"{path}: not UTF-8 (byte {exc.start}); save it as UTF-8 CSV and import again"
-        ) from None
-
-
 def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
     """Validate a whole import file (all or nothing). Returns (kind, rows ready to save).
 
@@ -268,9 +250,8 @@ def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
     """
     conds = protocol.condition_names
     tpl = templates(conds)
-    lines = _read_text(path).splitlines()
-    reader = csv.reader(lines)
-    header = tuple(h.strip() for h in next(reader, []))
+    csv_file = read_csv_file(path)
+    header = csv_file.header
     kinds = [k for k, cols in tpl.items() if header == cols]
     if not kinds:
         raise HsaStudyError(
@@ -280,9 +261,7 @@ def read_import(path: Path, protocol) -> tuple[str, list[dict]]:
     kind = kinds[0]
     rows, seen = [], set()
     places = tpl["rank"][2:]
-    for i, cells in enumerate(reader, start=2):
-        if not cells or all(not c.strip() for c in cells):
-            continue
+    for i, cells in csv_file.rows:
 
         def bad(col, why, row_number=i):
             raise HsaStudyError(

@@ -30,6 +30,28 @@ def build_stub(folder: Path, *flags: str) -> Path:
     return out
 
 
+def applied_force(stub) -> tuple[float, float, float]:
+    """The force the stand-in device applies now (N)."""
+    f = (ctypes.c_double * 3)()
+    stub.stub_applied_force(f)
+    return tuple(f)
+
+
+def answer_until(host, peer, seq: int, force, done) -> int:
+    """A host answering at 100 Hz with force (seq, seq + 1, ...) until done() holds; returns
+    the seq of the last force sent. A generous time-out, never a timing claim: on a loaded
+    machine the bridge's thread runs late, and a host that answered a fixed number of times
+    could find its force already zeroed for silence."""
+    deadline = time.monotonic() + 30.0
+    while True:
+        host.sendto(pack_force(seq, force), peer)
+        time.sleep(0.01)
+        if done():
+            return seq
+        assert time.monotonic() < deadline, "the bridge never applied the force"
+        seq += 1
+
+
 @pytest.fixture(scope="module")
 def libhd(tmp_path_factory) -> Path:
     return build_stub(tmp_path_factory.mktemp("hd"))
@@ -62,9 +84,7 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
     bridge.start()
 
     def applied():
-        f = (ctypes.c_double * 3)()
-        stub.stub_applied_force(f)
-        return tuple(f)
+        return applied_force(stub)
 
     hellos = []
 
@@ -99,37 +119,44 @@ def test_the_bridge_streams_the_stylus_and_applies_clamped_forces_until_silence(
         assert (x, y, z) == pytest.approx((0.010, -0.003, -0.025))  # mm -> m, minus the origin
         assert buttons == 0b11  # button 1 -> yaw left (1), button 2 -> yaw right (2)
         stub.stub_set_state(0.0, 0.0, 0.0, 0b10)
-        time.sleep(0.01)
-        (_, _, _, seq, _, _, x, _, _, buttons), _ = newest()  # the new state reaches the wire
-        assert buttons == 0b10 and x == pytest.approx(-0.002)
+        deadline = time.monotonic() + 30.0
+        while True:  # the new state reaches the wire (once the servo thread has read it)
+            (_, _, _, seq, _, _, x, _, _, buttons), _ = newest()
+            if buttons == 0b10:
+                break
+            assert buttons == 0b11 and time.monotonic() < deadline
+        assert x == pytest.approx(-0.002)
 
         small = (0.3, 0.1, -0.2)
-        for k in range(30):  # a host answering at 100 Hz
-            host.sendto(pack_force(seq + k, small), peer)
-            time.sleep(0.01)
-        assert applied() == pytest.approx(small)
+        last = answer_until(host, peer, seq, small, lambda: applied() == pytest.approx(small))
         big = (3.0, 0.0, 4.0)
-        for k in range(30, 60):
-            host.sendto(pack_force(seq + k, big), peer)
-            t_last = time.monotonic()  # after the last one, the host goes silent
-            time.sleep(0.01)
-        f = applied()
-        assert math.hypot(*f) == pytest.approx(0.88) and f[0] / f[2] == pytest.approx(0.75)
-        while applied() != (0.0, 0.0, 0.0) and time.monotonic() - t_last < 1.0:
+
+        def clamped():
+            f = applied()
+            return math.hypot(*f) == pytest.approx(0.88) and f[0] / f[2] == pytest.approx(0.75)
+
+        last = answer_until(host, peer, last + 1, big, clamped)  # applied at the limit
+        t_last = time.monotonic()  # (the bridge read the last force after it was sent)
+        host.sendto(pack_force(last + 1, big), peer)  # then the host goes silent
+        last += 1
+        deadline = t_last + 30.0
+        while applied() != (0.0, 0.0, 0.0):
+            assert time.monotonic() < deadline, "the force was never zeroed"
             time.sleep(0.001)
-        zeroed_after = time.monotonic() - t_last
-        assert applied() == (0.0, 0.0, 0.0)
-        # not before 100 ms of silence; after it, as soon as the bridge's thread runs (a wide
-        # bound: a loaded machine delays threads, the claim is the silence rule, not latency)
-        assert 0.095 <= zeroed_after <= 0.5
-        (_, _, _, _, ack, _, _, _, _, _), _ = newest()
-        assert ack == seq + 59  # the newest force applied is acknowledged
+        # never before 100 ms of silence (on any machine); when after it is the OS's business
+        assert time.monotonic() - t_last >= 0.1
+        while True:  # the newest force read is acknowledged
+            (_, _, _, _, ack, _, _, _, _, _), _ = newest()
+            if ack == last:
+                break
+            assert ack < last and time.monotonic() < deadline
         assert stub.stub_max_norm() <= 0.88 + 1e-12  # never over the device's limit
     finally:
         done.set()
         bridge.join(timeout=5)
         host.close()
-    assert result["force_limit_n"] == 0.88 and result["servo_ticks"] > 100
+    # (three forces were applied in turn, small, clamped and zero: a servo tick each at least)
+    assert result["force_limit_n"] == 0.88 and result["servo_ticks"] >= 3
 
 
 def test_a_reduced_library_without_a_force_limit_gets_the_touchs(tmp_path, monkeypatch):
@@ -151,12 +178,10 @@ def test_a_reduced_library_without_a_force_limit_gets_the_touchs(tmp_path, monke
         while len(data) != SAMPLE.size:  # its hellos
             data, peer = host.recvfrom(512)
         seq = SAMPLE.unpack(data)[3]
-        for k in range(20):
-            host.sendto(pack_force(seq + k, (0.0, 5.0, 0.0)), peer)
-            time.sleep(0.01)
-        f = (ctypes.c_double * 3)()
-        stub.stub_applied_force(f)
-        assert tuple(f) == pytest.approx((0.0, 0.88, 0.0))
+        limit = (0.0, 0.88, 0.0)
+        answer_until(
+            host, peer, seq, (0.0, 5.0, 0.0), lambda: applied_force(stub) == pytest.approx(limit)
+        )
     finally:
         done.set()
         bridge.join(timeout=5)

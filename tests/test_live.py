@@ -78,6 +78,24 @@ def _shake(dev, src, session: int = 1) -> None:
     assert _until(lambda: src.poll() == [] and src.linked and src.session == session, 10.0)
 
 
+def _read(src, n: int) -> list:
+    """src.poll() until n more datagrams have been handled (accepted or rejected): loopback
+    delivery is not instant on a loaded machine, so a test waits for its datagrams, never a
+    fixed time."""
+
+    def handled() -> int:
+        return src.stats.accepted + src.stats.rejected()
+
+    wanted, got = handled() + n, []
+    deadline = time.monotonic() + 30.0
+    while True:
+        got += src.poll()
+        if handled() >= wanted:
+            return got
+        assert time.monotonic() < deadline, "the datagrams never arrived"
+        time.sleep(0.002)
+
+
 def _sa_trial(p, ws):
     s = participant_schedule(p, "P01", 0, 7)
     ws.save_schedules([s], force=False)
@@ -210,7 +228,8 @@ def test_killing_the_fake_device_mid_trial_pauses_then_resumes(tmp_path):
 
 def test_garbage_datagrams_are_counted_not_raised(tmp_path):
     port = free_port()
-    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.1)
+    # (a stopped clock: the good sample is fresh when the tick reads it, however late that is)
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.1, now=lambda: 100.0)
     dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     addr = src.address
     try:
@@ -223,7 +242,7 @@ def test_garbage_datagrams_are_counted_not_raised(tmp_path):
         dev.sendto(good[:4] + (9).to_bytes(2, "little") + good[6:], addr)  # wrong version
         dev.sendto(pack_sample(3, 0, 0.0, 0.0, 0.0, -0.02, 0, 1), addr)  # out of order
         dev.sendto(pack_sample(6, 0, 0.0, float("nan"), 0.0, 0.0, 0, 1), addr)  # not a position
-        time.sleep(0.05)
+        _read(src, 7)
         s = src.next_sample(None)
         st = src.stats
         assert not isinstance(s, Pause) and s.z_m == -0.02
@@ -292,31 +311,32 @@ def test_a_restarted_bridge_takes_the_link_back_only_after_it_was_lost():
     """Only a hello takes the link; while it is held, another bridge's hello is foreign; once
     it is lost, a bridge saying hello anew (it started again) takes it over."""
     port = free_port()
-    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.05)
+    clock = [100.0]  # the source's clock (s): the link's age is the test's to set
+    src = LiveInput(f"udp://127.0.0.1:{port}", 0.01, 0.05, now=lambda: clock[0])
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         _shake(a, src, session=3)
         for seq in range(1, 6):
             a.sendto(pack_sample(seq, 0, 0.0, 0.001, 0.0, -0.02, 0, 3), src.address)
-        b.sendto(pack_hello(9, 1), src.address)
+        b.sendto(pack_hello(9, 1), src.address)  # another bridge, while the link is held
         b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
-        time.sleep(0.02)
-        got = src.poll()
+        got = _read(src, 7)
         assert [r.seq for r in got] == [1, 2, 3, 4, 5] and src.stats.foreign == 2
-        time.sleep(0.08)  # the link is lost (no sample for longer than the time-out)
-        b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
-        time.sleep(0.02)
-        assert src.poll() == [] and src.stats.foreign == 3  # no hello: never adopted
+        clock[0] += 0.05  # just not lost: a hello anew is still foreign
         b.sendto(pack_hello(9, 1), src.address)
+        assert _read(src, 1) == [] and src.stats.foreign == 3 and src.stats.restarts == 0
+        clock[0] += 0.001  # no sample for longer than the time-out: the link is lost
         b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
-        time.sleep(0.02)
-        (r,) = src.poll()
-        assert r.sample.x_m == 0.002 and src.stats.restarts == 1  # said hello anew: taken over
+        assert _read(src, 1) == [] and src.stats.foreign == 4  # no hello: never adopted
+        b.sendto(pack_hello(9, 1), src.address)
+        assert _until(lambda: src.poll() == [] and src.stats.restarts == 1)  # taken over
+        b.sendto(pack_sample(1, 0, 0.0, 0.002, 0.0, -0.02, 0, session=9), src.address)
+        (r,) = _read(src, 1)
+        assert r.sample.x_m == 0.002  # said hello anew: its samples are the link's
         a.sendto(pack_sample(6, 0, 0.0, 0.001, 0.0, -0.02, 0, 3), src.address)
         b.sendto(pack_sample(2, 0, 0.0, 0.5, 0.0, 0.0, 0, session=9), src.address)
-        time.sleep(0.02)
-        assert src.poll() == [] and src.stats.foreign == 4 and src.stats.out_of_workspace == 1
+        assert _read(src, 2) == [] and src.stats.foreign == 5 and src.stats.out_of_workspace == 1
     finally:
         a.close()
         b.close()

@@ -46,6 +46,9 @@ def run_fake_device(
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
+    # Room for 1 s of forces at 1 kHz: a bridge the OS does not run for a while (a loaded
+    # machine) reads them late rather than losing them (the default holds about 0.3 s).
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     link = BridgeLink(sock, host, port, session)
     if announce is not None:
         announce(sock.getsockname(), session)

@@ -15,7 +15,7 @@ import socket
 import statistics
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -116,8 +116,12 @@ class LiveInput(SourceBase):
         device_timeout_s: float,
         allow_remote: bool = False,
         workspace_m: float = 0.2,
+        now: Callable[[], float] = time.perf_counter,
     ):
+        """now: the clock (s) a sample's arrival and the link's age are judged by (a test's
+        own clock; the tick pacing keeps the wall clock)."""
         self.host, self.port = parse_url(url, allow_remote)
+        self.now = now
         self.url = url
         self.dt = dt_s
         self.timeout = device_timeout_s
@@ -185,7 +189,7 @@ class LiveInput(SourceBase):
             if max(abs(x), abs(y), abs(z)) > self.workspace_m:
                 self.stats.out_of_workspace += 1
                 continue
-            now = time.perf_counter()
+            now = self.now()
             if not self._from_the_link(addr, session, seq, now):
                 continue
             self.stats.accepted += 1
@@ -207,7 +211,7 @@ class LiveInput(SourceBase):
             self.stats.malformed += 1
             return
         if self.peer is not None and (addr, session) != (self.peer, self.session):
-            lost = self.last is None or time.perf_counter() - self.last.rx_s > self.timeout
+            lost = self.last is None or self.now() - self.last.rx_s > self.timeout
             if not lost:
                 self.stats.foreign += 1
                 return
@@ -255,7 +259,7 @@ class LiveInput(SourceBase):
     def next_sample(self, engine: Engine) -> Sample | Pause:
         self.clock.wait()
         self.poll()
-        now = time.perf_counter()
+        now = self.now()
         self.wall_s = self.clock.elapsed()
         if self.last is None or now - self.last.rx_s > self.timeout:
             if not self.paused:

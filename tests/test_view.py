@@ -185,16 +185,22 @@ def test_a_live_trial_with_the_view_open_completes_while_the_view_draws(
     port = free_port()
     res = run_cli("schedule", "--participants", "1")
     assert res.exit_code == 0, res.stderr
+    # The stylus held 1 mm past the dead zone for 120 s: the UAV flies straight ahead at
+    # 0.2 m/s (0.8 m in the 4 s; no tree within 2.5 m of the start), so the trial's outcome does
+    # not depend on which of the device's samples live timing gives each tick.
+    hold = tmp_path / "hold.csv"
+    rows = "".join(f"{k / 20},0,0,-0.011,0\n" for k in range(2401))
+    hold.write_text("t_s,x_m,y_m,z_m,buttons\n" + rows)
     fake = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port),
-         "--duration", "120"],  # streams until stopped
+         "--recording", str(hold)],  # streams until stopped
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
         run = subprocess.run(
             [sys.executable, "-m", "hsastudy", "run", "P01", "--input", "live",
              "--device", f"udp://127.0.0.1:{port}", "--view"],
-            capture_output=True, text=True, timeout=60,
+            capture_output=True, text=True, timeout=240,  # (a guard: start-up under load)
             env={**__import__("os").environ, "SDL_VIDEODRIVER": "dummy"},
         )  # fmt: skip
     finally:
@@ -203,11 +209,9 @@ def test_a_live_trial_with_the_view_open_completes_while_the_view_draws(
     assert run.returncode == 0, run.stderr
     [log_path] = (tmp_path / "s" / "participants" / "P01" / "trials").glob("*.mcap")
     log = read_trial(log_path)
-    # A complete attempt, its trial ended by the engine (not aborted). Which outcome is not
-    # fixed: live timing picks which of the fake's samples each tick uses (a crash, or the
-    # 4 s running out at 400 ticks, were both seen).
-    assert log.complete and Outcome(log.outcome).final
-    assert log.n_ticks == 400 if log.outcome == Outcome.TIMEOUT else log.n_ticks < 400
+    # Complete, ended by the 4 s running out: 400 ticks of 10 ms (paused ticks, if a loaded
+    # machine starves the device for 100 ms, are not ticks of the trial).
+    assert log.complete and log.outcome == Outcome.TIMEOUT and log.n_ticks == 400
     ticks = int(re.search(r"live link: (\d+) ticks", run.stdout)[1])
     assert ticks == log.n_ticks  # the link counts the ticks the log has (paused ones apart)
     fps = float(re.search(r"participant view: (\d+) frames/s", run.stdout)[1])

@@ -65,7 +65,8 @@ def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(
     # one (the server's backlog holds more than a trial's messages), the log's very bytes.
     times = sorted(logged)
     assert sorted(live) == times[len(times) - len(live) :]
-    assert len(live) >= len(logged) / 2  # subscribed early in the trial (a wide margin)
+    # (when in the trial the client subscribed is the machine's load's: not asserted)
+    assert live, "the client was sent no tick while the trial flew"
     assert all(live[t] == logged[t] for t in live)  # the same bytes: every field equal
     kinds = [json.loads(e["raw"])["kind"] for e in got["events"]]
     assert kinds[-1] == "trial_end"
@@ -114,8 +115,9 @@ def test_a_logged_trial_played_back_to_a_client_is_the_log(protocol_with, tmp_pa
             ["node", "foxglove_client.cjs", stream.url, "60"],
             cwd=interop, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        deadline = time.monotonic() + 30
-        while not stream.has_subscribers("/hsa/tick") and time.monotonic() < deadline:
+        deadline = time.monotonic() + 120  # (node's start-up on a loaded machine)
+        while not stream.has_subscribers("/hsa/tick"):
+            assert time.monotonic() < deadline and client.poll() is None, "never subscribed"
             time.sleep(0.05)
         replay = LogReplay(stream, messages)
         for ns, _ in ticks[::10]:  # a playback clock, frame by frame

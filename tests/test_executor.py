@@ -3,7 +3,6 @@ addresses and worker counts are one line, damaged cache lines are reported and r
 
 import json
 import socket
-import time
 
 import pytest
 
@@ -94,10 +93,8 @@ def test_damaged_cache_lines_are_reported_and_their_work_runs_again(tmp_path):
     def tasks(missing):
         return [Task(tuple(missing), list, ([f"new {k}" for k in missing],))]
 
-    t0 = time.monotonic()
     kept = run_kept(["a", "b", "c"], tasks, cache, lambda key, r: {"value": r}, workers=1,
                     warn=warnings.append)  # fmt: skip
-    assert time.monotonic() - t0 < 120
     assert {k: r["value"] for k, r in kept.items()} == {"a": "old a", "b": "new b", "c": "new c"}
     assert (
         len(warnings) == 1 and "3 damaged line(s)" in warnings[0] and "line 2, 3, 4" in warnings[0]

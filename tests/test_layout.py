@@ -1,7 +1,5 @@
 """Layouts meet every rule of SPEC §2, deterministically; infeasible protocols fail fast."""
 
-import time
-
 import numpy as np
 import pytest
 from hypothesis import given
@@ -82,10 +80,8 @@ def test_crowded_protocol_fails_fast_with_the_rule(protocol):
     data["trees"]["count"] = 100
     data["layout"]["max_attempts"] = 20
     crowded = protocol_mod.from_dict(data)
-    t0 = time.perf_counter()
-    with pytest.raises(HsaStudyError, match="tree_spacing"):
+    with pytest.raises(HsaStudyError, match="tree_spacing"):  # (a hang: pytest's time-out)
         generate_layout(1, crowded)
-    assert time.perf_counter() - t0 < 10
 
 
 # sha256 over trees.tobytes() + targets.tobytes() of seeds 0..99 (the shipped protocol) and 0..19

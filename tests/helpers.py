@@ -122,6 +122,16 @@ def short_trial_study(protocol_with, monkeypatch, timeout_s: float = 3.0) -> Pat
     return study
 
 
+def held_stylus_csv(path: Path, seconds: float = 120.0) -> Path:
+    """A recording of the stylus held 1 mm past the dead zone (z = -11 mm), every 50 ms for
+    `seconds`: the UAV flies straight ahead at 0.2 m/s (Kv = 2 (m/s)/cm), so a trial of a few
+    seconds stays in the start area (no tree within 2.5 m) and ends by its time-out whichever
+    of the samples live timing gives each tick."""
+    rows = "".join(f"{k / 20},0,0,-0.011,0\n" for k in range(round(seconds * 20) + 1))
+    path.write_text("t_s,x_m,y_m,z_m,buttons\n" + rows)
+    return path
+
+
 def replace_once(text: str, old: str, new: str) -> str:
     """text with its one occurrence of old replaced (for the edits protocol_text_with cannot
     make: a renamed or an unknown key); an error when old is not there exactly once."""

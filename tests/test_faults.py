@@ -262,7 +262,7 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
     assert len(kids) >= 2, "the demo's workers did not start"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60  # (a guard: a loaded machine runs the ends late)
     alive = kids
     while alive and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -22,7 +22,13 @@ from hsastudy.runner import participant_lock, run_trial, scan_attempts
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.schedule import participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.helpers import INTEROP, node_interop, protocol_text_with, run_cli
+from tests.helpers import (
+    INTEROP,
+    held_stylus_csv,
+    node_interop,
+    protocol_text_with,
+    run_cli,
+)
 
 
 def _cli(*args, cwd=None, **kw):
@@ -147,9 +153,10 @@ def test_kill_9_keeps_everything_and_resumes(protocol, tmp_path):
     common = ["run", "P01", "--root", str(root), "--protocol", str(live)]
     assert _cli(*common, *recorded).returncode == 0  # trial 1 complete
     port = free_port()
+    hold = held_stylus_csv(tmp_path / "hold.csv", 300.0)  # the trial lasts its 6 s
     fake = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port), "--rate",
-         "100", "--duration", "300"],  # streams until killed below
+         "100", "--recording", str(hold)],  # streams until killed below
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip

@@ -17,7 +17,7 @@ from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
 from hsastudy.study.layout import Layout
 from hsastudy.vocab import Outcome
-from tests.helpers import free_port, run_cli, short_trial_study
+from tests.helpers import free_port, held_stylus_csv, run_cli, short_trial_study
 
 
 class Forward(SourceBase):
@@ -185,12 +185,7 @@ def test_a_live_trial_with_the_view_open_completes_while_the_view_draws(
     port = free_port()
     res = run_cli("schedule", "--participants", "1")
     assert res.exit_code == 0, res.stderr
-    # The stylus held 1 mm past the dead zone for 120 s: the UAV flies straight ahead at
-    # 0.2 m/s (0.8 m in the 4 s; no tree within 2.5 m of the start), so the trial's outcome does
-    # not depend on which of the device's samples live timing gives each tick.
-    hold = tmp_path / "hold.csv"
-    rows = "".join(f"{k / 20},0,0,-0.011,0\n" for k in range(2401))
-    hold.write_text("t_s,x_m,y_m,z_m,buttons\n" + rows)
+    hold = held_stylus_csv(tmp_path / "hold.csv")  # the outcome is fixed: a time-out
     fake = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", "device", "fake", "--port", str(port),
          "--recording", str(hold)],  # streams until stopped

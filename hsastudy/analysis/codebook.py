@@ -8,6 +8,9 @@ field table (`records.TICK_FIELDS`), so the log and the package describe them on
 from __future__ import annotations
 
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS
+from hsastudy.vocab import AttemptStatus, Outcome
+
+_FINAL = ", ".join(o.value for o in Outcome if o.final)
 
 ANALYZE = "hsastudy analyze"
 SURVEY = "hsastudy survey (the participant's answer)"
@@ -26,8 +29,8 @@ TABLES: dict[str, dict[str, tuple[str, str, str]]] = {
         "block": ("", "block of the condition in the participant's order (1-based)", "schedule"),
         "trial": ("", "trial index in the participant's schedule (1-based)", "schedule"),
         "attempt": ("", "attempt of the trial (1 = first; more after a re-run)", "file name"),
-        "outcome": ("", "success, crash or timeout (empty: the attempt did not end)", LOG),
-        "status": ("", "the attempt's status: complete, aborted, incomplete, ...", ANALYZE),
+        "outcome": ("", f"{_FINAL} (empty: the attempt did not end)", LOG),
+        "status": ("", f"the attempt's status: {', '.join(AttemptStatus)}", ANALYZE),
         "used": ("", "whether the analysis uses this attempt (the latest complete one)", ANALYZE),
         "reason": ("", "why the attempt is not used (empty when it is)", ANALYZE),
         "duration_s": ("s", "trial time from the start to the end", LOG),

@@ -7,6 +7,14 @@ logs: on Linux the kernel sends each worker SIGTERM the moment the parent dies (
 PR_SET_PDEATHSIG; a trial in flight is then aborted and its log closed, as for Ctrl-C), and a
 watchdog thread ends the worker shortly after (an idle worker would otherwise wait forever on
 its siblings' copy of the task pipe).
+
+Why a process pool here and Dask in `batch.executor`, two executors: this pool's work reads and
+writes the study's own files (a participant's logs and manifest, the analysis cache), which
+exist only on this machine and hold personal data, so it never leaves the machine and must stop
+when the command stops; the batch's tasks are pure functions of seeds (whole synthetic studies)
+that may run on a cluster, survive a lost worker and resume from kept results. Dask's local
+cluster would do the first job too, but at the price of its start-up (a TLS scheduler, seconds)
+on every `analyze` and `demo`, and of workers that outlive a killed parent unless nannied.
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ pure function of its arguments (seeds included), so the results are the same wha
 number of workers or machines. A worker that dies mid-task costs only that task: the scheduler
 runs it again elsewhere, and a task that fails is retried. The caller keeps each result as it
 arrives (`on_result`), so an interrupted run loses nothing that finished, and a rerun skips
-the keys already kept.
+the keys already kept. (The study's own file work, which must stay on this machine, runs on
+`hsastudy.workers`' process pool instead: why, there.)
 """
 
 from __future__ import annotations

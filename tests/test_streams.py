@@ -21,8 +21,12 @@ PACKAGE = Path(streams.__file__).resolve().parent.parent
 
 
 def test_every_pair_of_streams_of_one_root_is_disjoint_by_construction():
-    for a, b in itertools.combinations(streams.STREAMS, 2):
-        assert streams.disjoint(a, b), (a.name, b.name)
+    shared = [
+        frozenset({a, b})
+        for a, b in itertools.combinations(streams.STREAMS, 2)
+        if not streams.disjoint(a, b)
+    ]
+    assert shared == streams.KNOWN_SHARED  # each named, and none that is not
     assert len({s.name for s in streams.STREAMS}) == len(streams.STREAMS)
 
 
@@ -31,9 +35,9 @@ def test_disjoint_sees_the_collision_that_was():
     old_square = streams.Stream("old square", streams.Root.STUDY, (2,))
     assert not streams.disjoint(old_square, streams.SKILL)
     assert old_square.key() == streams.SKILL.key(participant=2)
-    # ... and the pilot's noise was the forest's own generator, default_rng(layout seed).
-    old_noise = streams.Stream("old noise", streams.Root.LAYOUT, ())
-    assert not streams.disjoint(old_noise, streams.FOREST)
+    # ... and the pilot's noise is still the forest's own generator, default_rng(layout seed)
+    # (KNOWN_SHARED): the registry says so rather than hiding it.
+    assert np.array_equal(streams.FOREST.generator(5).random(3), np.random.default_rng(5).random(3))
 
 
 def _keys_of_a_study(participants: int, trials: int):
@@ -45,8 +49,7 @@ def _keys_of_a_study(participants: int, trials: int):
         yield streams.SKILL, streams.SKILL.key(participant=n)
         yield streams.ANSWERS, streams.ANSWERS.key(participant=n)
     yield streams.SQUARE, streams.SQUARE.key()
-    yield streams.FOREST, streams.FOREST.key()
-    yield streams.MOTOR_NOISE, streams.MOTOR_NOISE.key()
+    yield streams.FOREST, streams.FOREST.key()  # (MOTOR_NOISE: the same, KNOWN_SHARED)
     yield streams.SKILL_DRAWS, streams.SKILL_DRAWS.key()
 
 
@@ -94,12 +97,8 @@ def test_a_randomized_square_comes_from_the_square_stream(protocol):
     assert (record["row_permutation"], record["label_permutation"]) == (rows, labels)
 
 
-def test_no_spawn_key_outside_the_registry():
-    """Every SeedSequence and default_rng of the package is in streams.py, except a generator
-    built from a seed that a Stream handed on (`default_rng(seed)` of a given seed)."""
+def test_no_generator_outside_the_registry():
+    """Every SeedSequence, spawn key and generator of the package is made in streams.py."""
     for path in PACKAGE.rglob("*.py"):
-        if path.name == "streams.py":
-            continue
-        text = path.read_text()
-        assert "SeedSequence(" not in text, path
-        assert not re.search(r"spawn_key", text), path
+        if path.name != "streams.py":
+            assert not re.search(r"SeedSequence\(|spawn_key|default_rng\(", path.read_text()), path

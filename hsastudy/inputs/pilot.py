@@ -296,7 +296,7 @@ class SyntheticPilot(SourceBase):
         self.params = pilot_params(protocol, skill, self.dt, delay)
         self.state = np.zeros(kernel_pilot.PS_SIZE)
         self.ring = np.zeros((delay + 1, 5))
-        self.rng = np.random.default_rng(seed)
+        self.rng = streams.MOTOR_NOISE.generator(seed)
         self._noise = np.zeros((0, 2))
         self._k = 0
         self.seed = seed

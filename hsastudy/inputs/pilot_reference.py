@@ -22,6 +22,7 @@ from hsastudy.inputs.pilot import (
     plan_route,
 )
 from hsastudy.records import INSPECT, YAW_CCW, YAW_CW, Sample
+from hsastudy.study import streams
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Protocol
 
@@ -40,7 +41,7 @@ class ReferencePilot(SourceBase):
         self.layout = layout
         self.legs = plan_route(layout, skill.margin_m)
         self.leg = 0
-        self.rng = np.random.default_rng(seed)
+        self.rng = streams.MOTOR_NOISE.generator(seed)
         self._seen: deque = deque()
         self._delay_ticks = max(0, round(skill.reaction_s / self.dt))
         self._noise = np.zeros(2)

@@ -1,6 +1,6 @@
 """Forest and target layouts: sampling from a passed-in seed, and the rules a layout must meet.
 
-A layout is drawn by sequential rejection sampling from `numpy.random.default_rng(seed)` (PCG64,
+A layout is drawn by sequential rejection sampling from `streams.FOREST` of its seed (PCG64,
 identical on every platform), checked against every rule of the protocol, and redrawn from the same
 generator until it passes — so a seed always gives the same layout, byte for byte.
 """
@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.study import streams
 from hsastudy.study.protocol import Protocol
 
 CANDIDATES_PER_OBJECT = 64  # darts thrown per tree/target before a draw is abandoned
@@ -342,7 +343,7 @@ def generate_layout(seed: int, p: Protocol) -> Layout:
 
     Raises HsaStudyError naming the rule that failed most if max_attempts draws all fail.
     """
-    rng = np.random.default_rng(seed)
+    rng = streams.FOREST.generator(seed)
     failures: Counter[str] = Counter()
     for _ in range(p.layout.max_attempts):
         layout, broken = _draw(rng, p)

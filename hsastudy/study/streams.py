@@ -2,12 +2,17 @@
 
 A stream is `SeedSequence(root seed, spawn_key)`. The same root and key give the same numbers,
 so two streams that share both are one stream drawn twice: the Latin square's randomisation and
-synthetic participant S02's skill once were (both `(study seed, (2,))`), and a synthetic pilot's
-motor noise was the very generator its forest was drawn from (both `default_rng(layout seed)`).
-Every draw starts from a `Stream` of this registry, and `STREAMS` keeps the keys of one root
-apart by construction: two templates of the same length differ in a fixed position
-(`disjoint`, checked by tests/test_streams.py). PCG64 from a SeedSequence gives the same
-numbers on every machine.
+synthetic participant S02's skill once were (both `(study seed, (2,))`). Every draw starts
+from a `Stream` of this registry, and `STREAMS` keeps the keys of one root apart by
+construction: two templates of the same length differ in a fixed position (`disjoint`, checked
+by tests/test_streams.py), but for the one pair named in `KNOWN_SHARED`. PCG64 from a
+SeedSequence gives the same numbers on every machine.
+
+Still shared (`KNOWN_SHARED`): the synthetic pilot's motor noise is drawn from
+`default_rng(layout seed)`, the very generator its forest was drawn from, so a trial's noise
+is a function of its trees. Giving the noise its own key, `(1,)`, is one line in
+`inputs/pilot.py`, but it changes every synthetic flight: the calibrated pilot population
+(docs/calibration.md) and the demo's documented findings would have to be measured again.
 
 | stream                            | root           | spawn key               |
 |-----------------------------------|----------------|-------------------------|
@@ -17,7 +22,7 @@ numbers on every machine.
 | a synthetic participant's skill   | study seed     | (participant,)          |
 | a synthetic participant's answers | study seed     | (participant, 99)       |
 | the forest of a trial             | layout seed    | ()                      |
-| the synthetic pilot's motor noise | layout seed    | (1,)                    |
+| the synthetic pilot's motor noise | layout seed    | () (shared: see above)  |
 | the skill's draws                 | skill seed     | (7,)                    |
 | the studies of a power analysis   | power seed     | (participants, study)   |
 
@@ -86,7 +91,7 @@ SQUARE = Stream("the Latin square's randomisation", Root.STUDY, (2, 0, 0))
 SKILL = Stream("a synthetic participant's skill", Root.STUDY, ("participant",), seed_bits=32)
 ANSWERS = Stream("a synthetic participant's answers", Root.STUDY, ("participant", 99))
 FOREST = Stream("the forest of a trial", Root.LAYOUT, ())
-MOTOR_NOISE = Stream("the synthetic pilot's motor noise", Root.LAYOUT, (1,))
+MOTOR_NOISE = Stream("the synthetic pilot's motor noise", Root.LAYOUT, ())
 SKILL_DRAWS = Stream("the skill's draws", Root.SKILL, (7,))
 POWER_STUDIES = Stream(
     "the studies of a power analysis", Root.POWER, ("participants", "study"), seed_bits=31
@@ -103,6 +108,11 @@ STREAMS: tuple[Stream, ...] = (
     SKILL_DRAWS,
     POWER_STUDIES,
 )
+
+
+# Pairs of streams that are one stream today, each named, to be given keys of their own.
+# Strict: tests/test_streams.py fails once a pair is disjoint and its line is still here.
+KNOWN_SHARED: list[frozenset[Stream]] = [frozenset({FOREST, MOTOR_NOISE})]
 
 
 def disjoint(a: Stream, b: Stream) -> bool:

@@ -35,8 +35,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # (numpy is imported where a stream is drawn: checking an id needs none)
+    import numpy as np
 
 SEED_BITS = 53  # seeds stay exact in every JSON reader (JavaScript's doubles too)
 SEED_MASK = (1 << SEED_BITS) - 1
@@ -72,15 +74,21 @@ class Stream:
         return tuple(values[f] if isinstance(f, str) else f for f in self.template)
 
     def sequence(self, root_seed: int, **values: int) -> np.random.SeedSequence:
+        import numpy as np
+
         return np.random.SeedSequence(root_seed, spawn_key=self.key(**values))
 
     def generator(self, root_seed: int, **values: int) -> np.random.Generator:
         """A PCG64 generator of the stream."""
+        import numpy as np
+
         return np.random.default_rng(self.sequence(root_seed, **values))
 
     def seed(self, root_seed: int, **values: int) -> int:
         """The low `seed_bits` bits of the stream's first 64-bit word: the root seed of the
         streams below it (32 bits: the first 32-bit word)."""
+        import numpy as np
+
         words = self.sequence(root_seed, **values).generate_state(1, dtype=np.uint64)
         return int(words[0]) & ((1 << self.seed_bits) - 1)
 

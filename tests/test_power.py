@@ -115,6 +115,7 @@ def _start(args):
     )
 
 
+@pytest.mark.slow  # a scheduler and three worker processes: 80 s on a loaded 2-core machine
 def test_power_on_a_loopback_scheduler_survives_a_killed_worker(protocol, tmp_path,
                                                                 reference_table):  # fmt: skip
     port = free_port()

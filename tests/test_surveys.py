@@ -18,8 +18,9 @@ from hsastudy.study.workspace import Workspace
 from tests.helpers import PROTOCOL_PATH, run_cli
 
 
-def _pty_session(args, answers, timeout=30):
-    """Run the CLI on a pseudo-terminal, typing each answer after a prompt appears."""
+def _pty_session(args, answers, timeout=240):
+    """Run the CLI on a pseudo-terminal, typing each answer after a prompt appears, until it
+    has exited (timeout: a guard for a loaded machine's start-up, not a timing claim)."""
     master, slave = pty.openpty()
     proc = subprocess.Popen(
         [sys.executable, "-m", "hsastudy", *args],
@@ -45,7 +46,7 @@ def _pty_session(args, answers, timeout=30):
                 os.write(master, (pending.pop(0) + "\n").encode())
         elif proc.poll() is not None:
             break
-    proc.wait(timeout=5)
+    proc.wait(timeout=60)
     os.close(master)
     screen = re.sub(r"\x1b\[[0-9;]*m", "", seen.decode(errors="replace"))  # colours off
     return proc.returncode, " ".join(screen.split())

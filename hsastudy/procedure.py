@@ -32,6 +32,7 @@ from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.pilot_surveys import answer_surveys
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import ParticipantRun, practice_flights
+from hsastudy.study import streams
 from hsastudy.study.schedule import participant_number
 from hsastudy.study.surveys import SurveyStore, ranking_complete
 from hsastudy.vocab import AttemptStatus, Outcome
@@ -287,9 +288,12 @@ class ParticipantSession:
                 "v_avg": float(np.mean(ok)) if ok else float("nan"),
             }
         haptic = {c.name: c.haptic for c in self.prun.protocol.conditions}
-        key = (participant_number(self.participant), 99, list(StepKind).index(step.kind),
-               step.block or 0)  # fmt: skip
-        rng = np.random.default_rng(np.random.SeedSequence(study_seed, spawn_key=key))
+        rng = streams.STEP_ANSWERS.generator(
+            study_seed,
+            participant=participant_number(self.participant),
+            step=list(StepKind).index(step.kind),
+            block=step.block or 0,
+        )
         answers = answer_surveys(stats, haptic, rng)
         if step.kind is StepKind.RANKING:
             return answers["rank"]

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from hsastudy.procedure import StepKind
 from hsastudy.study import streams
 from hsastudy.study.schedule import (
     layout_seed,
@@ -48,6 +49,10 @@ def _keys_of_a_study(participants: int, trials: int):
             yield streams.LAYOUT_SYNTHETIC, streams.LAYOUT_SYNTHETIC.key(participant=n, trial=t)
         yield streams.SKILL, streams.SKILL.key(participant=n)
         yield streams.ANSWERS, streams.ANSWERS.key(participant=n)
+        for step in range(len(StepKind)):
+            for block in range(11):  # (0: none; at most 10 conditions, one block each)
+                key = streams.STEP_ANSWERS.key(participant=n, step=step, block=block)
+                yield streams.STEP_ANSWERS, key
     yield streams.SQUARE, streams.SQUARE.key()
     yield streams.FOREST, streams.FOREST.key()  # (MOTOR_NOISE: the same, KNOWN_SHARED)
     yield streams.SKILL_DRAWS, streams.SKILL_DRAWS.key()

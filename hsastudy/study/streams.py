@@ -21,13 +21,15 @@ is a function of its trees. Giving the noise its own key, `(1,)`, is one line in
 | the Latin square's randomisation  | study seed     | (2, 0, 0)               |
 | a synthetic participant's skill   | study seed     | (participant,)          |
 | a synthetic participant's answers | study seed     | (participant, 99)       |
+| ... in one step of a session      | study seed     | (participant, 99, step, block) |
 | the forest of a trial             | layout seed    | ()                      |
 | the synthetic pilot's motor noise | layout seed    | () (shared: see above)  |
 | the skill's draws                 | skill seed     | (7,)                    |
 | the studies of a power analysis   | power seed     | (participants, study)   |
 
 participant: the number of the id (P07, S07: 7); trial: its index in the schedule (0 is the
-practice flight). A seed handed on as an integer (a layout seed, a skill seed, a power
+practice flight); step: the session step's kind (its position in `procedure.StepKind`), block:
+the step's block (0: none). A seed handed on as an integer (a layout seed, a skill seed, a power
 study's seed) is the root of the streams below it.
 """
 
@@ -98,6 +100,11 @@ LAYOUT_SYNTHETIC = Stream("a synthetic trial layout", Root.STUDY, (1, "participa
 SQUARE = Stream("the Latin square's randomisation", Root.STUDY, (2, 0, 0))
 SKILL = Stream("a synthetic participant's skill", Root.STUDY, ("participant",), seed_bits=32)
 ANSWERS = Stream("a synthetic participant's answers", Root.STUDY, ("participant", 99))
+STEP_ANSWERS = Stream(
+    "a synthetic participant's answers in a session step",
+    Root.STUDY,
+    ("participant", 99, "step", "block"),
+)
 FOREST = Stream("the forest of a trial", Root.LAYOUT, ())
 MOTOR_NOISE = Stream("the synthetic pilot's motor noise", Root.LAYOUT, ())
 SKILL_DRAWS = Stream("the skill's draws", Root.SKILL, (7,))
@@ -111,6 +118,7 @@ STREAMS: tuple[Stream, ...] = (
     SQUARE,
     SKILL,
     ANSWERS,
+    STEP_ANSWERS,
     FOREST,
     MOTOR_NOISE,
     SKILL_DRAWS,

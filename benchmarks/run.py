@@ -478,6 +478,19 @@ def bench_figures(p: Protocol, repeats: int) -> dict:
     return {"figures_s": statistics.median(walls), "runs_s": walls}
 
 
+def _steal_ticks() -> list[int]:
+    """Per CPU, the time (USER_HZ ticks, 10 ms) the hypervisor ran something else while this
+    virtual machine's CPU wanted to run (/proc/stat's steal): on our 2-core VM the live loop's
+    late wake-ups followed it, with nothing of ours in the loop (a bare 1 kHz Deadline loop
+    under SCHED_FIFO: 3 late ticks of 15,000 with 3-4 ticks of steal, 39 with 7-8). Empty
+    where /proc/stat is missing."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(line.split()[8]) for line in f if line.startswith("cpu") and line[3] != " "]
+    except (OSError, IndexError, ValueError):
+        return []
+
+
 def _spin() -> None:
     while True:
         pass
@@ -577,6 +590,7 @@ def bench_live(
                 time.sleep(0.05)
         fake.start()
         busy.start()
+        steal0 = _steal_ticks()
         deadline = time.perf_counter() + 10.0
         while src.last is None and time.perf_counter() < deadline:  # the device is up
             src.poll()
@@ -600,6 +614,7 @@ def bench_live(
         src.close()
     out = {"rate_hz": rate_hz, "seconds": seconds, "busy_second_core": True,
            "console": console, "foxglove": foxglove, **src.stats.summary()}  # fmt: skip
+    out["steal_ms_per_cpu"] = [10 * (b - a) for a, b in zip(steal0, _steal_ticks(), strict=True)]
     if received is not None:
         out["foxglove_ticks_received"] = received.get("/hsa/tick", 0)
     if view:

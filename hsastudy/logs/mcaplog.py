@@ -20,9 +20,11 @@ from pathlib import Path
 from typing import IO
 
 import numpy as np
+import orjson
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, DataEnd, Footer, Message, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from hsastudy.errors import HsaStudyError
@@ -152,20 +154,23 @@ def _messages(stream: IO[bytes]):
     The generator's return value (StopIteration.value) is (complete, problem, corrupt): corrupt
     is True when a CRC did not match (the bytes were changed after they were written).
     """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    reader = StreamReader(stream, skip_magic=False, validate_crcs=True, record_size_limit=1 << 30)
+    topics: dict[int, str] = {}  # channel id -> topic
+    reader = _Reader(stream, skip_magic=False, emit_chunks=True, validate_crcs=True,
+                     record_size_limit=1 << 30)  # fmt: skip
     complete = False
     try:
         for r in reader.records:
-            if isinstance(r, Schema):
-                schemas[r.id] = r
+            if isinstance(r, Chunk):
+                for channel, value in _chunk_records(r):
+                    if channel < 0:
+                        topics[-1 - channel] = value
+                    elif channel in topics:
+                        yield topics[channel], value
             elif isinstance(r, Channel):
-                channels[r.id] = r
+                topics[r.id] = r.topic
             elif isinstance(r, Message):
-                ch = channels.get(r.channel_id)
-                if ch is not None:
-                    yield ch.topic, r
+                if r.channel_id in topics:
+                    yield topics[r.channel_id], r
             elif isinstance(r, (DataEnd, Footer)):
                 complete = True
     except CRCValidationError as exc:
@@ -176,6 +181,53 @@ def _messages(stream: IO[bytes]):
     except Exception as exc:  # noqa: BLE001  (damaged bytes raise many kinds: zstd, magic, ...)
         return False, f"damaged data after the last good record ({type(exc).__name__})", True
     return complete, None if complete else "no footer", False
+
+
+class _Reader(StreamReader):
+    """mcap's StreamReader without decoding message-index records (their bytes are still read
+    and go into the data section's CRC): we never use them, and decoding them entry by entry
+    took a quarter of reading a log. (`_read_record` is mcap's per-record hook.)"""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHANNEL_HEAD = struct.Struct("<HHI")  # id, schema id, topic length
+
+
+def _chunk_records(chunk: Chunk):
+    """The channels and messages of a chunk, its CRC checked (mcap's own decompression and
+    check): (-1 - channel id, topic) for a channel, (channel id, Message) for a message. Parsed
+    from the decompressed bytes with struct; mcap's field-by-field reader took two thirds of
+    reading a log (cProfile of analyze's cold read). A record that runs past the chunk's end
+    raises EndOfFile, as mcap's reader does."""
+    data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = data_stream.read(size) if size else b""
+    pos = 0
+    while pos < size:
+        if pos + _RECORD_HEAD.size > size:
+            raise EndOfFile()
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        pos += _RECORD_HEAD.size
+        end = pos + length
+        if end > size:
+            raise EndOfFile()
+        if opcode == Opcode.MESSAGE:
+            channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos)
+            body = data[pos + _MESSAGE_HEAD.size : end]
+            yield channel, Message(channel, log_time, body, publish_time, sequence)
+        elif opcode == Opcode.CHANNEL:
+            channel, _, n = _CHANNEL_HEAD.unpack_from(data, pos)
+            start = pos + _CHANNEL_HEAD.size
+            if start + n > end:
+                raise EndOfFile()
+            yield -1 - channel, str(data[start : start + n], "utf-8")
+        pos = end
 
 
 def raw_messages(path: str | Path) -> list[tuple[str, int, bytes]]:
@@ -236,7 +288,7 @@ def _tick_arrays(raw: list[bytes]):
     """The decoded ticks: arrays of TICK_ARRAYS (a field added after a log was written reads as
     its kind's zero), of each TICK_EXTRAS field the ticks carry (null becomes NaN), n_inspected,
     and the list of solver statuses. A missing field of the original table is malformed."""
-    decoded = [json.loads(b) for b in raw]
+    decoded = [orjson.loads(b) for b in raw]  # (a quarter of a log's read with json.loads)
     later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
     extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
     arrays: dict[str, np.ndarray] = {}

@@ -30,6 +30,9 @@ from hsastudy.vocab import ParticipantKind
 PNG_METADATA: dict[str, Any] = {"Software": None}
 PDF_METADATA: dict[str, Any] = {"Creator": None, "Producer": None, "CreationDate": None}
 PNG_DPI = 300
+# zlib level 1 for the PNGs: 3x faster to encode than Pillow's default 6 (258 against 751 ms
+# for a 2100 x 1140 group picture) for files 14 % larger; the encoding was a tenth of `figures`.
+PNG_PIL: dict[str, Any] = {"compress_level": 1}
 STYLE: dict[str, Any] = {
     "font.size": 8,
     "axes.titlesize": 8,
@@ -107,7 +110,8 @@ def save_both(fig: Figure, path_stem: Path, panels_dir: Path | None = None) -> N
     fig.set_dpi(PNG_DPI)
     canvas.draw()
     rgba = np.asarray(canvas.buffer_rgba())
-    imsave(path_stem.with_suffix(".png"), rgba, format="png", dpi=PNG_DPI, metadata=PNG_METADATA)
+    imsave(path_stem.with_suffix(".png"), rgba, format="png", dpi=PNG_DPI, metadata=PNG_METADATA,
+           pil_kwargs=dict(PNG_PIL))  # fmt: skip
     if panels_dir is None:
         return
     panels_dir.mkdir(parents=True, exist_ok=True)
@@ -127,6 +131,7 @@ def save_both(fig: Figure, path_stem: Path, panels_dir: Path | None = None) -> N
                 format="png",
                 dpi=PNG_DPI,
                 metadata=PNG_METADATA,
+                pil_kwargs=dict(PNG_PIL),
             )
 
 

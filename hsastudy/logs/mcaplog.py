@@ -284,11 +284,20 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
     return TrialLog(str(path), trial, arrays, status, events, complete, problem, corrupt)
 
 
+def _tick_json(data: bytes):
+    """A tick's JSON: orjson (json.loads was a quarter of reading a log), or json where orjson
+    refuses what the writer may write (Infinity, NaN: h_min with no barrier)."""
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(data)
+
+
 def _tick_arrays(raw: list[bytes]):
     """The decoded ticks: arrays of TICK_ARRAYS (a field added after a log was written reads as
     its kind's zero), of each TICK_EXTRAS field the ticks carry (null becomes NaN), n_inspected,
     and the list of solver statuses. A missing field of the original table is malformed."""
-    decoded = [orjson.loads(b) for b in raw]  # (a quarter of a log's read with json.loads)
+    decoded = [_tick_json(b) for b in raw]
     later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
     extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
     arrays: dict[str, np.ndarray] = {}

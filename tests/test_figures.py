@@ -432,3 +432,9 @@ def test_figures_redo_nothing_unless_the_data_are_newer_than_the_analysis(tables
     os.utime(log, (made + 10, made + 10))  # a trial flown after the analysis
     assert not analysis_is_current(root, tables)
     assert not analysis_is_current(root, tmp_path)  # no analysis at all
+
+
+def test_every_group_is_drawn_once_longest_first():
+    from hsastudy.analysis.paper import GROUPS, LONGEST_FIRST
+
+    assert sorted(LONGEST_FIRST) == sorted(GROUPS) and len(set(LONGEST_FIRST)) == len(GROUPS)

@@ -27,6 +27,9 @@ from hsastudy.study.surveys import (
 from hsastudy.vocab import ParticipantKind
 
 GROUPS = ("failures", "metrics", "tlx", "post", "rankings")
+# The order the groups are handed to the workers: the longest first (measured, s at load 12:
+# post 5.3, tlx 4.4, metrics 4.3, rankings 2.1, failures 1.5), so no long one starts last.
+LONGEST_FIRST = ("post", "tlx", "metrics", "rankings", "failures")
 ANALYSIS_FILES = ("stats.json", "trials.csv", "means.csv", "tlx.csv", "post.csv", "rankings.csv")
 # The task metrics' panel titles and axis labels (analyze.TASK_MEASURES' labels, tested equal:
 # here so that drawing needs no statistics library).
@@ -183,7 +186,7 @@ def draw_paper_figures(
     analysis unless given); `workers` processes (1: in this one). Returns the groups drawn."""
     summary = read_summary(tables)
     kind = kind or kind_of(tables, summary)
-    jobs = [(tables, out, g, kind) for g in GROUPS]
+    jobs = [(tables, out, g, kind) for g in LONGEST_FIRST]
     if workers <= 1:
         for job in jobs:
             _draw_task(job)

@@ -6,6 +6,7 @@ import shutil
 import pandas as pd
 import pytest
 
+from hsastudy.analysis import logindex
 from hsastudy.analysis.analyze import analyse
 from hsastudy.demo import synthetic_source
 from hsastudy.runner import run_trial
@@ -154,6 +155,9 @@ def test_a_log_whose_size_or_mtime_changed_is_hashed_again(protocol, study, tmp_
         os.utime(log, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
         touched = analyse(study, tmp_path, conditions)
         assert touched["cache"]["cached"] == 14
+        with pytest.MonkeyPatch.context() as mp:  # its new mtime is in the index: not hashed
+            mp.setattr(logindex, "file_sha256", lambda path: pytest.fail(f"{path} hashed"))
+            assert analyse(study, tmp_path, conditions)["cache"]["cached"] == 14
         flipped = bytearray(saved)
         flipped[len(saved) // 2] ^= 0x01
         log.write_bytes(bytes(flipped))

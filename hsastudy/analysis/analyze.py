@@ -149,7 +149,7 @@ def collect_trials(
     todo: list[tuple[str, Path]] = []
     for p in files:
         key = p.relative_to(root).as_posix()
-        entry, _ = index.lookup(key, p.stat(), p)
+        entry = index.lookup(key, p.stat(), p)
         if entry is None:
             todo.append((key, p))
         else:
@@ -178,7 +178,7 @@ def collect_trials(
         e = found[p.relative_to(root).as_posix()]
         rows.append({**_row(e.facts, ws, p, e.sha256, schedules, manifests),
                      "file": str(p.relative_to(root))})  # fmt: skip
-    if todo or index.rejected or len(index.entries) != len(found):
+    if found != index.entries:  # (a log read, gone, touched, or an entry dropped)
         index.save(found)
     table = pd.DataFrame(rows)
     info = {"files": len(files), "cached": hits, "damaged_entries": index.rejected}

@@ -94,18 +94,17 @@ class LogIndex:
             else:
                 self.entries[key] = entry
 
-    def lookup(self, key: str, st: os.stat_result, path: Path) -> tuple[Indexed | None, str | None]:
-        """(the entry, None) when the file is the one indexed; else (None, its sha256 if it had
-        to be hashed to tell, else None)."""
+    def lookup(self, key: str, st: os.stat_result, path: Path) -> Indexed | None:
+        """The entry when the file is the one indexed (the same size and mtime, or hashed
+        again and the same bytes: then with its new mtime), else None."""
         entry = self.entries.get(key)
         if entry is None:
-            return None, None
+            return None
         if (entry.size, entry.mtime_ns) == (st.st_size, st.st_mtime_ns):
-            return entry, None
-        digest = file_sha256(path)
-        if digest == entry.sha256:
-            return Indexed(st.st_size, st.st_mtime_ns, digest, entry.facts), None
-        return None, digest
+            return entry
+        if file_sha256(path) == entry.sha256:
+            return Indexed(st.st_size, st.st_mtime_ns, entry.sha256, entry.facts)
+        return None
 
     def save(self, entries: dict[str, Indexed]) -> None:
         """Write exactly these entries (each with its check), atomically."""

@@ -5,10 +5,10 @@
 Uses hsastudy's public API only (it is not part of the package). Rows: the safety filter's back
 ends per tick (exact, OSQP warm, cvxpy per tick if installed), the engine without a log, a
 logged 120 s trial, the whole synthetic study, power (4 sizes), `hsastudy --version`'s start-up,
-analyze cold/cached, the live loop at 1 kHz
-against the fake device (alone, and with the status console, a Foxglove client, the
-participant's view), the view's frame rate, layout generation, and `hsastudy figures`.
-Non-finite values are written as null.
+analyze cold/cached, status and verify on 192 logs, a bare 1 kHz pacer (the machine's own late
+ticks), the live loop at 1 kHz against the fake device (alone, and with the status console, a
+Foxglove client, the participant's view), the view's frame rate, layout generation, and
+`hsastudy figures`. Non-finite values are written as null.
 """
 
 from __future__ import annotations
@@ -622,6 +622,39 @@ def bench_live(
     return out
 
 
+def bench_live_baseline(rate_hz: float = 1000.0, seconds: float = 30.0) -> dict:
+    """The machine's own share of late ticks: a bare 1 kHz Deadline loop (no engine, no
+    socket, nothing of hsastudy's but the pacer), paced as the live loop is (`realtime`:
+    SCHED_FIFO where permitted, GC off, 1 ns timer slack), the other core kept busy. A tick is
+    late when it wakes more than a period after its deadline (what makes the live loop
+    overrun); with the steal of each CPU over the run."""
+    import multiprocessing
+
+    from hsastudy.inputs.deadline import Deadline
+    from hsastudy.inputs.live.source import SPIN_S, realtime
+
+    busy = multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
+    busy.start()
+    period = 1.0 / rate_hz
+    n = round(seconds * rate_hz)
+    late = np.empty(n)
+    try:
+        time.sleep(1.0)  # (the spinner running)
+        steal0 = _steal_ticks()
+        clock = Deadline(period, SPIN_S)
+        with realtime():
+            for k in range(n):
+                clock.wait()
+                late[k] = time.perf_counter() - clock.due
+        steal = [10 * (b - a) for a, b in zip(steal0, _steal_ticks(), strict=True)]
+    finally:
+        busy.terminate()
+        busy.join(timeout=2)
+    return {"rate_hz": rate_hz, "ticks": n, "late_pct": float(100.0 * (late > period).mean()),
+            "p99_late_ms": float(np.percentile(late, 99) * 1e3),
+            "max_late_ms": float(late.max() * 1e3), "steal_ms_per_cpu": steal}  # fmt: skip
+
+
 LIVE_SETUPS = {"neither": {}, "console": {"console": True}, "foxglove": {"foxglove": True},
                "both": {"console": True, "foxglove": True}, "view": {"view": True}}  # fmt: skip
 
@@ -725,6 +758,7 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
     section("cli_startup", bench_cli_startup)
     section("study_and_analyze", lambda: bench_study_and_analyze(p, 1))
     results.update(results["study_and_analyze"])
+    section("live_baseline", lambda: bench_live_baseline(seconds=10.0 if quick else 30.0))
     section("live_1khz", lambda: bench_live(p, seconds=10.0 if quick else 30.0))
     section("view", lambda: bench_view(p, 50 if quick else 300))
     section("figures", lambda: bench_figures(p, 1 if quick else 3))
@@ -841,6 +875,7 @@ def main(argv=None) -> int:
     cs = results["cli_startup"]
     con.print(f"hsastudy --version: {cs['version_s']:.3f} s ({cs['ratio']:.1f}x python -c pass)")
     con.print(f"live 1 kHz: {results['live_1khz']}")
+    con.print(f"a bare 1 kHz pacer, the same machine: {results['live_baseline']}")
     v = results["view"]
     con.print(
         f"participant view {v['size'][0]}x{v['size'][1]}: picture {v['render_median_ms']:.1f} ms "

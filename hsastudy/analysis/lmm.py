@@ -22,7 +22,8 @@ one trial like a mean of four). What is computed, as R's lme4 + lmerTest + emmea
   df, and every pairwise contrast a − b with SE, Satterthwaite df, t and the Tukey-adjusted p
   (studentized range at that df), as emmeans' `pairs(emmeans(m, ~ condition), adjust = "tukey")`.
 
-Pure numpy/scipy: dense matrices, fine for the thousands of rows of a study.
+Pure numpy/scipy. The REML search (about 70 evaluations) sums per subject, O(n) each (`_Groups`);
+the one fit at the optimum uses dense n x n matrices, fine for the thousands of rows of a study.
 """
 
 from __future__ import annotations

@@ -151,7 +151,7 @@ def ending_text(events: list[dict], n_targets: int) -> str:
         return f"success: every target inspected ({seen} of {n_targets})"
     if outcome == Outcome.TIMEOUT:
         return f"timed out ({targets})"
-    return f"aborted{' (' + str(reason) + ')' if reason else ''} ({targets})"
+    return f"{Outcome.ABORTED}{' (' + str(reason) + ')' if reason else ''} ({targets})"
 
 
 @njit(cache=True, fastmath=True)

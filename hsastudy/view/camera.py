@@ -148,10 +148,11 @@ def ending_text(events: list[dict], n_targets: int) -> str:
         at = f" at {speed:.2f} m/s" if isinstance(speed, float) else ""
         return f"crashed into a trunk{at} ({targets})"
     if outcome == Outcome.SUCCESS:
-        return f"success: every target inspected ({seen} of {n_targets})"
+        return f"{Outcome.SUCCESS}: every target inspected ({seen} of {n_targets})"
     if outcome == Outcome.TIMEOUT:
         return f"timed out ({targets})"
-    return f"{Outcome.ABORTED}{' (' + str(reason) + ')' if reason else ''} ({targets})"
+    why = f" ({reason})" if reason else ""
+    return f"{Outcome.ABORTED}{why} ({targets})"
 
 
 @njit(cache=True, fastmath=True)

@@ -115,9 +115,18 @@ def _summary(**measures):
 
 def test_a_study_like_the_paper_reproduces_every_task_finding():
     table = replication_table(_summary(), modelled_surveys=True).set_index("finding")
-    for f in ("failures", "t_collision", "disagreement", "v_avg"):
+    for f in ("failures_NA", "failures_HSC", "t_collision", "disagreement", "v_avg"):
         assert table.loc[f, "reproduced"] == "yes" and table.loc[f, "evidence"] == "data", f
-    assert "NA 26/48" in table.loc["failures", "ours"]
+    assert table.loc["failures_NA", "ours"] == "26/48"
+    assert table.loc["failures_NA", "ours_value"] == 26
+    # SA and HSA never fail by the filter's construction: reported, flagged, not evidence
+    for f in ("failures_SA", "failures_HSA"):
+        assert table.loc[f, "reproduced"] == "yes" and table.loc[f, "by_construction"] == "yes"
+        assert table.loc[f, "evidence"] == "by construction"
+    assert table.loc["t_collision", "by_construction"] == "partly"
+    assert table.loc["disagreement", "by_construction"] == "no"
+    # partial eta squared of the paper's own F(3,27) = 6.7912: 3F / (3F + 27)
+    assert table.loc["t_collision", "np2_paper"] == pytest.approx(3 * 6.7912 / (3 * 6.7912 + 27))
     # no questionnaires in this summary: those rows say so, and a synthetic study's are modelled
     assert table.loc["tlx_mental", "reproduced"] == "no data"
     assert table.loc["tlx_mental", "note"] == "no answers or logs for this measure"
@@ -143,6 +152,6 @@ def test_what_is_not_reproduced_says_why():
     assert table.loc["v_avg", "reproduced"] == "no"
     assert table.loc["v_avg", "note"] == "significant here, not in the paper"
     assert table.loc["t_collision", "reproduced"] == "no"
-    assert table.loc["t_collision", "note"] == "not found here: HSA < HSC, SA < NA"
+    assert table.loc["t_collision", "note"].startswith("not found here: HSA < HSC, SA < NA; ")
     assert table.loc["disagreement", "reproduced"] == "not testable"
     assert table.loc["disagreement", "ours"] == "not testable: zero variance"

@@ -7,6 +7,8 @@ import numpy as np
 import pandas as pd
 import pingouin as pg
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy import stats as sps
 
 from hsastudy.analysis import stats
@@ -237,3 +239,30 @@ def test_no_pair_is_significant_after_a_non_significant_corrected_omnibus():
     assert ab["p"] < 0.001
     # the same data with the omnibus significant: that pair is called significant
     assert stats.tukey_rm(pd.DataFrame(wide, columns=list("ABCD")))[0]["significant"]
+
+
+@given(st.integers(3, 15), st.integers(2, 5), st.integers(0, 2**31 - 1))
+def test_generalised_eta_squared_is_pingouins(n, k, seed):
+    """ges (Olejnik & Algina 2003) against pingouin's rm_anova "ng2", on random complete tables
+    with subject and condition effects."""
+    rng = np.random.default_rng(seed)
+    y = rng.normal(size=(n, 1)) * 2 + rng.normal(size=(1, k)) + rng.normal(size=(n, k))
+    wide = pd.DataFrame(y, columns=[f"c{j}" for j in range(k)])
+    long = wide.reset_index().melt(id_vars="index", var_name="cond", value_name="v")
+    ref = pg.rm_anova(long, dv="v", within="cond", subject="index").iloc[0]["ng2"]
+    assert stats.generalised_eta_squared(y) == pytest.approx(ref, rel=1e-9)
+
+
+@given(st.integers(3, 15), st.floats(0.05, 2.0), st.integers(0, 2**31 - 1))
+def test_tost_pairs_are_pingouins_paired_tost(n, bound, seed):
+    """Each pair's TOST p equals pingouin.tost(paired=True) at the same bound; the overall p
+    is the largest (intersection-union)."""
+    rng = np.random.default_rng(seed)
+    y = rng.normal(size=(n, 1)) + rng.normal(scale=0.3, size=(n, 3)) + [0.0, 0.1, -0.2]
+    wide = pd.DataFrame(y, columns=["NA", "HSC", "SA"])
+    out = stats.tost_paired(wide, bound)
+    for t in out["pairs"]:
+        ref = pg.tost(wide[t["a"]], wide[t["b"]], bound=bound, paired=True).iloc[0]["pval"]
+        assert t["p"] == pytest.approx(ref, rel=1e-9, abs=1e-15)
+    assert out["p"] == max(t["p"] for t in out["pairs"])
+    assert out["equivalent"] == (out["p"] < 0.05)

@@ -21,7 +21,7 @@ import pandas as pd
 from hsastudy.analysis import formatting, stats
 from hsastudy.analysis.logindex import AnalysisMemo, Indexed, LogIndex, read_log, write_if_changed
 from hsastudy.analysis.metrics import trial_metrics
-from hsastudy.analysis.replication import replication_table
+from hsastudy.analysis.replication import equivalence_bounds, replication_table
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog, read_trial
 from hsastudy.study import protocol as protocol_mod
@@ -250,6 +250,7 @@ def task_statistics(
 ) -> dict[str, dict]:
     """rANOVA (+ Tukey) per task measure; participants who flew but lack a condition are dropped."""
     everyone = sorted(trials.loc[trials["used"], "participant"].unique())
+    bounds = equivalence_bounds()
     out = {}
     for m in TASK_MEASURES:
         sub = means[means["measure"] == m]
@@ -260,8 +261,9 @@ def task_statistics(
         full = sub.set_index(["participant", "condition"])["value"].reindex(grid).reset_index()
         try:
             out[m] = stats.analyse_measure(
-                full, "value", "condition", "participant", conditions, alpha
-            )
+                full, "value", "condition", "participant", conditions, alpha,
+                equivalence_bound=bounds.get(m),
+            )  # fmt: skip
         except HsaStudyError as exc:
             out[m] = {"error": str(exc)}
         if "anova" in out[m]:

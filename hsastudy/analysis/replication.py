@@ -2,8 +2,12 @@
 
 How a finding is judged reproduced:
 
-- failures: the pattern — NA fails more often than HSC, HSC at least once, SA and HSA never
-  (the paper: 26, 8, 0, 0 of 48); the counts are shown, not required to match.
+- failures, one row per condition: NA fails more often than HSC, HSC at least once (the
+  paper: 26 and 8 of 48); the counts are shown with their posterior-predictive percentile, not
+  required to match. SA and HSA never fail (the paper: 0, 0): that holds by the filter's
+  construction, so those rows are flagged `by_construction` and their evidence is "by
+  construction", not data. T_collision is flagged "partly": SA and HSA never touch a trunk, so
+  its four pairs are two one-sample tests (NA > 0, HSC > 0).
 - a repeated-measures ANOVA: the same verdict at p < .05 (significant or not; ours is the
   corrected omnibus, `stats.OMNIBUS_CORRECTION`), and every pair the paper calls significant
   significant here too, in the paper's direction; pairs the paper does not mention are not judged.
@@ -16,10 +20,17 @@ How a finding is judged reproduced:
 Questionnaire and ranking rows of a synthetic study are marked `modelled`: the synthetic pilot's
 answers come from a hand-written model of its own trials (`inputs.pilot_surveys`), so agreement
 there is built in, not evidence.
+
+Beside each F: partial η² (the paper's from its F and df; ours) and our generalised η²; for
+V_avg, the paper's "no difference", a TOST equivalence test at the bound the findings file
+states; for the task numbers, where `hsastudy calibrate` has shipped its posterior predictive
+(`paper_predictive.json`), the 5-95 % range of whole synthetic studies and the percentile of the
+paper's value in it.
 """
 
 from __future__ import annotations
 
+import json
 import tomllib
 from importlib import resources
 
@@ -28,7 +39,9 @@ import pandas as pd
 from hsastudy.analysis.formatting import f_text, p_text
 from hsastudy.analysis.stats import ALPHA
 
-COLUMNS = ["finding", "paper", "ours", "reproduced", "evidence", "note"]
+COLUMNS = ["finding", "paper", "ours", "reproduced", "evidence", "by_construction",
+           "paper_value", "ours_value", "pp_p05", "pp_p95", "pp_percentile",
+           "np2_paper", "np2_ours", "ges_ours", "tost_bound", "tost_p", "note"]  # fmt: skip
 
 
 def paper_findings() -> list[dict]:
@@ -104,23 +117,85 @@ def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions
     return out
 
 
+PREDICTIVE = "paper_predictive.json"  # the shipped posterior predictive (`hsastudy calibrate`)
+SAFE = ("SA", "HSA")  # their zero failures hold by the filter's construction
+
+
+def equivalence_bounds() -> dict[str, float]:
+    """{measure: the smallest effect of interest of its equivalence test} (paper_findings.toml)."""
+    return {f["measure"]: f["equivalence_bound"] for f in paper_findings()
+            if "equivalence_bound" in f}  # fmt: skip
+
+
+def shipped_predictive() -> dict[str, dict]:
+    """{number: {"paper", "p05", "p50", "p95", "percentile"}}: the posterior predictive of whole
+    synthetic studies under the calibrated population (hsastudy/paper_predictive.json, written
+    by `hsastudy calibrate`), or {} where none is shipped."""
+    path = resources.files("hsastudy").joinpath(PREDICTIVE)
+    if not path.is_file():
+        return {}
+    return json.loads(path.read_text("utf-8"))["numbers"]
+
+
+def _np2(F: float, df1: float, df2: float) -> float:
+    return F * df1 / (F * df1 + df2)
+
+
+def _numbers(name: str, predictive: dict) -> dict:
+    """The posterior-predictive columns of one number."""
+    pp = predictive.get(name)
+    if not pp:
+        return {}
+    return {"pp_p05": pp["p05"], "pp_p95": pp["p95"], "pp_percentile": pp["percentile"]}
+
+
+def _failure_rows(f: dict, summary: dict, conditions: list[str], predictive: dict) -> list[dict]:
+    """One row per condition's failure count: NA > HSC > 0 is the participants' pattern; SA and
+    HSA at 0 hold by construction (the filter), reported but not evidence."""
+    by = {r["condition"]: r for r in summary["failures"]}
+    n = {c: by.get(c, {}).get("failures", 0) for c in conditions}
+    of = {c: by.get(c, {}).get("trials", 0) for c in conditions}
+    rows = []
+    for c, paper in f["counts"].items():
+        if c not in n:
+            continue
+        if c in SAFE:
+            ok = n[c] == 0
+            note = "the filter never lets the UAV touch a trunk: true by design, not evidence"
+        elif c == "NA":
+            ok = n["NA"] > n.get("HSC", 0)
+            note = "judged: more failures than HSC; the count against the paper's: its percentile"
+        else:
+            ok = 0 < n[c] < n.get("NA", 0)
+            note = "judged: at least one failure, fewer than NA; the count: its percentile"
+        rows.append({
+            "finding": f"failures_{c}", "paper": f"{paper}/{f['of']}", "ours": f"{n[c]}/{of[c]}",
+            "reproduced": "yes" if ok else "no",
+            "evidence": "by construction" if c in SAFE else "data",
+            "by_construction": "yes" if c in SAFE else "no",
+            "paper_value": float(paper), "ours_value": float(n[c]),
+            **_numbers(f"failures_{c}", predictive), "note": note,
+        })  # fmt: skip
+    return rows
+
+
 def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
-    """One row per finding of the paper, judged on an analysis summary (`analysis.analyse`)."""
+    """One row per finding of the paper, judged on an analysis summary (`analysis.analyse`); the
+    failures one row per condition. Numeric columns: the paper's value and ours (a count, or
+    F), the posterior-predictive 5-95 % range and the percentile of the paper's value
+    (`shipped_predictive`), partial η² (paper and ours) and generalised η² (ours: the paper's
+    F and df do not determine it), and for a "no difference" the equivalence test (TOST)."""
     conditions = summary["conditions"]
+    predictive = shipped_predictive()
     rows = []
     groups = {"task": summary["measures"], "tlx": summary.get("tlx", {}),
               "post": summary.get("post", {})}  # fmt: skip
     for f in paper_findings():
-        evidence = "data"
+        evidence, extra = "data", dict[str, object](by_construction="no")
         if f["kind"] == "failures":
-            by = {r["condition"]: r for r in summary["failures"]}
-            n = {c: by.get(c, {}).get("failures", 0) for c in conditions}
-            of = {c: by.get(c, {}).get("trials", 0) for c in conditions}
-            paper = ", ".join(f"{c} {f['counts'][c]}/{f['of']}" for c in f["counts"])
-            ours = ", ".join(f"{c} {n[c]}/{of[c]}" for c in f["counts"] if c in n)
-            ok = failure_pattern_holds(n)
-            note = "the pattern NA > HSC > SA = HSA = 0 is judged, not the counts"
-        elif f["kind"] == "anova":
+            rows += _failure_rows(f, summary, conditions, predictive)
+            continue
+        if f["kind"] == "anova":
             evidence = "modelled" if modelled_surveys and f["group"] != "task" else "data"
             result = groups[f["group"]].get(f["measure"])
             paper = _paper_anova(f)
@@ -128,6 +203,26 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
                 ours, ok, note = "no data", None, "no answers or logs for this measure"
             else:
                 ours, ok, note = _judge_anova(f, result, conditions)
+            if "F" in f:
+                extra |= {"paper_value": f["F"], "np2_paper": _np2(f["F"], *f["df"])}
+            if f["group"] == "task":
+                extra |= _numbers(f"F_{f['id']}", predictive)
+            a = (result or {}).get("anova")
+            if a:
+                extra |= {"ours_value": a["F"], "np2_ours": a.get("np2"), "ges_ours": a.get("ges")}
+            eq = (result or {}).get("equivalence")
+            if eq:
+                extra |= {"tost_bound": eq["bound"], "tost_p": eq["p"]}
+                verdict = "equivalent" if eq["equivalent"] else "not shown equivalent"
+                note = (f"{note}; " if note else "") + (
+                    f"TOST, every pair within ±{eq['bound']:g}: {verdict} ({p_text(eq['p'])})"
+                )
+            if f["id"] == "t_collision":
+                extra["by_construction"] = "partly"
+                note = (f"{note}; " if note else "") + (
+                    "SA and HSA never touch a trunk (the filter), so their T_collision is 0 by "
+                    "design and the four pairs test only NA > 0 and HSC > 0"
+                )
         elif f["kind"] == "q6":
             evidence = "modelled" if modelled_surveys else "data"
             q6 = summary.get("q6", {})
@@ -162,5 +257,5 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
         verdict = ("yes" if ok else "no") if ok is not None else (
             "no data" if ours == "no data" else "not testable")  # fmt: skip
         rows.append({"finding": f["id"], "paper": paper, "ours": ours, "reproduced": verdict,
-                     "evidence": evidence, "note": note})  # fmt: skip
+                     "evidence": evidence, **extra, "note": note})  # fmt: skip
     return pd.DataFrame(rows, columns=COLUMNS)

@@ -150,10 +150,47 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
         "W": W,
         "p_spher": p_spher,
         "np2": F * df1 / (F * df1 + df2) if math.isfinite(F) else float("nan"),
+        "ges": generalised_eta_squared(y),
         "n_subjects": n,
         "subjects": [str(s) for s in wide.index],
         "dropped": list(dropped or []),
     }
+
+
+def generalised_eta_squared(y: np.ndarray) -> float:
+    """Generalised η² of a one-way within-subjects design (Olejnik & Algina 2003; Bakeman
+    2005): SS_condition / (SS_condition + SS_subjects + SS_error), from a complete (n, k)
+    table. Unlike partial η² it keeps the between-subject variance in the denominator, so it
+    compares with between-subjects designs; it cannot be computed from F and df alone."""
+    grand = y.mean()
+    ss_cond = y.shape[0] * float(((y.mean(axis=0) - grand) ** 2).sum())
+    ss_subj = y.shape[1] * float(((y.mean(axis=1) - grand) ** 2).sum())
+    ss_total = float(((y - grand) ** 2).sum())
+    ss_err = ss_total - ss_cond - ss_subj
+    return ss_cond / (ss_cond + ss_subj + ss_err) if ss_total > 0 else float("nan")
+
+
+def tost_paired(wide: pd.DataFrame, bound: float, alpha: float = ALPHA) -> dict:
+    """Equivalence of every pair of conditions by two one-sided paired t-tests (TOST, Schuirmann
+    1987; Lakens 2017) against the smallest effect of interest ±bound (the measure's unit): per
+    pair (a, b), d = y_a − y_b, p = max(P(t ≥ (mean d + bound)/SE), P(t ≤ (mean d − bound)/SE))
+    on n − 1 df. All conditions are equivalent when every pair is (intersection-union: the
+    largest pair p, no correction needed). Returns {"bound", "p", "equivalent", "pairs": [{"a",
+    "b", "diff", "p"}]}."""
+    n = wide.shape[0]
+    pairs: list[dict] = []
+    for a, b in itertools.combinations(wide.columns, 2):
+        d = wide[a].to_numpy(float) - wide[b].to_numpy(float)
+        se = float(d.std(ddof=1) / math.sqrt(n))
+        m = float(d.mean())
+        if se > 0:
+            p = max(float(sps.t.sf((m + bound) / se, n - 1)),
+                    float(sps.t.cdf((m - bound) / se, n - 1)))  # fmt: skip
+        else:
+            p = 0.0 if abs(m) < bound else 1.0
+        pairs.append({"a": str(a), "b": str(b), "diff": m, "p": p})
+    p_all = max(float(t["p"]) for t in pairs)
+    return {"bound": bound, "p": p_all, "equivalent": p_all < alpha, "pairs": pairs}
 
 
 def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA, omnibus: bool = True) -> list[dict]:
@@ -195,20 +232,25 @@ def analyse_measure(
     subject: str,
     levels: list[str] | None = None,
     alpha: float = ALPHA,
+    equivalence_bound: float | None = None,
 ) -> dict:
     """rANOVA and Tukey pairs: {"anova": {...}, "significant": bool, "posthoc": [...],
     "exploratory": bool}. `significant` is the corrected omnibus (`p_omnibus` < alpha); when it
-    is not, the pairs are exploratory and none is significant."""
+    is not, the pairs are exploratory and none is significant. With equivalence_bound, also
+    "equivalence": `tost_paired` at that bound."""
     wide, dropped = to_wide(data, dv, within, subject, levels)
     anova = rm_anova(wide, dropped)
     significant = anova["p_omnibus"] < alpha
     posthoc = tukey_rm(wide, alpha, omnibus=significant)
-    return {
+    out = {
         "anova": anova,
         "significant": significant,
         "posthoc": posthoc,
         "exploratory": not significant,
     }
+    if equivalence_bound is not None:
+        out["equivalence"] = tost_paired(wide, equivalence_bound, alpha)
+    return out
 
 
 def friedman_kendall(wide: pd.DataFrame) -> dict:

@@ -123,6 +123,7 @@ app.add_typer(view.app, name="view")
 app.command()(demo.demo)
 app.command()(simulation.power)
 app.command()(simulation.sweep)
+app.command()(simulation.calibrate)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
+
+if TYPE_CHECKING:
+    from rich.progress import TaskID
 
 SchedulerOpt = Annotated[
     str | None,
@@ -172,4 +175,63 @@ def sweep(
         f"{n_cells - len(refused)} cells x {seeds} seeds in {time.perf_counter() - t0:.0f} s: "
         f"{escape(str(out_dir / 'sweep.csv'))} ({len(table)} rows), "
         f"{escape(str(out_dir / 'sweep_replication.csv'))} and a figure per key"
+    )
+
+
+def calibrate(
+    budget: Annotated[
+        int,
+        typer.Option(min=10, max=100_000, help="Whole synthetic studies to fly (design + check)."),
+    ] = 400,
+    seed: Annotated[int, typer.Option(min=0, help="Base seed of the design and the studies.")] = 1,
+    scheduler: SchedulerOpt = None,
+    security: SecurityOpt = None,
+    workers: WorkersOpt = None,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Folder (default: results/calibration).")
+    ] = None,
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """Calibrate the synthetic study's free parameters against the paper's numbers (Dask)."""
+    from hsastudy.batch.calibrate import CACHE, run_calibration
+    from hsastudy.batch.executor import check_scheduler, check_workers
+
+    check_workers(workers)
+    check_scheduler(scheduler, security)
+    ctx = context(study, protocol, None)
+    out_dir = out_dir or ctx.results / "calibration"
+    t0 = time.perf_counter()
+    with progress_bar() as bar:
+        tasks: dict[str, TaskID] = {}
+
+        def tell(phase: str, done: int, total: int) -> None:
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(f"{phase} studies", total=total)
+            bar.update(tasks[phase], completed=done, total=total)
+
+        try:
+            result = run_calibration(ctx.protocol, budget, out_dir, seed, scheduler, workers,
+                                     progress=tell, security=security, warn=_warn)  # fmt: skip
+        except KeyboardInterrupt:
+            err.print(
+                "[yellow]interrupted:[/] the studies already done are kept in "
+                f"{escape(str(out_dir / CACHE))}; the same command resumes"
+            )
+            raise typer.Exit(130) from None
+    shown = Table("parameter", "median", "90 % interval", "prior", title="posterior")
+    for p in result["posterior"]:
+        shown.add_row(p["parameter"], f"{p['median']:.4g}", f"{p['q05']:.4g} – {p['q95']:.4g}",
+                      f"{p['prior_low']:g} – {p['prior_high']:g}")  # fmt: skip
+    out.print(shown)
+    shown = Table("number", "paper", "predictive 5–95 %", "percentile", title="predictive")
+    for n in result["predictive"]:
+        flag = " (by construction)" if n["by_construction"] else ""
+        shown.add_row(n["number"] + flag, f"{n['paper']:g}", f"{n['p05']:.3g} – {n['p95']:.3g}",
+                      f"{n['percentile']:.0f}")  # fmt: skip
+    out.print(shown)
+    out.print(
+        f"{budget} studies in {time.perf_counter() - t0:.0f} s (effective posterior sample "
+        f"{result['effective_sample_size']:.0f}): {escape(str(out_dir / 'calibration.json'))}, "
+        "posterior.csv, predictive.csv, predictive.json"
     )

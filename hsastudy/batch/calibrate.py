@@ -196,8 +196,9 @@ def protocol_at(base: Protocol, values: dict[str, float]) -> Protocol:
         mean = values.get(f"pilot.{name}", pilot[name][0]) if name in MEAN_SD else pilot[name][0]
         setting[f"pilot.{name}"] = [mean, spread * REFERENCE_CV[name] * mean]
     a, r = values["control.cbf_pole"], values["control.cbf_pole_ratio"]
-    setting["control.cbf_k1"] = a * a * r
-    setting["control.cbf_k2"] = a * (1 + r)
+    k2 = a * (1 + r)
+    setting["control.cbf_k1"] = min(a * a * r, k2 * k2 / 4)  # (a double root, not round-off's)
+    setting["control.cbf_k2"] = k2
     for key in ("trial.crash_speed_mps", "control.haptic_gain_n_per_mps2"):
         setting[key] = values[key]
     return cell_protocol(base, setting)
@@ -436,7 +437,7 @@ def run_calibration(
         "effective_sample_size": ess,
         "posterior": posterior,
         "predictive": numbers,
-        "sensitivity": sensitivity(surrogate, median_u),
+        "sensitivity": sensitivity(surrogate, median_u, w, prior),
         "shipped": protocol_setting(base, values_at(median_u)),
     }
     atomic_write_text(out / "calibration.json", json_text(result))
@@ -445,7 +446,44 @@ def run_calibration(
 
     atomic_write_text(out / "posterior.csv", pd.DataFrame(posterior).to_csv(index=False))
     atomic_write_text(out / "predictive.csv", pd.DataFrame(numbers).to_csv(index=False))
+    atomic_write_text(out / "calibration.md", markdown(result))
     return result
+
+
+def markdown(result: dict) -> str:
+    """The tables of docs/calibration.md, from a calibration.json record."""
+    lines = [
+        f"Budget {result['budget']} studies: {result['design_studies']} design, "
+        f"{result['predictive_studies']} posterior predictive; seed {result['seed']}; surrogate "
+        f"mean {result['surrogate']}; effective posterior sample "
+        f"{result['effective_sample_size']:.0f} of {PRIOR_DRAWS} prior draws.",
+        "",
+        "| parameter | prior | posterior median | 90 % interval | unit | why this range |",
+        "|---|---|---|---|---|---|",
+    ]
+    for p in result["posterior"]:
+        lines.append(f"| `{p['parameter']}` | {p['prior_low']:g} – {p['prior_high']:g} | "
+                     f"{p['median']:.3g} | {p['q05']:.3g} – {p['q95']:.3g} | {p['unit']} | "
+                     f"{p['why']} |")  # fmt: skip
+    lines += ["", "| number | paper | posterior predictive 5 % – 50 % – 95 % | percentile of "
+              "the paper's value | fitted | by construction |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for n in result["predictive"]:
+        lines.append(f"| {n['number']} | {n['paper']:g} | {n['p05']:.3g} – {n['p50']:.3g} – "
+                     f"{n['p95']:.3g} | {n['percentile']:.0f} | "
+                     f"{'yes' if n['calibrated'] else 'no'} | "
+                     f"{'yes' if n['by_construction'] else 'no'} |")  # fmt: skip
+    lines += ["", "Surrogate mean of each fitted number with one parameter at its posterior 5 % / "
+              "50 % / 95 % point, the others at their medians:", "",
+              "| parameter | values | " + " | ".join(CALIBRATED) + " |",
+              "|---" * (len(CALIBRATED) + 2) + "|"]  # fmt: skip
+    for name, s in result["sensitivity"].items():
+        cells = [" / ".join(f"{v:.3g}" for v in s[n]) for n in CALIBRATED]
+        values = " / ".join(f"{v:.3g}" for v in s["values"])
+        lines.append(f"| `{name}` | {values} | " + " | ".join(cells) + " |")
+    shipped = ", ".join(f"`{k}` = {json.dumps(v)}" for k, v in result["shipped"].items())
+    lines += ["", f"Shipped (the posterior medians): {shipped}.", ""]
+    return "\n".join(lines)
 
 
 def protocol_setting(base: Protocol, values: dict[str, float]) -> dict[str, object]:
@@ -456,14 +494,15 @@ def protocol_setting(base: Protocol, values: dict[str, float]) -> dict[str, obje
     return {f"{s}.{k}": p[s][k] for s, names in keys.items() for k in names}
 
 
-def sensitivity(surrogate: Surrogate, u: np.ndarray, step: float = 0.1) -> dict[str, dict]:
-    """How each calibrated number's surrogate mean (on its own scale, back-transformed) moves
-    when one parameter moves by ±step of its prior range from u: {parameter: {number: (low,
-    at u, high)}}."""
+def sensitivity(surrogate: Surrogate, u: np.ndarray, w: np.ndarray, prior: np.ndarray) -> dict:
+    """How each calibrated number's surrogate mean moves when one parameter goes from its
+    posterior 5 % point to its 95 % point, the others at their posterior medians u (d,):
+    {parameter: {"values": [at 5 %, 50 %, 95 %], number: [mean at each]}} (numbers on their own
+    scale: counts, F, df)."""
     out = {}
     for i, p in enumerate(PARAMETERS):
         rows = np.repeat(u[None, :], 3, axis=0)
-        rows[:, i] = np.clip(u[i] + np.array([-step, 0.0, step]), 0, 1)
+        rows[:, i] = weighted_quantile(prior[:, i], w, [0.05, 0.5, 0.95])
         mean = surrogate.mean(rows)
         out[p.name] = {
             "values": [float(p.value(x)) for x in rows[:, i]],

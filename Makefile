@@ -55,22 +55,16 @@ paper-figures: install
 bench: .venv-bench/.installed
 	.venv-bench/bin/python benchmarks/run.py --out results/bench.json
 
-# The sweeps behind the shipped free parameters (docs/calibration.md; ~20 min on 2 cores).
+# The evidence behind the shipped free parameters (docs/calibration.md): the simulation-based
+# calibration of the synthetic population, the crash speed, Kf and the CBF gains (`hsastudy
+# calibrate`, ~30 min on 2 shared cores), then the gains sweeps of the filter section.
 CAL := .venv/bin/hsastudy sweep --seed 7
 calibration: install
+	.venv/bin/hsastudy calibrate --budget 400 --seed 1 --out results/calibration/sbi
 	$(CAL) --out results/calibration/gains --seeds 10 \
 	  --set control.cbf_k1=36,64,100,144 --set control.cbf_k2=12,16,20,24
 	$(CAL) --out results/calibration/gains_low --seeds 10 \
 	  --set control.cbf_k1=4,16 --set control.cbf_k2=4,8
-	$(CAL) --out results/calibration/haptic_gain --seeds 20 \
-	  --set control.haptic_gain_n_per_mps2=0.0075,0.01,0.015
-	$(CAL) --out results/calibration/pilot --seeds 6 \
-	  --set 'pilot.margin_m=[0.03,0.01],[0.045,0.015],[0.06,0.02],[0.12,0.03]' \
-	  --set trial.crash_speed_mps=1.0,1.3,1.5
-	$(CAL) --out results/calibration/velocity_tau --seeds 10 \
-	  --set control.velocity_tau_s=0.01,0.02,0.05
-	$(CAL) --out results/calibration/lag --seeds 4 \
-	  --set 'plant.model="lag"' --set plant.lag_tau_s=0.005,0.01,0.02,0.05,0.1
 
 lint: install
 	$(PY) -m ruff check hsastudy tests benchmarks

@@ -65,6 +65,8 @@ calibration: install
 	  --set control.cbf_k1=36,64,100,144 --set control.cbf_k2=12,16,20,24
 	$(CAL) --out results/calibration/gains_low --seeds 10 \
 	  --set control.cbf_k1=4,16 --set control.cbf_k2=4,8
+	$(CAL) --out results/calibration/lag --seeds 4 \
+	  --set 'plant.model="lag"' --set plant.lag_tau_s=0.005,0.01,0.02,0.05,0.1
 
 lint: install
 	$(PY) -m ruff check hsastudy tests benchmarks

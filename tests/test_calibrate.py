@@ -125,8 +125,10 @@ def test_the_bulk_numbers_are_the_one_study_analysis(protocol):
                 assert numbers[f"pairs_{f['id']}"][0] == found
 
 
+@pytest.mark.timeout(900)  # a local cluster's start on a loaded machine: minutes
 def test_a_tiny_budget_runs_end_to_end(protocol, tmp_path):
-    result = cal.run_calibration(protocol, 10, tmp_path, seed=3, workers=1)
+    # (4 participants a study: the machinery, not the paper's design, is under test)
+    result = cal.run_calibration(protocol, 10, tmp_path, seed=3, workers=1, participants=4)
     assert result["design_studies"] + result["predictive_studies"] == 10
     lines = (tmp_path / cal.CACHE).read_text().splitlines()
     assert len(lines) == 10
@@ -139,7 +141,7 @@ def test_a_tiny_budget_runs_end_to_end(protocol, tmp_path):
     shipped = result["shipped"]
     assert shipped["control.cbf_k2"] ** 2 >= 4 * shipped["control.cbf_k1"] * (1 - 1e-12)
     # a rerun flies nothing: every study is kept
-    again = cal.run_calibration(protocol, 10, tmp_path, seed=3, workers=1)
+    again = cal.run_calibration(protocol, 10, tmp_path, seed=3, workers=1, participants=4)
     assert again["predictive"] == result["predictive"]
     assert len((tmp_path / cal.CACHE).read_text().splitlines()) == 10
     assert math.isfinite(result["effective_sample_size"])

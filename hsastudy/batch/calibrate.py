@@ -210,7 +210,9 @@ def study_seed(base_seed: int, phase: int, index: int) -> int:
     return int(ss.generate_state(1)[0]) & 0x7FFFFFFF
 
 
-def batch_numbers(base: Protocol, points: list[list[float]], seeds: list[int]) -> list[dict]:
+def batch_numbers(
+    base: Protocol, points: list[list[float]], seeds: list[int], participants: int = PARTICIPANTS
+) -> list[dict]:
     """The paper's vector of one study per (unit-cube point, seed), as plain floats (a dask
     task)."""
     measures = list(TASK_MEASURES)
@@ -218,7 +220,7 @@ def batch_numbers(base: Protocol, points: list[list[float]], seeds: list[int]) -
     out = []
     for u, seed in zip(points, seeds, strict=True):
         protocol = protocol_at(base, values_at(np.asarray(u)))
-        values, crashes = study_values(protocol, PARTICIPANTS, seed, measures)
+        values, crashes = study_values(protocol, participants, seed, measures)
         numbers = study_numbers(values[None], crashes[None], conditions, measures)
         out.append({k: float(v[0]) for k, v in numbers.items()})
     return out
@@ -327,9 +329,10 @@ def design_points(n: int, seed: int) -> np.ndarray:
 
 
 # ---- the run ---------------------------------------------------------------------------------
-def _key(phase: str, k: int, u, seed: int, base: Protocol) -> str:
+def _key(phase: str, k: int, u, seed: int, base: Protocol, participants: int) -> str:
     digest = hashlib.sha256(json.dumps([round(float(x), 12) for x in u]).encode()).hexdigest()
-    return f"{phase}{k}-s{seed}-u{digest[:12]}-{base.hash[:12]}-{base.pilot_hash[:12]}"
+    return (f"{phase}{k}-n{participants}-s{seed}-u{digest[:12]}-{base.hash[:12]}-"
+            f"{base.pilot_hash[:12]}")  # fmt: skip
 
 
 def fly(
@@ -343,10 +346,11 @@ def fly(
     progress: Callable[[int, int], None] | None,
     security: Path | None,
     warn: Callable[[str], None] | None,
+    participants: int = PARTICIPANTS,
 ) -> list[dict]:
     """Fly one study per (point, seed), kept in the cache; their numbers, in order."""
     meta = {
-        _key(phase, k, u, s, base): (k, u, s)
+        _key(phase, k, u, s, base, participants): (k, u, s)
         for k, (u, s) in enumerate(zip(points, seeds, strict=True))
     }
 
@@ -358,7 +362,8 @@ def fly(
     def tasks(missing: list[str]) -> list[Task]:
         return [
             Task(tuple(keys), batch_numbers,
-                 (base, [meta[k][1].tolist() for k in keys], [meta[k][2] for k in keys]))
+                 (base, [meta[k][1].tolist() for k in keys], [meta[k][2] for k in keys],
+                  participants))
             for keys in batches(missing, workers, MAX_BATCH)
         ]  # fmt: skip
 
@@ -382,10 +387,12 @@ def run_calibration(
     progress: Callable[[str, int, int], None] | None = None,
     security: Path | None = None,
     warn: Callable[[str], None] | None = None,
+    participants: int = PARTICIPANTS,
 ) -> dict:
     """Design, surrogate, posterior, predictive (see the module); writes calibration.json,
-    posterior.csv, predictive.csv and predictive.json (the packaged form) under out; returns
-    the calibration.json record. progress(phase, done, total)."""
+    posterior.csv, predictive.csv, predictive.json (the packaged form) and calibration.md
+    under out; returns the calibration.json record. progress(phase, done, total).
+    participants: per study (the paper's 12; fewer only to test the machinery)."""
     if budget < MIN_BUDGET:
         raise HsaStudyError(f"--budget must be at least {MIN_BUDGET} studies, got {budget}")
     check_scheduler(scheduler, security)
@@ -399,7 +406,7 @@ def run_calibration(
 
     U = design_points(n_design, seed)
     design = fly(base, "d", U, [study_seed(seed, 0, k) for k in range(n_design)], cache,
-                 scheduler, workers, tell("design"), security, warn)  # fmt: skip
+                 scheduler, workers, tell("design"), security, warn, participants)  # fmt: skip
     paper = {n.name: n.paper for n in paper_vector()}
     y_obs = np.array([transform(n, paper[n]) for n in CALIBRATED])
     surrogate = Surrogate.fit(U, vectors(design))
@@ -416,7 +423,8 @@ def run_calibration(
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
     picks = rng.choice(len(prior), size=n_pred, p=w) if n_pred else np.array([], int)
     predictive = fly(base, "p", prior[picks], [study_seed(seed, 1, k) for k in range(n_pred)],
-                     cache, scheduler, workers, tell("predictive"), security, warn)  # fmt: skip
+                     cache, scheduler, workers, tell("predictive"), security, warn,
+                     participants)  # fmt: skip
     numbers = []
     for n in paper_vector():
         sims = np.array([r[n.name] for r in predictive], dtype=float)
@@ -431,7 +439,7 @@ def run_calibration(
         "design_studies": n_design,
         "predictive_studies": n_pred,
         "seed": seed,
-        "participants": PARTICIPANTS,
+        "participants": participants,
         "base_protocol": base.hash,
         "surrogate": surrogate.degree,
         "effective_sample_size": ess,

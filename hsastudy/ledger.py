@@ -24,7 +24,7 @@ from pathlib import Path
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import integrity
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import Attempt, assess, parse_trial_file_name
+from hsastudy.study.attempts import HEADER_KEYS, Attempt, assess, parse_trial_file_name
 from hsastudy.study.manifest import (
     CLOSED,
     FOUND,
@@ -38,7 +38,6 @@ from hsastudy.study.manifest import (
 from hsastudy.study.workspace import Workspace, participant_lock
 from hsastudy.vocab import AttemptStatus
 
-HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
 PARALLEL_FROM = 8  # files to read before a pool of processes pays for itself
 
 
@@ -204,6 +203,7 @@ class AttemptIndex:
             recorded_sha256=entry.sha256 if entry is not None else None,
             sha256=state.sha256,
             recorded_as=None if not elsewhere or path.name in elsewhere else elsewhere[0],
+            study_id=self.ws.study_id,
         )
         return Attempt(path, trial, condition, attempt, status, f["outcome"], reason,
                        entry is not None, state.sha256)  # fmt: skip
@@ -284,14 +284,24 @@ def verify_study(ws: Workspace, protocol, repair: bool = False) -> list[integrit
     nothing contradicts, and upgrade legacy entries; nothing is ever removed.
     """
     indexes = {}
+    found: list[integrity.Finding] = []
     for pid in ws.participants():
-        schedule = ws.read_schedule(pid) if ws.schedule_path(pid).exists() else None
+        try:
+            schedule = ws.read_schedule(pid) if ws.schedule_path(pid).exists() else None
+        except HsaStudyError as exc:  # a damaged schedule: its logs cannot be judged
+            found.append(integrity.Finding(pid, "schedule.json", str(exc), True))
+            continue
         indexes[pid] = AttemptIndex(ws, pid, schedule)
     read_all(indexes.values(), fresh=True)
-    found: list[integrity.Finding] = []
     for pid, ix in indexes.items():
         admitted: list[Attempt] = []
         before = ix.manifest
+        other_study = None
+        if ix.schedule is not None:
+            try:
+                ws.check_same_study(pid, ix.schedule)
+            except HsaStudyError as exc:
+                other_study = str(exc)
         if repair and ix.schedule is not None:
             with participant_lock(ws, pid):
                 admitted = ix.settle()
@@ -299,6 +309,7 @@ def verify_study(ws: Workspace, protocol, repair: bool = False) -> list[integrit
             pid,
             schedule=ix.schedule,
             protocol_ok=ix.schedule is None or protocol.matches(ix.schedule["protocol_hash"]),
+            other_study=other_study,
             manifest=before,
             folder=_listing(ws.trials_dir(pid)),
             attempts=ix.attempts(),

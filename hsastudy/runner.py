@@ -139,6 +139,7 @@ def trial_record(
         "wall_clock_start": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "dt_s": protocol.control.dt_s,
         "schedule_hash": schedule["schedule_hash"],
+        "study_id": schedule.get("study_id"),
     }
 
 
@@ -187,6 +188,7 @@ class ParticipantRun:
                 f"{self.schedule['protocol_hash'][:12]}, not this one "
                 f"({protocol.hash[:12]}); use the same protocol file"
             )
+        ws.check_same_study(participant, self.schedule)
         self.rows = {t["index"]: t for t in self.schedule["trials"]}
         self.index = AttemptIndex(ws, participant, self.schedule)
         self.make_source = make_source

@@ -76,7 +76,8 @@ def test_tables_and_exclusions(protocol, study, tmp_path):
         assert fit["lmm"]["n_subjects"] == ok["participant"].nunique() > complete
         assert fit["lmm"]["n_obs"] == len(ok)
     assert "lmm" in stats["lmm"]["v_avg_mps"]  # speed varies: this one is always testable
-    assert (tmp_path / "stats.md").read_text().startswith("| measure |")
+    held, table = (tmp_path / "stats.md").read_text().split("\n\n", 1)
+    assert held == "Participants: synthetic (3)" and table.startswith("| measure |")
     assert "\\toprule" in (tmp_path / "stats.tex").read_text()
 
 

@@ -129,7 +129,7 @@ def test_a_damaged_analysis_cache_is_rebuilt(protocol, scheduled, tmp_path):
     for damage in ("{not json", '{"version": 4, "entries": [1, 2]}', '{"version": 4}'):
         (out / ".cache").mkdir(parents=True, exist_ok=True)
         (out / ".cache" / "metrics.json").write_text(damage)
-        res = run_cli("analyze", "--root", scheduled, "--out", out)
+        res = run_cli("analyze", "--root", scheduled, "--out", out, "--synthetic")
         assert res.exit_code == 0, res.stderr
         cache = json.loads((out / ".cache" / "metrics.json").read_text())
         assert cache["version"] == INDEX_VERSION and len(cache["entries"]) == 1

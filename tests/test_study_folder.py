@@ -26,7 +26,8 @@ def test_init_makes_a_study_folder_whose_gitignore_keeps_data_out(tmp_path):
     root = study.root
     for name in ("study.json", "protocol.toml", ".gitignore", "README.md", "foxglove_layout.json"):
         assert (root / name).is_file(), name
-    assert (root / "protocol.toml").read_text() == PROTOCOL_PATH.read_text()
+    stamp, copy = (root / "protocol.toml").read_text().split("\n", 1)
+    assert copy == PROTOCOL_PATH.read_text() and study.study_id in stamp and stamp[0] == "#"
     templates = sorted(p.name for p in (root / "templates").iterdir())
     assert templates == [f"survey_{k}_template.csv" for k in ("post", "rank", "tlx")]
     assert (

@@ -18,17 +18,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hsastudy.analysis import formatting, stats
+from hsastudy.analysis import formatting, kinds, stats
 from hsastudy.analysis.logindex import AnalysisMemo, Indexed, LogIndex, read_log, write_if_changed
 from hsastudy.analysis.metrics import trial_metrics
 from hsastudy.analysis.replication import equivalence_bounds, replication_table
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog, read_trial
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import assess, parse_trial_file_name
+from hsastudy.study.attempts import HEADER_KEYS, assess, parse_trial_file_name
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.workspace import Workspace, json_text
-from hsastudy.vocab import AttemptStatus, Outcome
+from hsastudy.vocab import AttemptStatus, Outcome, ParticipantKind
 from hsastudy.workers import one_blas_thread, worker_pool
 
 TASK_MEASURES = {
@@ -51,9 +51,6 @@ def log_metrics(log: TrialLog) -> dict:
     except (KeyError, TypeError, ValueError, IndexError):
         raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
     return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
-
-
-HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed")
 
 
 def _facts_of_log(path: Path) -> dict:
@@ -106,6 +103,7 @@ def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifes
         schedule=schedules.get(participant),
         recorded_sha256=_recorded(manifests.get(participant), path.name),
         sha256=digest,
+        study_id=ws.study_id,
     )
     return {
         **base,
@@ -375,6 +373,7 @@ def _safe(sub, dv, conditions):
 
 TRIAL_COLUMNS = [
     "participant",
+    "kind",
     "condition",
     "block",
     "trial",
@@ -397,6 +396,18 @@ TRIAL_COLUMNS = [
     "sha256",
     "file",
 ]
+
+
+def this_studys_participants(ws: Workspace) -> list[str]:
+    """The participants scheduled in this study (a folder copied from another study is not)."""
+    ours = []
+    for pid in ws.scheduled():
+        try:
+            ws.check_same_study(pid, ws.read_schedule(pid))
+        except HsaStudyError:
+            continue
+        ours.append(pid)
+    return ours
 
 
 def check_one_protocol(trials: pd.DataFrame) -> None:
@@ -424,31 +435,45 @@ def analyse(
     conditions: list[str],
     progress: Callable[[int, int], None] | None = None,
     mixed_protocols: bool = False,
+    kind: str | None = None,
 ) -> dict:
     """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex and replication.csv (the
     paper's findings against this study); return the summary.
 
     Logs made under different protocols are refused unless mixed_protocols; a log that fails its
     checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
+    kind: which participants (`kinds.choose`: None the real ones, "synthetic", or "all").
     """
     with one_blas_thread():
-        return _analyse(root, out, conditions, progress, mixed_protocols)
+        return _analyse(root, out, conditions, progress, mixed_protocols, kind)
 
 
-def _analyse(root, out, conditions, progress, mixed_protocols) -> dict:
+def _analyse(root, out, conditions, progress, mixed_protocols, kind) -> dict:
     trials, cache_info = collect_trials(root, out / ".cache" / "metrics.json", progress)
     if trials.empty:
         raise HsaStudyError(f"no trial logs under {root}/*/trials/")
+    present = this_studys_participants(Workspace(root)) or sorted(set(trials["participant"]))
+    selection = kinds.choose(present, kind)
+    trials = kinds.select(trials, selection)
+    if trials.empty:
+        others = "; --synthetic analyses the synthetic ones" if kind is None else ""
+        raise HsaStudyError(
+            f"no trial logs of {selection.label} participants under {root}/{others}"
+        )
     trials = trials.reindex(columns=TRIAL_COLUMNS).sort_values(["participant", "trial", "attempt"])
     if not mixed_protocols:
         check_one_protocol(trials)
-    tlx, post, ranks = survey_tables(root, conditions)
+    tlx, post, ranks = (
+        kinds.select(t[t["participant"].isin(present)], selection)
+        for t in survey_tables(root, conditions)
+    )
     inputs = {"trials": trials, "tlx": tlx, "post": post, "rankings": ranks}
     texts = {f"{name}.csv": table.to_csv(index=False) for name, table in inputs.items()}
-    memo = AnalysisMemo(out / ".cache" / "analysis.json", texts, conditions)
+    keyed = {**texts, "participants": json_text(selection.record(present))}
+    memo = AnalysisMemo(out / ".cache" / "analysis.json", keyed, conditions)
     found = memo.load()
     if found is None:
-        found = _statistics(trials, tlx, post, ranks, conditions)
+        found = _statistics(trials, tlx, post, ranks, conditions, selection)
         memo.save(*found)
     outputs, summary = found
     summary = {**summary, "cache": {**cache_info, "statistics_reused": memo.hit}}
@@ -459,10 +484,10 @@ def _analyse(root, out, conditions, progress, mixed_protocols) -> dict:
     return summary
 
 
-def _statistics(trials, tlx, post, ranks, conditions) -> tuple[dict[str, str], dict]:
+def _statistics(trials, tlx, post, ranks, conditions, selection) -> tuple[dict[str, str], dict]:
     """({file name: text} of the derived tables and reports, the summary without "cache")."""
-    fails = failures(trials, conditions)
-    means = participant_means(trials)
+    fails = kinds.select(failures(trials, conditions), selection)
+    means = kinds.select(participant_means(trials), selection)
     results = task_statistics(means, trials, conditions)
     mixed = task_mixed_models(trials, conditions)
     surveys = survey_statistics(tlx, post, ranks, conditions)
@@ -474,8 +499,9 @@ def _statistics(trials, tlx, post, ranks, conditions) -> tuple[dict[str, str], d
         "excluded": trials[~trials["used"]][["file", "status", "reason"]].to_dict("records"),
         "protocols": sorted(trials.loc[trials["used"], "protocol_hash"].dropna().unique()),
         "conditions": conditions,
+        "participants": selection.record(trials.loc[trials["used"], "participant"]),
     }
-    synthetic = bool(len(trials)) and trials["participant"].astype(str).str.startswith("S").all()
+    synthetic = selection.label != ParticipantKind.REAL
     replication = replication_table(summary, modelled_surveys=synthetic)
     summary["replication"] = replication.to_dict("records")
     every = {
@@ -483,11 +509,13 @@ def _statistics(trials, tlx, post, ranks, conditions) -> tuple[dict[str, str], d
         **{f"TLX {k}": v for k, v in surveys["tlx"].items()},
         **{k.upper(): v for k, v in surveys["post"].items()},
     }
-    md = formatting.markdown(every, TASK_MEASURES)
+    held = f"Participants: {selection.label} ({len(summary['participants']['ids'])})"
+    md = f"{held}\n\n" + formatting.markdown(every, TASK_MEASURES)
     md += "\nThe listwise rANOVA beside the trial-level mixed model (successful trials):\n\n"
     md += formatting.side_by_side(results, mixed, TASK_MEASURES)
     md += "\n" + formatting.lmm_markdown(mixed, TASK_MEASURES)
     tex = formatting.latex(every, TASK_MEASURES) + "\n" + formatting.lmm_latex(mixed, TASK_MEASURES)
+    tex = f"% {held}\n{tex}"
     outputs = {
         "failures.csv": fails.to_csv(index=False),
         "means.csv": means.to_csv(index=False),

@@ -23,6 +23,7 @@ from hsastudy.cli.common import (
 )
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.workspace import json_text
+from hsastudy.vocab import ParticipantKind
 
 
 def analyze(
@@ -32,10 +33,28 @@ def analyze(
     mixed_protocols: Annotated[
         bool, typer.Option(help="Pool logs flown under different protocols.")
     ] = False,
+    synthetic: Annotated[
+        bool, typer.Option("--synthetic", help="Analyse the synthetic participants (S..).")
+    ] = False,
+    pooled: Annotated[
+        bool,
+        typer.Option(
+            "--all", help="Analyse real and synthetic participants together (kind as a column)."
+        ),
+    ] = False,
     study: StudyOpt = None,
 ):
-    """Metrics and statistics from every trial log: tables, rANOVA, Tukey."""
+    """Metrics and statistics from every trial log: tables, rANOVA, Tukey.
+
+    The real participants (P..) by default; the synthetic ones (S..) with --synthetic, or when
+    the study has no real participant; both pooled only with --all.
+    """
+    from hsastudy.analysis import kinds
     from hsastudy.analysis.analyze import analyse
+
+    if synthetic and pooled:
+        raise typer.BadParameter("one of --synthetic and --all", param_hint="'--all'")
+    kind = kinds.ALL if pooled else (ParticipantKind.SYNTHETIC if synthetic else None)
 
     ctx = context(study, protocol, root, out_dir)
     out_dir = ctx.results
@@ -49,7 +68,11 @@ def analyze(
             list(ctx.protocol.condition_names),
             progress=lambda i, n: bar.update(task, completed=i, total=n),
             mixed_protocols=mixed_protocols,
+            kind=kind,
         )
+    note = summary["participants"].get("note")
+    if note:
+        err.print(f"[yellow]warning:[/] {escape(note)}")
     print_summary(summary)
     out.print(
         f"tables in {escape(str(out_dir))}/: trials.csv failures.csv means.csv "

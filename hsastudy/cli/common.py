@@ -13,7 +13,7 @@ from rich.markup import escape
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.folder import StudyFolder
+from hsastudy.study.folder import StudyFolder, stamped
 from hsastudy.study.workspace import Workspace, atomic_write_text
 
 out = Console()
@@ -144,7 +144,8 @@ def context(
                     "schedule exists"
                 )
             if adopt:
-                atomic_write_text(folder.protocol_path, protocol.read_text(encoding="utf-8"))
+                text = stamped(protocol.read_text(encoding="utf-8"), folder.study_id)
+                atomic_write_text(folder.protocol_path, text)
                 err.print(
                     f"[yellow]note:[/] {escape(str(protocol))} is now this study's protocol "
                     f"({escape(str(folder.protocol_path))})"

@@ -35,8 +35,13 @@ layout_app = typer.Typer(help="Look at a trial's forest layout.", no_args_is_hel
 def schedule(
     participants: Annotated[int, typer.Option(min=1, max=999, help="Number of participants.")] = 12,
     seed: Annotated[
-        int, typer.Option(min=0, help="Study seed: the same seed gives the same files.")
-    ] = 1,
+        int | None,
+        typer.Option(
+            min=0,
+            help="Study seed: the same seed gives the same files (default: the seed of the "
+            "schedules already written, else a random one, printed and recorded).",
+        ),
+    ] = None,
     protocol: ProtocolOpt = None,
     square: Annotated[
         SquareKind | None, typer.Option(help="Latin square (default: the protocol's).")
@@ -63,9 +68,16 @@ def schedule(
     ctx = context(study, protocol, root, adopt=True)
     p, root = ctx.protocol, ctx.ws.root
     ids = schedule_mod.participant_ids(participants, prefix.value)
+    if seed is None:
+        seed = ctx.ws.study_seed()
+        if seed is None:
+            seed = schedule_mod.draw_study_seed()
+            out.print(f"study seed {seed} (drawn; recorded in every schedule)")
     kind = square.value if square else None
     schedules = [
-        schedule_mod.participant_schedule(p, pid, i, seed, kind, randomize_square)
+        schedule_mod.participant_schedule(
+            p, pid, i, seed, kind, randomize_square, study_id=ctx.ws.study_id
+        )
         for i, pid in enumerate(ids)
     ]
     actions = ctx.ws.save_schedules(schedules, force=force)

@@ -26,6 +26,9 @@ from pathlib import Path
 from hsastudy.vocab import AttemptStatus, Outcome
 
 FINAL_OUTCOMES = frozenset(o for o in Outcome if o.final)
+# the /hsa/trial header fields a log is judged by (study_id: None in logs made outside a study
+# folder, or before study ids)
+HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed", "study_id")
 TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
 
 
@@ -58,11 +61,16 @@ def parse_trial_file_name(name: str) -> tuple[int, str, int] | None:
 
 
 def header_problems(
-    header: dict, participant: str, file_name: str, schedule: dict | None
+    header: dict,
+    participant: str,
+    file_name: str,
+    schedule: dict | None,
+    study_id: str | None = None,
 ) -> list[str]:
     """How a log's /hsa/trial header disagrees with where it lies and what was scheduled.
 
-    participant: the folder it is in; schedule: that participant's schedule (None: not checked).
+    participant: the folder it is in; schedule: that participant's schedule (None: not checked);
+    study_id: the id of the study folder it is in (None: not checked).
     """
     parsed = parse_trial_file_name(file_name)
     if parsed is None:
@@ -82,6 +90,8 @@ def header_problems(
                     f"the file name {condition}"
                 )
             expected["layout_seed"] = rows[0]["layout_seed"]
+    if study_id is not None:
+        expected["study_id"] = study_id
     for key, want in expected.items():
         got = header.get(key)
         if got != want:
@@ -90,7 +100,8 @@ def header_problems(
 
 
 def _where(key: str) -> str:
-    return {"participant": "its folder", "layout_seed": "the schedule"}.get(key, "its file name")
+    where = {"participant": "its folder", "layout_seed": "the schedule", "study_id": "this study"}
+    return where.get(key, "its file name")
 
 
 def attempt_status(
@@ -126,6 +137,7 @@ def assess(
     recorded_sha256: str | None,
     sha256: str,
     recorded_as: str | None = None,
+    study_id: str | None = None,
 ) -> tuple[AttemptStatus, str]:
     """(status, reason) of a readable attempt, from everything that can be checked about it.
 
@@ -134,9 +146,10 @@ def assess(
     does not record is judged by its own bytes alone (CRCs, header against its folder, name and
     schedule): the manifest is a witness, not the only one (`hsastudy.ledger`).
     recorded_as: the other name under which the manifest records these very bytes (a file that
-    was moved or swapped: misplaced, not changed).
+    was moved or swapped: misplaced, not changed). study_id: the study folder's id (a log of
+    another study is mismatched).
     """
-    mismatch = header_problems(header, participant, file_name, schedule)
+    mismatch = header_problems(header, participant, file_name, schedule, study_id)
     if recorded_as is not None and recorded_as != file_name:
         mismatch.insert(0, f"misplaced: these are the bytes the manifest records as {recorded_as}")
     elif recorded_sha256 is not None and recorded_sha256 != sha256:

@@ -1,8 +1,10 @@
 """A study folder: one study's protocol, participants and results, made by `hsastudy init`.
 
     my-study/
-      study.json          marks the folder (format, when and by which hsastudy it was made)
-      protocol.toml       the study's own copy of its protocol: every command here uses it
+      study.json          marks the folder (format, when and by which hsastudy it was made) and
+                          holds the study id, drawn at random by init
+      protocol.toml       the study's own copy of its protocol (its first line names the study
+                          id): every command here uses it
       participants/       raw data (personal data: never committed)
       results/            tables, statistics, figures (regenerated)
       templates/          the questionnaires' CSV templates for `survey import`
@@ -12,11 +14,16 @@
 
 The packaged default protocol and the templates ship inside the wheel
 (`importlib.resources`), so a folder can be made anywhere a wheel is installed.
+
+The study id is in study.json, the protocol copy, every schedule and every trial log's header:
+`verify` and `analyze` refuse a schedule or a log of another study (a participant folder copied
+from a study made with the same seed and protocol is told apart by it).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import secrets
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -25,12 +32,18 @@ from hsastudy import __version__
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.surveys import write_templates
-from hsastudy.study.workspace import atomic_write_text, read_json, write_json
+from hsastudy.study.workspace import (
+    MARKER,
+    atomic_write_text,
+    read_json,
+    read_study_id,
+    write_json,
+)
 
-MARKER = "study.json"
 PROTOCOL_FILE = "protocol.toml"
 DEFAULT_PROTOCOL = "hsa2021.toml"
 FOXGLOVE_LAYOUT = "foxglove_layout.json"  # shipped in the package; init copies it
+STAMP = "# hsastudy study {study_id}: this study's own protocol (a comment: not in its hash)\n"
 
 GITIGNORE = """\
 # Participant data is personal data, and results are regenerated from it: neither is ever
@@ -66,6 +79,21 @@ it up the way your ethics approval requires.
 RESULTS_README = "# results/\n\nRegenerated from participants/: `hsastudy analyze`.\n"
 
 
+def new_study_id() -> str:
+    """A random study id: 16 hex digits (64 bits), drawn once by init."""
+    return secrets.token_hex(8)
+
+
+def stamped(protocol_text: str, study_id: str | None) -> str:
+    """The protocol text with the study's id on its first line (a TOML comment, so the
+    protocol and its hash are unchanged); an earlier stamp is replaced."""
+    lines = protocol_text.splitlines(keepends=True)
+    if lines and lines[0].startswith("# hsastudy study "):
+        lines = lines[1:]
+    stamp = STAMP.format(study_id=study_id) if study_id else ""
+    return stamp + "".join(lines)
+
+
 def packaged_protocol_text(name: str = DEFAULT_PROTOCOL) -> str:
     """The text of a protocol that ships inside the package (the same file as protocols/)."""
     return resources.files("hsastudy").joinpath("protocols", name).read_text(encoding="utf-8")
@@ -89,6 +117,11 @@ class StudyFolder:
 
     def protocol(self) -> protocol_mod.Protocol:
         return protocol_mod.load(self.protocol_path)
+
+    @property
+    def study_id(self) -> str | None:
+        """The study's id (None for a folder made before hsastudy drew one)."""
+        return read_study_id(self.root)
 
     @classmethod
     def at(cls, path: Path) -> StudyFolder:
@@ -123,10 +156,11 @@ def init_study(root: Path, protocol_file: Path | None = None) -> StudyFolder:
     else:
         text = packaged_protocol_text()
         p = protocol_mod.loads(text, source=f"hsastudy/protocols/{DEFAULT_PROTOCOL}")
+    study_id = new_study_id()
     try:
         root.mkdir(parents=True, exist_ok=True)
         folder = StudyFolder(root)
-        atomic_write_text(folder.protocol_path, text)
+        atomic_write_text(folder.protocol_path, stamped(text, study_id))
         for d, readme in ((folder.participants, PARTICIPANTS_README), (folder.results, None)):
             d.mkdir()
             atomic_write_text(d / "README.md", readme or RESULTS_README)
@@ -140,6 +174,7 @@ def init_study(root: Path, protocol_file: Path | None = None) -> StudyFolder:
             root / MARKER,
             {
                 "format": 1,
+                "study_id": study_id,
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                 "hsastudy": __version__,
                 "protocol": PROTOCOL_FILE,

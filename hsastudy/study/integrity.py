@@ -4,8 +4,9 @@ A problem is something that must not be there: a file changed after it closed (c
 its sha256), a log whose header disagrees with its name, folder or schedule (mismatched), a
 missing, damaged or partial manifest (a log it does not record), a manifest entry whose file is
 gone, a file in a trials folder that is not a trial log, trials for an id without a schedule, a
-schedule made with another protocol. Interrupted attempts (incomplete, aborted) are not
-problems: they are kept and marked by design, and are listed as notes, as is what a repair did.
+schedule made with another protocol or in another study (its study id). Interrupted attempts
+(incomplete, aborted) are not problems: they are kept and marked by design, and are listed as
+notes, as is what a repair did.
 """
 
 from __future__ import annotations
@@ -38,12 +39,14 @@ def participant_findings(
     attempts: list[Attempt],
     admitted: Sequence[Attempt] = (),
     recorded: Manifest | None = None,
+    other_study: str | None = None,
 ) -> list[Finding]:
     """Every finding for one participant folder, problems and notes.
 
     folder: (name, is a regular file) of everything in its trials folder; manifest: as it was
     read; attempts: every trial log, judged; admitted: what a repair re-admitted; recorded: the
-    manifest after the repair (default: manifest).
+    manifest after the repair (default: manifest); other_study: why the schedule is not this
+    study's (None: it is).
     """
     recorded = recorded or manifest
     repaired = recorded is not manifest
@@ -56,6 +59,8 @@ def participant_findings(
         if folder:
             add("", "trial files for an id without a schedule")
         return found
+    if other_study:
+        add("schedule.json", other_study)
     if not protocol_ok:
         add("schedule.json", "made with another protocol than this study's")
     if not manifest.exists and attempts:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import streams
 from hsastudy.study.protocol import Protocol
+from hsastudy.vocab import ParticipantKind
 
 if TYPE_CHECKING:
     import numpy as np  # (imported where used: a participant id check needs no numpy)
@@ -62,6 +63,19 @@ def randomize_square(rows: list[list[int]], rng: np.random.Generator):
     label_perm = rng.permutation(n).tolist()
     square = [[label_perm[c] for c in rows[r]] for r in row_perm]
     return square, row_perm, label_perm
+
+
+def participant_kind(participant: str) -> ParticipantKind:
+    """Who flies under an id: P.. a person (real), S.. a synthetic pilot."""
+    check_participant_id(participant)
+    return ParticipantKind.REAL if participant[0] == "P" else ParticipantKind.SYNTHETIC
+
+
+def draw_study_seed() -> int:
+    """A random study seed, for a schedule made without --seed (recorded in every schedule)."""
+    import secrets
+
+    return secrets.randbelow(1 << 31)
 
 
 def participant_number(participant: str) -> int:
@@ -113,8 +127,12 @@ def participant_schedule(
     study_seed: int,
     square_kind: str | None = None,
     randomize: bool = False,
+    study_id: str | None = None,
 ) -> dict:
     """The schedule of the participant at `position` (0-based) in the study.
+
+    study_id: the study folder's id (`study.folder`), recorded when given; the participant's
+    kind (real or synthetic) is recorded always.
 
     Rows of the square go to participants in turn; trials are blocked by condition. The result is
     JSON-able and carries its own hash (sha256 of the canonical form without the hash).
@@ -139,6 +157,7 @@ def participant_schedule(
             )
     schedule = {
         "participant": participant,
+        "kind": participant_kind(participant),
         "study_seed": study_seed,
         "protocol_name": protocol.protocol.name,
         "protocol_hash": protocol.hash,
@@ -154,8 +173,36 @@ def participant_schedule(
         },
         "trials": trials,
     }
+    if study_id is not None:
+        schedule["study_id"] = study_id
     schedule["schedule_hash"] = schedule_hash(schedule)
     return schedule
+
+
+_FIELDS: dict[str, type] = {"participant": str, "protocol_hash": str, "schedule_hash": str,
+                            "block_order": list, "trials": list}  # fmt: skip
+_ROW_FIELDS: dict[str, type] = {"index": int, "block": int, "condition": str, "trial_in_block": int,
+               "layout_seed": int}  # fmt: skip
+
+
+def schedule_problem(schedule) -> str | None:
+    """What makes a schedule read from disk unusable (None: nothing): every field a command
+    uses, with its type, so that a damaged or hand-edited file is one clear error."""
+    if not isinstance(schedule, dict):
+        return "not a JSON object"
+    for key, kind in _FIELDS.items():
+        if not isinstance(schedule.get(key), kind):
+            return f'its "{key}" is missing or not a {kind.__name__}'
+    if not all(isinstance(c, str) for c in schedule["block_order"]):
+        return 'its "block_order" holds something that is not a condition name'
+    for i, row in enumerate(schedule["trials"], start=1):
+        if not isinstance(row, dict):
+            return f"its trial row {i} is not an object"
+        for key, kind in _ROW_FIELDS.items():
+            value = row.get(key)
+            if not isinstance(value, kind) or isinstance(value, bool):
+                return f'its trial row {i} has no {kind.__name__} "{key}"'
+    return None
 
 
 def schedule_hash(schedule: dict) -> str:

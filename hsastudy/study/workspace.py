@@ -19,14 +19,16 @@ import io
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
-from hsastudy.study.schedule import check_participant_id
+from hsastudy.study.schedule import check_participant_id, participant_kind, schedule_problem
 
 SEXES = ("F", "M", "X")  # X: another answer or prefers not to say
 HANDEDNESS = ("left", "right", "ambidextrous")
@@ -91,6 +93,25 @@ def read_json(path: Path):
         raise HsaStudyError(f"{path}: unreadable JSON ({exc.__class__.__name__})") from None
 
 
+MARKER = "study.json"  # marks a study folder (`study.folder`)
+STUDY_ID = re.compile(r"[0-9a-f]{16}", re.ASCII)
+
+
+def read_study_id(root: Path) -> str | None:
+    """The study id in root/study.json: None when there is no such file or it holds no id (a
+    folder made before ids); a malformed id is refused."""
+    path = root / MARKER
+    if not path.is_file():
+        return None
+    data = read_json(path)
+    study_id = data.get("study_id") if isinstance(data, dict) else None
+    if study_id is None:
+        return None
+    if not isinstance(study_id, str) or not STUDY_ID.fullmatch(study_id):
+        raise HsaStudyError(f"{path}: its study_id is not 16 hex digits (edited or damaged)")
+    return study_id
+
+
 def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -113,6 +134,30 @@ class Workspace:
     """A study folder holding `participants/`."""
 
     root: Path
+
+    @cached_property
+    def study_id(self) -> str | None:
+        """The id of the study folder holding these participants (its study.json), or None
+        (no study folder, or one made before study ids): then no log is checked against it."""
+        return read_study_id(self.root.parent)
+
+    def check_same_study(self, participant: str, schedule: dict) -> None:
+        """Refuse a schedule made in another study (a participant folder copied in)."""
+        theirs = schedule.get("study_id")
+        if self.study_id is not None and theirs != self.study_id:
+            raise HsaStudyError(
+                f"{participant}'s schedule belongs to {_study(theirs)}, not to this one "
+                f"({self.study_id}): a participant folder copied from another study is not "
+                "flown or analysed here"
+            )
+
+    def study_seed(self) -> int | None:
+        """The seed the existing schedules were made with (None: no schedule yet)."""
+        for pid in self.scheduled():
+            seed = self.read_schedule(pid).get("study_seed")
+            if isinstance(seed, int):
+                return seed
+        return None
 
     def participant_dir(self, participant: str) -> Path:
         check_participant_id(participant)
@@ -165,7 +210,11 @@ class Workspace:
                 f"{participant} has no schedule in {self.root}/ (scheduled: "
                 f"{id_list(self.scheduled())}); check the id, or write its schedule first"
             )
-        return read_json(path)
+        schedule = read_json(path)
+        problem = schedule_problem(schedule)
+        if problem:
+            raise HsaStudyError(f"{path}: damaged or edited: {problem}; nothing was done")
+        return schedule
 
     def save_schedules(self, schedules: list[dict], force: bool) -> dict[str, str]:
         """Write each participant's schedule; returns participant -> 'written'|'unchanged'|'kept'.
@@ -216,7 +265,7 @@ class Workspace:
         path = self.participant_dir(participant) / "participant.json"
         if path.exists():
             old = read_json(path)
-            if old == record:
+            if old in (record, {k: v for k, v in record.items() if k != "kind"}):
                 return record
             raise HsaStudyError(
                 f"{participant} already exists with other details; "
@@ -264,7 +313,8 @@ def participant_record(participant: str, age, sex, handedness) -> dict:
         raise HsaStudyError(f"sex must be one of {', '.join(SEXES)}")
     if handedness is not None and handedness not in HANDEDNESS:
         raise HsaStudyError(f"handedness must be one of {', '.join(HANDEDNESS)}")
-    return {"participant": participant, "age": age, "sex": sex, "handedness": handedness}
+    record = {"participant": participant, "kind": participant_kind(participant), "age": age}
+    return record | {"sex": sex, "handedness": handedness}
 
 
 SCHEDULE_COLUMNS = (
@@ -276,6 +326,10 @@ SCHEDULE_COLUMNS = (
     "trial_in_block",
     "layout_seed",
 )
+
+
+def _study(study_id) -> str:
+    return f"study {study_id}" if study_id else "a study without an id"
 
 
 def schedule_csv(schedules: list[dict]) -> str:

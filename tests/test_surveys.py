@@ -235,3 +235,73 @@ def test_ranking_must_be_a_permutation(protocol, tmp_path):
     order = schedule["block_order"]
     stored = SurveyStore(Workspace(tmp_path)).load("P01", "rank")["answers"]
     assert stored["favourite"] == [order[2], order[0], order[3], order[1]]
+
+
+@pytest.mark.parametrize("bad", ["inf", "1e400", "nan", "-inf"])
+def test_infinite_and_overflowing_values_are_refused_on_their_line(protocol, tmp_path, bad):
+    """#25 failure 5: these ended in an OverflowError traceback and lost what was typed."""
+    common = ["--root", tmp_path, "--protocol", PROTOCOL_PATH]
+    _scheduled(protocol, tmp_path, "P01")
+    for kind, values in (("tlx", f"50,{bad},30,40,50,60"), ("post", f"60,55,{bad},50,65,40")):
+        res = run_cli("survey", kind, "P01", "-c", "NA", "--values", values, *common)
+        assert res.exit_code == 2 and "not a finite number" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and res.exception.code == 2
+    head = "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
+    f = _write(
+        tmp_path / "tlx.csv", head + "P01,NA,50,20,30,40,50,60\n" + f"P01,SA,1,2,3,{bad},5,6\n"
+    )
+    res = run_cli("survey", "import", f, *common)
+    assert res.exit_code == 2 and "row 3, column performance" in res.stderr, res.stderr
+    assert not (tmp_path / "P01" / "surveys" / "tlx_NA.json").exists()  # all or nothing
+
+
+def test_inf_at_the_prompt_is_asked_again(protocol, tmp_path):
+    _scheduled(protocol, tmp_path, "P07")
+    args = ["survey", "tlx", "P07", "--block", "1", "--root", str(tmp_path)]
+    answers = ["inf", "1e400", "50", "20", "30", "40", "50", "nan", "60", "y"]
+    code, screen = _pty_session([*args, "--protocol", str(PROTOCOL_PATH)], answers)
+    assert code == 0, screen
+    assert "inf is not a finite number" in screen and "1e400 is not a finite number" in screen
+    assert "Traceback" not in screen
+    stored = SurveyStore(Workspace(tmp_path)).load("P07", "tlx", _block_condition(tmp_path, 1))
+    assert list(stored["answers"].values()) == [50, 20, 30, 40, 50, 60]
+
+
+def _block_condition(root, block):
+    return Workspace(root).read_schedule("P07")["block_order"][block - 1]
+
+
+def test_parallel_replacements_all_land_in_the_history(protocol, tmp_path):
+    """#25 failure 5: twelve parallel --replace runs all said "replaced", 4 answers were lost."""
+    _scheduled(protocol, tmp_path, "P01")
+    common = ["--root", str(tmp_path), "--protocol", str(PROTOCOL_PATH)]
+    base = [sys.executable, "-m", "hsastudy", "survey", "tlx", "P01", "-c", "NA", *common]
+    first = subprocess.run([*base, "--values", "0,0,0,0,0,0"], capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    procs = [
+        subprocess.Popen(
+            [*base, "--replace", "--values", f"{v},1,2,3,4,5"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for v in range(10, 22)
+    ]
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=300)
+        assert p.returncode == 0 and "replaced" in stdout, stderr
+    stored = SurveyStore(Workspace(tmp_path)).load("P01", "tlx", "NA")
+    seen = [h["answers"]["mental"] for h in stored["history"]] + [stored["answers"]["mental"]]
+    assert len(stored["history"]) == 12
+    assert sorted(seen) == [0, *range(10, 22)]  # every answer, none twice
+
+
+def test_a_bad_ranking_at_the_prompt_names_no_condition(protocol, tmp_path):
+    """Blinding: "not an order of NA, HSC, SA, HSA" told the participant the conditions."""
+    _scheduled(protocol, tmp_path, "P07")
+    args = ["survey", "rank", "P07", "--root", str(tmp_path), "--protocol", str(PROTOCOL_PATH)]
+    answers = ["4,3,2", "1,1,2,3", "x", *["3,1,4,2"] * 5, "y"]
+    code, screen = _pty_session(args, answers)
+    assert code == 0, screen
+    assert screen.count("give the blocks 1-4 from best to worst") == 3
+    assert not {c for c in protocol.condition_names if re.search(rf"\b{c}\b", screen)}

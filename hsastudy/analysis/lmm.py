@@ -37,14 +37,23 @@ from scipy import optimize
 from scipy import stats as sps
 
 from hsastudy.analysis.stats import NotTestable, numeric_column
+from hsastudy.errors import HsaStudyError
 
 LAMBDA_MAX = 1e6  # sigma_b^2 / sigma^2 searched in [0, LAMBDA_MAX]
+MAX_ROWS = 4000  # ours: the fit holds about ten n x n float64 matrices (1.3 GB at 4,000 rows)
 
 
 def _design(data: pd.DataFrame, dv: str, within: str, subject: str, levels: list[str] | None):
+    values = numeric_column(data, dv, within, subject)
     d = data[[dv, within, subject]].copy()
-    d[dv] = numeric_column(data, dv, within, subject)
+    d[dv] = values
     d = d.dropna()
+    if len(d) > MAX_ROWS:  # checked before a single n x n matrix is allocated
+        gib = 10 * 8 * len(d) ** 2 / 2**30
+        raise HsaStudyError(
+            f"a mixed model of {len(d):,} rows needs about {gib:,.0f} GiB (dense n x n "
+            f"matrices); at most {MAX_ROWS:,} rows: aggregate first, or use --model ranova"
+        )
     d[within] = d[within].astype(str)
     d[subject] = d[subject].astype(str)
     levels = [str(v) for v in (levels or list(pd.unique(d[within])))]
@@ -110,6 +119,10 @@ def fit(data: pd.DataFrame, dv: str, within: str, subject: str, levels=None) -> 
     resid = y - X @ np.linalg.lstsq(X, y, rcond=None)[0]
     if float(resid @ resid) <= 1e-20 * max(float(y @ y), 1e-300):
         raise NotTestable("not testable: no variation within the conditions")
+    XZ = np.hstack([X, Z])
+    within_subject = y - XZ @ np.linalg.lstsq(XZ, y, rcond=None)[0]
+    if float(within_subject @ within_subject) <= 1e-20 * max(float(y @ y), 1e-300):
+        raise NotTestable("not testable: zero residual variance")
     ZZt = Z @ Z.T
     groups = _Groups(y, X, Z)
     # lambda on a sqrt scale (theta = sigma_b / sigma, as lme4), a grid first, then Brent

@@ -75,11 +75,18 @@ def to_wide(
 
 
 def numeric_column(data: pd.DataFrame, dv: str, *others: str) -> pd.Series:
-    """The dv column as numbers (an empty cell is missing); refuses a missing column or a
-    non-numeric value, naming it and its CSV row."""
+    """The dv column as numbers (an empty cell is missing); refuses a missing column, one
+    column given for two roles, an empty factor or subject cell, or a non-numeric value,
+    naming it and its CSV row."""
     for col in (dv, *others):
         if col not in data.columns:
             raise HsaStudyError(f"no column {col!r} (columns: {', '.join(map(str, data.columns))})")
+    if len({dv, *others}) < 1 + len(others):
+        raise HsaStudyError(f"the columns {', '.join((dv, *others))} must be different columns")
+    for col in others:
+        empty = data[col].isna() | (data[col].astype(str).str.strip() == "")
+        if empty.any():
+            raise HsaStudyError(f"column {col!r} has an empty cell (row {empty.idxmax() + 2})")
     values = pd.to_numeric(data[dv], errors="coerce")
     bad = data[values.isna() & data[dv].notna() & (data[dv].astype(str).str.strip() != "")]
     if len(bad):

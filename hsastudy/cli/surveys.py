@@ -227,15 +227,22 @@ def survey_rank(
     order = schedule["block_order"]
     conds = ctx.protocol.condition_names
 
-    def parse(text: str):
+    def parse_blocks(text: str):
+        """Block numbers, as the participant knows them; what is wrong is said in blocks, never
+        in condition codes (the participant sees this message)."""
         parts = [t.strip() for t in text.split(",")]
-        if all(t.isdigit() for t in parts):  # block numbers, as the participant knows them
-            if sorted(parts) != [str(i) for i in range(1, len(order) + 1)]:
-                raise ValueError(
-                    f"{','.join(parts)} is not an order of the blocks 1-{len(order)} "
-                    "(each block exactly once)"
-                )
-            parts = [order[int(t) - 1] for t in parts]
+        if sorted(parts) != [str(i) for i in range(1, len(order) + 1)]:
+            raise ValueError(
+                f"give the blocks 1-{len(order)} from best to worst, each exactly once "
+                f"(for example {','.join(str(i) for i in range(len(order), 0, -1))})"
+            )
+        return [order[int(t) - 1] for t in parts]
+
+    def parse(text: str):
+        """The operator's --values: block numbers or condition names."""
+        parts = [t.strip() for t in text.split(",")]
+        if all(t.isdigit() for t in parts):
+            parts = parse_blocks(text)
         return validate_ranking(parts, conds)
 
     if values is not None:
@@ -258,7 +265,7 @@ def survey_rank(
                     f"[bold]{crit}[/]: {RANK_TEXT[crit]} Order the blocks {blocks} from best "
                     "to worst, comma-separated."
                 )
-                answers[crit] = _ask(crit, parse)
+                answers[crit] = _ask(crit, parse_blocks)
             shown = "; ".join(
                 f"{k} {','.join(str(order.index(c) + 1) for c in v)}" for k, v in answers.items()
             )

@@ -14,6 +14,11 @@ missing answer (None). The participant meets blocks, not condition codes: see `b
 from __future__ import annotations
 
 import datetime as _dt
+import fcntl
+import math
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,7 +97,9 @@ def parse_score(text) -> int:
     try:
         v = float(s)
     except ValueError:
-        raise ValueError(f"{s!r} is not a number") from None
+        raise ValueError(f"{s[:20]!r} is not a number") from None
+    if not math.isfinite(v):  # inf, nan, and 1e400 (which float() makes inf)
+        raise ValueError(f"{s[:20]} is not a finite number: a value 0-100 is needed")
     if v != int(v):
         raise ValueError(f"{s} is not a whole number")
     if not 0 <= v <= 100:
@@ -173,6 +180,19 @@ class SurveyStore:
                 remedy="replace",
             )
 
+    @contextmanager
+    def _lock(self, participant: str) -> Iterator[None]:
+        """One writer of a participant's answers at a time: others wait (an flock on
+        surveys/.lock, released by the kernel even if the process is killed)."""
+        folder = self.ws.participant_dir(participant) / "surveys"
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)
+
     def save(
         self,
         participant: str,
@@ -187,6 +207,11 @@ class SurveyStore:
         schedule, and a change unless replace (the old answer goes to the history)."""
         schedule = self.ws.read_schedule(participant)
         block = block_of(schedule, condition) if condition is not None else None
+        with self._lock(participant):  # read and write as one: no replaced answer is lost
+            return self._save(participant, kind, condition, block, answers, protocol_hash,
+                              replace, extra)  # fmt: skip
+
+    def _save(self, participant, kind, condition, block, answers, protocol_hash, replace, extra):
         old = self.load(participant, kind, condition)
         record = {
             "participant": participant,

@@ -1,0 +1,91 @@
+"""Issue #25's commands that ended in a traceback: each is one line and exit 2 (or, for verify,
+a named problem), with nothing half-written."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hsastudy.analysis import lmm
+from hsastudy.demo import synthetic_source
+from hsastudy.runner import run_trial
+from hsastudy.study.schedule import participant_schedule
+from hsastudy.study.workspace import Workspace
+from tests.helpers import run_cli
+
+
+def _one_line(res, needle):
+    assert res.exit_code == 2, (res.exit_code, res.stdout, res.stderr)
+    assert needle in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+
+
+@pytest.fixture
+def damaged(protocol, tmp_path):
+    """S01 flown (trial 1); S02's schedule with "trials": "x", S03's rows without layout_seed."""
+    ws = Workspace(tmp_path / "participants")
+    ws.save_schedules([participant_schedule(protocol, f"S0{i}", i, 5) for i in (1, 2, 3)], False)
+    run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 5))
+    for pid, edit in (("S02", lambda d: d.update(trials="x")),
+                      ("S03", lambda d: [t.pop("layout_seed") for t in d["trials"]])):  # fmt: skip
+        data = json.loads(ws.schedule_path(pid).read_text())
+        edit(data)
+        ws.schedule_path(pid).write_text(json.dumps(data))
+    return ws
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["run", "S02"], 'its "trials" is missing or not a list'),
+        (["run", "S03"], 'its trial row 1 has no int "layout_seed"'),
+        (["status"], "S02/schedule.json: damaged or edited"),
+        (["participant", "show", "S02"], "damaged or edited"),
+        (["layout", "show", "S03", "1", "--json"], "damaged or edited"),
+        (["survey", "tlx", "S02", "-b", "1", "--values", "1,2,3,4,5,6"], "damaged or edited"),
+    ],
+)
+def test_a_damaged_schedule_is_one_line(damaged, args, needle):
+    _one_line(run_cli(*args, "--root", damaged.root), needle)
+
+
+def test_verify_names_a_damaged_schedule_and_checks_the_others(damaged):
+    res = run_cli("verify", "--root", damaged.root)
+    assert res.exit_code == 1 and "Traceback" not in res.stdout
+    assert "2 problem(s)" in res.stdout  # S02 and S03; S01 is fine
+
+
+def _table(tmp_path, rows, name="t.csv"):
+    path = tmp_path / name
+    pd.DataFrame(rows, columns=["participant", "condition", "score"]).to_csv(path, index=False)
+    return path
+
+
+def test_stats_refuses_an_empty_subject_and_one_column_for_two_roles(tmp_path):
+    rng = np.random.default_rng(3)
+    rows = [[f"s{s}", c, rng.normal()] for s in range(6) for c in "ABC"]
+    good = _table(tmp_path, rows)
+    rows[4][0] = ""
+    empty = _table(tmp_path, rows, "empty.csv")
+    common = ["--dv", "score", "--within", "condition", "--subject", "participant"]
+    _one_line(run_cli("stats", empty, *common), "column 'participant' has an empty cell (row 6)")
+    same = ["--dv", "score", "--within", "participant", "--subject", "participant"]
+    for model in ("ranova", "lmm"):
+        _one_line(run_cli("stats", good, *same, "--model", model), "must be different columns")
+
+
+def test_an_lmm_too_large_for_memory_is_refused_before_fitting(tmp_path, monkeypatch):
+    monkeypatch.setattr(lmm, "MAX_ROWS", 50)
+    monkeypatch.setattr(lmm, "_profiled_deviance", None)  # the fit never starts
+    rows = [[f"s{i % 10}", f"c{i % 4}", i % 7] for i in range(51)]
+    with pytest.raises(lmm.HsaStudyError, match="a mixed model of 51 rows needs about"):
+        lmm.fit(pd.read_csv(_table(tmp_path, rows), dtype=str), "score", "condition", "participant")
+
+
+def test_an_lmm_with_zero_residual_variance_is_not_testable(tmp_path):
+    """y = subject + condition exactly: the fit would divide by sigma^2 = 0 ("F(3,nan)")."""
+    rows = [[f"s{s}", c, s + i] for s in range(6) for i, c in enumerate("ABCD") for _ in (0, 1)]
+    res = run_cli("stats", _table(tmp_path, rows), "--dv", "score", "--within", "condition",
+                  "--subject", "participant", "--model", "lmm")  # fmt: skip
+    _one_line(res, "not testable: zero residual variance")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.pilot import SyntheticPilot, participant_skill
-from hsastudy.inputs.recorded import RecordedInput
+from hsastudy.inputs.recorded import RecordedInput, check_recording_file
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import pending_trials, run_trial
 from hsastudy.study import streams
@@ -36,6 +36,7 @@ def synthetic_source(protocol: Protocol, participant: str, study_seed: int):
 def recorded_source(protocol: Protocol, recording: Path):
     """A factory of replays of one recording, read once; each trial replays it from its start."""
     dt = protocol.control.dt_s
+    check_recording_file(recording)
     if recording.suffix.lower() == ".csv":
         first = RecordedInput.from_csv(recording, dt, protocol.stylus.workspace_m)
     else:

@@ -2,6 +2,7 @@
 a named problem), with nothing half-written."""
 
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -89,3 +90,74 @@ def test_an_lmm_with_zero_residual_variance_is_not_testable(tmp_path):
     res = run_cli("stats", _table(tmp_path, rows), "--dv", "score", "--within", "condition",
                   "--subject", "participant", "--model", "lmm")  # fmt: skip
     _one_line(res, "not testable: zero residual variance")
+
+
+@pytest.fixture
+def recordings(protocol, tmp_path):
+    """P01 scheduled, and a complete S01 log to use as a recording."""
+    ws = Workspace(tmp_path / "participants")
+    ws.save_schedules([participant_schedule(protocol, p, 0, 5) for p in ("P01", "S01")], False)
+    run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 5))
+    (log,) = ws.trials_dir("S01").glob("*.mcap")
+    return ws, log
+
+
+def _flown(ws):
+    return list(ws.trials_dir("P01").glob("*.mcap")) if ws.trials_dir("P01").is_dir() else []
+
+
+def test_a_bit_flipped_log_is_refused_as_a_recording(recordings, tmp_path):
+    """#25 failure 4: it flew 380 of its 1,557 samples and was logged as a complete trial."""
+    ws, log = recordings
+    ok = run_cli("run", "P01", "--root", ws.root, "--input", "recorded", "--recording", log)
+    assert ok.exit_code == 0, ok.stderr  # the intact log is a recording
+    data = bytearray(log.read_bytes())
+    for k, offset in enumerate((len(data) // 3, len(data) // 2, 2 * len(data) // 3)):
+        flipped = tmp_path / f"flipped{k}.mcap"
+        damaged = bytearray(data)
+        damaged[offset] ^= 0x10
+        flipped.write_bytes(damaged)
+        before = _flown(ws)
+        res = run_cli("run", "P01", "--root", ws.root, "--input", "recorded", "--recording",
+                      flipped)  # fmt: skip
+        _one_line(res, "it is not flown as a recording")
+        assert _flown(ws) == before  # nothing flown, nothing written
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "huge-field"])
+def test_a_recording_that_cannot_be_read_in_bounds_is_refused(recordings, tmp_path, kind):
+    ws, _ = recordings
+    path = tmp_path / "rec.csv"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "dev-zero":
+        path.symlink_to("/dev/zero")
+    else:
+        path.write_text("t_s,x_m,y_m,z_m,buttons\n0,0,0,0," + "1" * 20_000_000 + "\n")
+    res = run_cli("run", "P01", "--root", ws.root, "--input", "recorded", "--recording", path)
+    needle = "field larger than field limit" if kind == "huge-field" else "not a regular file"
+    _one_line(res, needle)
+    assert _flown(ws) == []
+
+
+def test_a_folder_named_like_a_log_is_named_by_verify_and_skipped_by_analyze(protocol, tmp_path):
+    ws = Workspace(tmp_path / "participants")
+    ws.save_schedules([participant_schedule(protocol, "S01", 0, 5)], False)
+    run_trial(protocol, ws, "S01", 1, synthetic_source(protocol, "S01", 5))
+    (ws.trials_dir("S01") / "t02_HSC_a1.mcap").mkdir()
+    res = run_cli("verify", "--root", ws.root)
+    assert res.exit_code == 1 and "named like a trial log, but not a regular file" in res.stdout
+    res = run_cli("analyze", "--root", ws.root, "--out", tmp_path / "results")
+    assert res.exit_code == 0, res.stderr
+    assert len(pd.read_csv(tmp_path / "results" / "trials.csv")) == 1
+
+
+@pytest.mark.parametrize("pose", ["nan,9,0", "2,inf,0", "2,9,-inf"])
+def test_a_pose_that_is_not_finite_draws_nothing(protocol, tmp_path, pose):
+    layout = tmp_path / "l.json"
+    Workspace(tmp_path / "p").save_schedules([participant_schedule(protocol, "S01", 0, 5)], False)
+    res = run_cli("layout", "show", "S01", "1", "--json", "--root", tmp_path / "p")
+    layout.write_text(res.stdout)
+    out = tmp_path / "f.png"
+    res = run_cli("view", "snapshot", "--layout", layout, "--pose", pose, "-o", out)
+    assert res.exit_code == 2 and "expected finite numbers" in res.stderr and not out.exists()

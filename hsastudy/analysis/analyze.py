@@ -12,6 +12,7 @@ participant without a successful trial in some condition drops out of that measu
 from __future__ import annotations
 
 import os
+import stat
 from collections.abc import Callable
 from pathlib import Path
 
@@ -116,6 +117,13 @@ def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifes
     }
 
 
+def _regular(path: Path) -> bool:
+    try:
+        return stat.S_ISREG(path.lstat().st_mode)
+    except FileNotFoundError:
+        return False
+
+
 def _recorded(manifest, name: str) -> str | None:
     entry = manifest.get(name) if manifest is not None else None
     return entry.sha256 if entry is not None else None
@@ -140,7 +148,7 @@ def collect_trials(
         for pid in pids
         if ws.trials_dir(pid).is_dir()
         for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
-        if parse_trial_file_name(p.name) and p.is_file()
+        if parse_trial_file_name(p.name) and _regular(p)  # (`verify` names anything else)
     ]
     index = LogIndex(cache_path)
     found: dict[str, Indexed] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -50,6 +51,8 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
         raise typer.BadParameter(f"{what} {text!r}: expected numbers separated by commas") from None
     if n is not None and len(values) != n:
         raise typer.BadParameter(f"{what} {text!r}: expected {n} numbers")
+    if not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(f"{what} {text!r}: expected finite numbers (not nan or inf)")
     return values
 
 

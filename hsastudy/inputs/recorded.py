@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import math
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +27,34 @@ CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
 
 
+MAX_RECORDING_BYTES = 256 * 2**20  # ours: a 1 kHz CSV of a 120 s trial is about 6 MB
+
+
+def check_recording_file(path: Path) -> None:
+    """Refuse what is not a regular file of a bounded size before reading it: a FIFO would
+    block, a link to /dev/zero would be read until memory runs out."""
+    try:
+        st = path.stat()  # (follows links: a link is judged by what it points to)
+    except FileNotFoundError:
+        raise HsaStudyError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise HsaStudyError(f"{path}: a folder, not a recording")
+    if not stat.S_ISREG(st.st_mode):
+        raise HsaStudyError(f"{path}: not a regular file (a pipe or a device): not a recording")
+    if st.st_size > MAX_RECORDING_BYTES:
+        raise HsaStudyError(
+            f"{path}: {st.st_size / 2**20:.0f} MiB, more than a recording can be "
+            f"({MAX_RECORDING_BYTES // 2**20} MiB)"
+        )
+
+
 def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:
     """(times (n,) in s, samples, origin) from a recording CSV; HsaStudyError naming the line
     on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
     path = Path(path)
+    check_recording_file(path)
     csv_file = read_csv_file(path, "a recording CSV")
     origin = {"sha256": csv_file.sha256, "bytes": csv_file.size_bytes}
     times: list[float] = []
@@ -101,7 +126,13 @@ class RecordedInput(SourceBase):
 
     @classmethod
     def from_log(cls, log, dt_s: float) -> RecordedInput:
-        """The device samples of a trial log, one per logged tick."""
+        """The device samples of a trial log, one per logged tick. The log is checked like any
+        log: a CRC that fails (a changed byte) or a log cut short is refused, not flown in part."""
+        if log.corrupt or not log.complete:
+            why = "damaged: a CRC fails" if log.corrupt else "incomplete"
+            raise HsaStudyError(
+                f"{log.path}: the log is {why} ({log.problem}); it is not flown as a recording"
+            )
         st, b = log.ticks["stylus_m"], log.ticks["buttons"]
         if len(st) == 0:
             raise HsaStudyError(f"{log.path}: the log has no ticks to replay")

@@ -142,3 +142,16 @@ def test_a_manifest_entry_that_is_a_string_is_one_line(protocol, flown, command,
     assert "Traceback" not in res.stdout + res.stderr
     if command == "verify":
         assert res.exit_code == 1 and "t01_NA_a1.mcap is not a record" in res.stdout
+
+
+def test_two_swapped_logs_are_misplaced_not_corrupt(flown):
+    trials = flown.trials_dir("S01")
+    a, b = trials / "t01_NA_a1.mcap", trials / "t02_NA_a1.mcap"
+    swap = trials / "swap"
+    a.rename(swap)
+    b.rename(a)
+    swap.rename(b)
+    res = run_cli("verify", "--root", flown.root)
+    assert res.exit_code == 1 and "corrupt" not in res.stdout
+    assert res.stdout.count("misplaced: these are the bytes the manifest records as") == 2
+    assert scan_attempts(flown, "S01")[0].status == AttemptStatus.MISMATCHED

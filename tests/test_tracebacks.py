@@ -161,3 +161,20 @@ def test_a_pose_that_is_not_finite_draws_nothing(protocol, tmp_path, pose):
     out = tmp_path / "f.png"
     res = run_cli("view", "snapshot", "--layout", layout, "--pose", pose, "-o", out)
     assert res.exit_code == 2 and "expected finite numbers" in res.stderr and not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "huge-field"])
+def test_survey_import_and_stats_read_in_bounds(protocol, tmp_path, kind):
+    path = tmp_path / "table.csv"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "dev-zero":
+        path.symlink_to("/dev/zero")
+    else:
+        head = "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
+        path.write_text(head + "P01,NA," + "1" * 20_000_000 + ",1,2,3,4,5\n")
+    needle = "field larger than field limit" if kind == "huge-field" else "not a regular file"
+    _one_line(run_cli("survey", "import", path, "--root", tmp_path), needle)
+    if kind != "huge-field":  # (pandas reads a long field: it is a value, refused as a number)
+        res = run_cli("stats", path, "--dv", "score", "--within", "c", "--subject", "s")
+        _one_line(res, "not a regular file")

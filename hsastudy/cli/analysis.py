@@ -22,6 +22,7 @@ from hsastudy.cli.common import (
     out,
 )
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.study.workspace import json_text
 from hsastudy.vocab import ParticipantKind
 
@@ -145,6 +146,9 @@ def print_summary(summary: dict) -> None:
             out.print(f"  {escape(e['file'])}: {e['status']} — {escape(str(e['reason']))}")
 
 
+MAX_TABLE_BYTES = 256 * 2**20  # ours: a study's tables are kilobytes to a few megabytes
+
+
 class Model(StrEnum):
     ranova = "ranova"
     lmm = "lmm"
@@ -170,6 +174,7 @@ def stats_command(
 
     from hsastudy.analysis import formatting, stats
 
+    check_input_file(file, "a CSV table", MAX_TABLE_BYTES)
     try:  # "NA" is a condition name, not a missing value: only empty cells are missing
         data = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=str)
     except FileNotFoundError:

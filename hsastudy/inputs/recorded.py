@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import math
-import stat
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import numpy as np
 from hsastudy.csvfile import read_csv_file
 from hsastudy.engine.sim import Engine
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.inputs import SourceBase
 from hsastudy.records import Sample
 from hsastudy.study.workspace import file_sha256
@@ -31,23 +31,8 @@ MAX_RECORDING_BYTES = 256 * 2**20  # ours: a 1 kHz CSV of a 120 s trial is about
 
 
 def check_recording_file(path: Path) -> None:
-    """Refuse what is not a regular file of a bounded size before reading it: a FIFO would
-    block, a link to /dev/zero would be read until memory runs out."""
-    try:
-        st = path.stat()  # (follows links: a link is judged by what it points to)
-    except FileNotFoundError:
-        raise HsaStudyError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise HsaStudyError(f"{path}: a folder, not a recording")
-    if not stat.S_ISREG(st.st_mode):
-        raise HsaStudyError(f"{path}: not a regular file (a pipe or a device): not a recording")
-    if st.st_size > MAX_RECORDING_BYTES:
-        raise HsaStudyError(
-            f"{path}: {st.st_size / 2**20:.0f} MiB, more than a recording can be "
-            f"({MAX_RECORDING_BYTES // 2**20} MiB)"
-        )
+    """A recording is a regular file of a bounded size (`infile`), checked before reading."""
+    check_input_file(path, "a recording", MAX_RECORDING_BYTES)
 
 
 def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:

@@ -4,6 +4,7 @@ and its manifest entry are both durable; a lost or unwritable manifest never cos
 import errno
 import json
 import os
+import re
 import shutil
 import subprocess
 from contextlib import contextmanager
@@ -104,6 +105,7 @@ def test_a_deleted_manifest_is_a_problem_and_a_new_attempt_keeps_every_log(proto
     assert pending_trials(flown, "S01") == list(range(3, 17))
     res = run_cli("status", "--root", flown.root)
     assert res.exit_code == 0, res.stderr
+    assert re.search(r"S01 *│ *– *│ *2 *│ *14 *│", res.stdout), res.stdout  # done, pending
     assert run_cli("verify", "--root", flown.root).exit_code == 0
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file, check_line_lengths
 
 
 @dataclass(frozen=True)
@@ -25,9 +26,18 @@ class CsvFile:
     size_bytes: int
 
 
+MAX_BYTES = 256 * 2**20  # ours: a 1 kHz recording of a 120 s trial is about 6 MB
+MAX_LINE_CHARS = 10_000  # ours: a recording row is under 120 characters, a questionnaire's 200
+
+
 def read_csv_file(path: str | Path, what: str = "a CSV file") -> CsvFile:
-    """The rows of the CSV at path; what names the file in errors ("a recording CSV")."""
+    """The rows of the CSV at path; what names the file in errors ("a recording CSV").
+
+    Read in bounds: a FIFO, a device or a file over MAX_BYTES is refused before reading
+    (`infile`), a line over MAX_LINE_CHARS before csv parses it (csv's own field limit is
+    process-wide, and may have been raised by anything else in the process)."""
     path = Path(path)
+    check_input_file(path, what, MAX_BYTES)
     try:
         data = path.read_bytes()
     except IsADirectoryError:
@@ -42,7 +52,12 @@ def read_csv_file(path: str | Path, what: str = "a CSV file") -> CsvFile:
         raise HsaStudyError(
             f"{path}: not UTF-8 text (byte {exc.start}), not {what}; save it as UTF-8 CSV"
         ) from None
-    reader = csv.reader(text.splitlines())
-    header = tuple(h.strip() for h in next(reader, []))
-    rows = [(reader.line_num, row) for row in reader if any(c.strip() for c in row)]
+    lines = text.splitlines()
+    check_line_lengths(path, lines, MAX_LINE_CHARS)
+    reader = csv.reader(lines)
+    try:
+        header = tuple(h.strip() for h in next(reader, []))
+        rows = [(reader.line_num, row) for row in reader if any(c.strip() for c in row)]
+    except csv.Error as exc:  # a stray quote, a field over csv's limit
+        raise HsaStudyError(f"{path}:{reader.line_num}: not a CSV row ({exc})") from None
     return CsvFile(header, rows, hashlib.sha256(data).hexdigest(), len(data))

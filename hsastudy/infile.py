@@ -31,3 +31,13 @@ def check_input_file(path: Path, what: str, max_bytes: int) -> None:
             f"{path}: {st.st_size / 2**20:.0f} MiB, more than {what} can be "
             f"({max_bytes // 2**20} MiB)"
         )
+
+
+def check_line_lengths(path: Path, lines: list[str], most: int) -> None:
+    """Refuse a text whose line is longer than `most` characters (naming the line), whatever
+    limit the csv module has been given elsewhere in the process."""
+    for number, line in enumerate(lines, start=1):
+        if len(line) > most:
+            raise HsaStudyError(
+                f"{path}:{number}: a line of {len(line):,} characters (at most {most:,})"
+            )

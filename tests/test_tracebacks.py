@@ -135,9 +135,9 @@ def test_a_recording_that_cannot_be_read_in_bounds_is_refused(recordings, tmp_pa
     else:
         path.write_text("t_s,x_m,y_m,z_m,buttons\n0,0,0,0," + "1" * 20_000_000 + "\n")
     res = run_cli("run", "P01", "--root", ws.root, "--input", "recorded", "--recording", path)
-    needle = "field larger than field limit" if kind == "huge-field" else "not a regular file"
+    needle = ":2: a line of 20,000,008 characters" if kind == "huge-field" else "not a regular file"
     _one_line(res, needle)
-    assert _flown(ws) == []
+    assert len(res.stderr) < 500 and _flown(ws) == []
 
 
 def test_a_folder_named_like_a_log_is_named_by_verify_and_skipped_by_analyze(protocol, tmp_path):
@@ -173,7 +173,7 @@ def test_survey_import_and_stats_read_in_bounds(protocol, tmp_path, kind):
     else:
         head = "participant,condition,mental,physical,temporal,performance,effort,frustration\n"
         path.write_text(head + "P01,NA," + "1" * 20_000_000 + ",1,2,3,4,5\n")
-    needle = "field larger than field limit" if kind == "huge-field" else "not a regular file"
+    needle = ":2: a line of 20,000,017 characters" if kind == "huge-field" else "not a regular file"
     _one_line(run_cli("survey", "import", path, "--root", tmp_path), needle)
     if kind != "huge-field":  # (pandas reads a long field: it is a value, refused as a number)
         res = run_cli("stats", path, "--dv", "score", "--within", "c", "--subject", "s")

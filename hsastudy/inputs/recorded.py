@@ -31,7 +31,8 @@ MAX_RECORDING_BYTES = 256 * 2**20  # ours: a 1 kHz CSV of a 120 s trial is about
 
 
 def check_recording_file(path: Path) -> None:
-    """A recording is a regular file of a bounded size (`infile`), checked before reading."""
+    """A recording (CSV or MCAP) is a regular file of a bounded size (`infile`), checked before
+    reading."""
     check_input_file(path, "a recording", MAX_RECORDING_BYTES)
 
 
@@ -39,8 +40,7 @@ def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, li
     """(times (n,) in s, samples, origin) from a recording CSV; HsaStudyError naming the line
     on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
     path = Path(path)
-    check_recording_file(path)
-    csv_file = read_csv_file(path, "a recording CSV")
+    csv_file = read_csv_file(path, "a recording CSV")  # (in bounds: `csvfile`)
     origin = {"sha256": csv_file.sha256, "bytes": csv_file.size_bytes}
     times: list[float] = []
     samples: list[Sample] = []
@@ -53,7 +53,7 @@ def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, li
             t, x, y, z = (float(c) for c in row[:4])
             buttons = int(row[4])
         except ValueError:
-            raise HsaStudyError(f"{path}:{line}: not a number in {','.join(row)!r}") from None
+            raise HsaStudyError(f"{path}:{line}: not a number in {','.join(row)[:80]!r}") from None
         if not all(math.isfinite(v) for v in (t, x, y, z)):
             raise HsaStudyError(f"{path}:{line}: non-finite value")
         if max(abs(x), abs(y), abs(z)) > workspace_m:

@@ -19,11 +19,13 @@ MAX_UNATTENDED_ATTEMPTS = 3
 def session(
     participant: Annotated[str, typer.Argument(help="Participant id (S.. for synthetic).")],
     input_kind: Annotated[
-        InputKind,
+        InputKind | None,
         typer.Option(
-            "--input", help="Who flies: live (a person at the device) or synthetic (the pilot)."
+            "--input",
+            help="Who flies: live (a person at the device; the default for P.. ids) or "
+            "synthetic (the pilot; the default for S.. ids).",
         ),
-    ] = InputKind.live,
+    ] = None,
     recording: Annotated[Path | None, typer.Option(help="CSV or MCAP to replay.")] = None,
     device: Annotated[str, typer.Option(help="Live device bridge.")] = "udp://127.0.0.1:9870",
     allow_remote: Annotated[
@@ -69,7 +71,7 @@ def session(
     stops); the questionnaires are typed on this screen and never name a condition. With
     --input synthetic the pilot flies and answers, with no prompt at all.
     """
-    from hsastudy.cli.trials import Flight, InputChoice
+    from hsastudy.cli.flight import Flight, InputChoice
     from hsastudy.procedure import ParticipantSession, StepKind
     from hsastudy.runner import ParticipantRun
     from hsastudy.study.surveys import SurveyStore
@@ -84,6 +86,8 @@ def session(
         return
     if reason is not None:
         raise typer.BadParameter("--reason goes with --skip STEP")
+    if input_kind is None:
+        input_kind = InputKind.synthetic if participant.startswith("S") else InputKind.live
     if input_kind is InputKind.recorded and recording is None:
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
     attended = input_kind is InputKind.live

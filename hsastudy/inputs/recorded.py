@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hsastudy.csvfile import read_csv_file
+from hsastudy.csvfile import MAX_BYTES, read_csv_file
 from hsastudy.engine.sim import Engine
 from hsastudy.errors import HsaStudyError
 from hsastudy.infile import check_input_file
@@ -27,13 +27,10 @@ CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
 MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
 
 
-MAX_RECORDING_BYTES = 256 * 2**20  # ours: a 1 kHz CSV of a 120 s trial is about 6 MB
-
-
 def check_recording_file(path: Path) -> None:
     """A recording (CSV or MCAP) is a regular file of a bounded size (`infile`), checked before
     reading."""
-    check_input_file(path, "a recording", MAX_RECORDING_BYTES)
+    check_input_file(path, "a recording", MAX_BYTES)
 
 
 def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:

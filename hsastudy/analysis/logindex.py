@@ -15,8 +15,9 @@ canonical content. Nothing in the index is trusted blindly:
 
 `AnalysisMemo` (analysis.json): the statistics and reports of the last analysis, reused only when
 its inputs (the text of trials.csv, which holds every log's sha256 and metrics, and of the
-questionnaire tables), the conditions and the analysis code are byte for byte the same, and its
-own check matches; otherwise computed again.
+questionnaire tables), the conditions, the analysis code, the paper's findings and the versions
+of numpy, scipy, pandas and pingouin are the same, and its own check matches; otherwise
+computed again.
 """
 
 from __future__ import annotations
@@ -145,13 +146,26 @@ MEMO_VERSION = 1
 ANALYSIS_CODE = ("analyze", "stats", "lmm", "formatting", "replication", "metrics", "logindex")
 
 
+LIBRARIES = ("numpy", "scipy", "pandas", "pingouin")  # whose versions the statistics depend on
+
+
 @cache
 def _code_hash() -> str:
-    """sha256 of the analysis modules' source (a changed formula is a changed analysis)."""
+    """sha256 of the analysis modules' source, the paper's findings (replication.csv) and the
+    versions of the libraries that compute the statistics: any of them changed is another
+    analysis."""
+    from importlib import metadata
+
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for name in ANALYSIS_CODE:
         h.update((here / f"{name}.py").read_bytes())
+    h.update((here.parent / "paper_findings.toml").read_bytes())
+    for lib in LIBRARIES:
+        try:
+            h.update(f"{lib}=={metadata.version(lib)}".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{lib} missing".encode())
     return h.hexdigest()
 
 

@@ -68,7 +68,8 @@ class TrialObserver(_Protocol):
         ...
 
 
-# the paper's practice flight: no assistance, no force (the NA condition's mapping)
+# the paper's practice flight, no assistance: the command reaches the UAV and the stylus feels
+# no filter (NA's mapping; the restoring force stays, as in every condition)
 PRACTICE_CONDITION = Condition(PRACTICE, command="u_ref", haptic=False)
 
 

@@ -294,3 +294,90 @@ def _fly_adversary(B, pos, vel, dt, rng, ticks):
 def _segment_free(B, pos, vel, dt):
     pts, _ = _brake_to_rest(B, pos, vel, dt)
     return _h_min_along(B, pts) >= -cbf.CHECK_TOL
+
+
+# ---- a held-out adversary, flown as a lab would: a recording, `run`, the logs -----------------
+def held_out_recording(path, duration_s: float, rate_hz: float = 1000.0) -> None:
+    """A stylus recording written for this check alone (not the falsifier's input, not the
+    adversaries above): a full-deflection figure-eight whose phase drifts, hard reversals every
+    1.3 s, yaw bursts (0.7 s on, 0.4 s off, alternating direction, both buttons now and then)
+    and the inspect button pressed in between. 1 kHz, as a device would stream it."""
+    from hsastudy.inputs.recorded import write_csv
+
+    t = np.arange(int(duration_s * rate_hz)) / rate_hz
+    drift = 0.3 * np.sin(2 * np.pi * t / 7.0)
+    x = np.sin(2 * np.pi * 0.35 * t + drift)
+    z = -np.sin(2 * np.pi * 0.7 * t)
+    flip = np.where((t // 1.3) % 2 == 0, 1.0, -1.0)
+    n = np.maximum(np.hypot(x, z), 1e-9)
+    x, z = 0.06 * flip * x / n, 0.06 * flip * z / n  # full deflection (past the 3 m/s cap)
+    burst = (t % 1.1) < 0.7
+    k = (t // 1.1).astype(int)
+    ccw, cw = sim.YAW_CCW, sim.YAW_CW
+    yaw = np.where(k % 5 == 4, ccw | cw, np.where(k % 2 == 0, ccw, cw))
+    buttons = np.where(burst, yaw, np.where((t % 0.5) < 0.1, sim.INSPECT, 0))
+    samples = [
+        sim.Sample(float(a), 0.0, float(b), int(c)) for a, b, c in zip(x, z, buttons, strict=True)
+    ]
+    write_csv(path, t, samples)
+
+
+def _assisted_trials(study):
+    import csv
+
+    with open(study / "participants" / "schedule.csv") as f:
+        return [(r["participant"], int(r["index"])) for r in csv.DictReader(f)
+                if r["condition"] in ("SA", "HSA")]  # fmt: skip
+
+
+def fly_held_out(tmp_path, monkeypatch, protocol_file, seed, recording, trials=None):
+    """Every SA/HSA trial (or the first `trials`) of a 1-participant schedule flown on the
+    recording by `hsastudy run`: [(trial, clearance beyond the margin from the log, contacts)]."""
+    from tests.helpers import run_cli
+    from tests.test_falsify import log_clearance
+
+    study = tmp_path / f"study_{seed}_{protocol_file.stem}"
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("init", study, "--protocol", protocol_file).exit_code == 0
+    monkeypatch.chdir(study)
+    assert (
+        run_cli("schedule", "--participants", "1", "--prefix", "S", "--seed", seed).exit_code == 0
+    )
+    (pid,) = {p for p, _ in _assisted_trials(study)}
+    results = []
+    for _, trial in _assisted_trials(study)[:trials]:
+        res = run_cli("run", pid, "--trial", str(trial), "--input", "recorded", "--recording",
+                      recording)  # fmt: skip
+        assert res.exit_code == 0, res.stdout + res.stderr
+        (log,) = (study / "participants" / pid / "trials").glob(f"t{trial:02d}_*.mcap")
+        results.append((trial, *log_clearance(log)))
+    return results
+
+
+@pytest.mark.parametrize(
+    ("dt", "trials", "duration_s"), [(0.01, 3, 30.0), (0.001, 1, 6.0), (0.02, 2, 30.0)]
+)
+def test_held_out_input_keeps_the_margin_in_logged_trials(
+    tmp_path, monkeypatch, protocol_with, dt, trials, duration_s
+):
+    recording = tmp_path / "held_out.csv"
+    held_out_recording(recording, duration_s)
+    proto = protocol_with(control__dt_s=dt, control__velocity_tau_s=max(dt, 0.01))
+    for trial, clearance, contacts in fly_held_out(tmp_path, monkeypatch, proto, 3, recording,
+                                                   trials):  # fmt: skip
+        assert contacts == 0 and clearance >= -TOL_M, (trial, clearance)
+
+
+@pytest.mark.slow
+def test_held_out_input_keeps_the_margin_on_three_schedules(tmp_path, monkeypatch, protocol_with):
+    """The acceptance of #24: every SA/HSA trial of three 1-participant schedules at Δt = 0.01 s,
+    and some at 0.001 and 0.02 s, every tick's clearance from the layout in the log."""
+    recording = tmp_path / "held_out.csv"
+    held_out_recording(recording, 60.0)
+    worst = []
+    for dt, seeds, trials in ((0.01, (1, 2, 3), None), (0.001, (4,), 2), (0.02, (5,), 4)):
+        proto = protocol_with(control__dt_s=dt, control__velocity_tau_s=max(dt, 0.01))
+        for seed in seeds:
+            worst += fly_held_out(tmp_path, monkeypatch, proto, seed, recording, trials)
+    assert len(worst) == 3 * 8 + 2 + 4
+    assert all(c == 0 and h >= -TOL_M for _, h, c in worst), min(worst, key=lambda w: w[1])

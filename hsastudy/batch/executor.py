@@ -20,7 +20,8 @@ import logging
 import math
 import os
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,6 +182,34 @@ def run_tasks(
     except KeyboardInterrupt:
         client.cancel(futures)
         raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@contextmanager
+def parallel_map(
+    scheduler: str | None = None, workers: int | None = None, security: Path | None = None
+) -> Iterator[Callable[[Callable, list[tuple]], list]]:
+    """For the length of the with-block, run(fn, argument tuples) -> fn(*args) of each, in order,
+    on one cluster (`_client`), for a caller that decides its next tasks from the last results
+    (an optimiser). With one local worker it runs in this process, without a cluster."""
+    if scheduler is None and workers == 1:
+        yield lambda fn, args: [fn(*a) for a in args]
+        return
+    client, cluster = _client(scheduler, workers, security)
+
+    def run(fn: Callable, args: list[tuple]) -> list:
+        futures = [client.submit(fn, *a, pure=False, retries=RETRIES) for a in args]
+        try:
+            return client.gather(futures)
+        except KeyboardInterrupt:
+            client.cancel(futures)
+            raise
+
+    try:
+        yield run
     finally:
         client.close()
         if cluster is not None:

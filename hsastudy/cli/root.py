@@ -124,6 +124,7 @@ app.command()(demo.demo)
 app.command()(simulation.power)
 app.command()(simulation.sweep)
 app.command()(simulation.calibrate)
+app.command()(simulation.falsify)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -11,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
+from hsastudy.errors import HsaStudyError
 
 if TYPE_CHECKING:
     from rich.progress import TaskID
@@ -234,4 +235,146 @@ def calibrate(
         f"{budget} studies in {time.perf_counter() - t0:.0f} s (effective posterior sample "
         f"{result['effective_sample_size']:.0f}): {escape(str(out_dir / 'calibration.json'))}, "
         "posterior.csv, predictive.csv, predictive.json"
+    )
+
+
+def _dts_option(text: str) -> tuple[float, ...]:
+    try:
+        dts = tuple(sorted({float(v) for v in text.split(",") if v.strip()}))
+    except ValueError:
+        raise typer.BadParameter(
+            "a comma-separated list of seconds, e.g. 0.001,0.01,0.02"
+        ) from None
+    if not dts or dts[0] < 1e-4 or dts[-1] > 0.1:
+        raise typer.BadParameter("each control period must be between 0.0001 and 0.1 s")
+    return dts
+
+
+def falsify(
+    budget: Annotated[
+        int, typer.Option(min=1, max=1_000_000, help="Candidate flights (6 s each).")
+    ] = 200,
+    dt: Annotated[
+        str, typer.Option("--dt", help="Control periods to search, s, comma-separated.")
+    ] = "0.001,0.01,0.02",
+    filter_sampling: Annotated[
+        str | None,
+        typer.Option(
+            "--filter",
+            help="zoh | continuous: the filter's sampling (default: the protocol's "
+            "control.cbf_sampling).",
+        ),
+    ] = None,
+    plant: Annotated[
+        str | None, typer.Option(help="ideal | lag (default: the protocol's plant.model).")
+    ] = None,
+    participants: Annotated[
+        int,
+        typer.Option(min=1, max=99, help="Synthetic participants whose SA/HSA trials it flies."),
+    ] = 2,
+    seed: Annotated[int, typer.Option(min=0, help="Study seed of their schedules.")] = 1,
+    scheduler: SchedulerOpt = None,
+    security: SecurityOpt = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(min=1, help="Worker processes (default: every core; 1: in this process)."),
+    ] = None,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Folder (default: results/falsify).")
+    ] = None,
+    protocol: ProtocolOpt = None,
+    study: StudyOpt = None,
+):
+    """Search stylus inputs that bring SA/HSA closest to a trunk or wall (CMA-ES, random shooting
+    and the test adversaries); writes the worst input as a recording `run` can replay."""
+    import dataclasses
+
+    from hsastudy.batch import falsify as fz
+    from hsastudy.batch.executor import check_scheduler, check_workers, parallel_map
+    from hsastudy.inputs.recorded import write_csv
+    from hsastudy.study.protocol_model import PLANTS, SAMPLINGS
+    from hsastudy.study.workspace import write_json
+
+    dts = _dts_option(dt)
+    if filter_sampling is not None and filter_sampling not in SAMPLINGS:
+        raise typer.BadParameter(f"one of {', '.join(SAMPLINGS)}", param_hint="--filter")
+    if plant is not None and plant not in PLANTS:
+        raise typer.BadParameter(f"one of {', '.join(PLANTS)}", param_hint="--plant")
+    n_workers = check_workers(workers)
+    check_scheduler(scheduler, security)
+    ctx = context(study, protocol, None)
+    p = ctx.protocol
+    p = dataclasses.replace(
+        p,
+        control=dataclasses.replace(
+            p.control, cbf_sampling=filter_sampling or p.control.cbf_sampling
+        ),
+        plant=dataclasses.replace(p.plant, model=plant or p.plant.model),
+    )
+    out_dir = out_dir or ctx.results / "falsify"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HsaStudyError(f"cannot make {out_dir}: {exc.strerror or exc}") from None
+    t0 = time.perf_counter()
+    with progress_bar() as bar, parallel_map(scheduler, n_workers, security) as run_map:
+        task = bar.add_task("candidate flights", total=budget)
+        try:
+            found = fz.search(
+                p, budget, dts, seed, participants, run_map,
+                progress=lambda i, n: bar.update(task, completed=i, total=n), workers=n_workers,
+            )  # fmt: skip
+        except KeyboardInterrupt:
+            err.print("[yellow]interrupted:[/] nothing written")
+            raise typer.Exit(130) from None
+    case, candidate, flight = found.worst
+    times, samples = fz.recording(p, case, candidate)
+    recording = out_dir / "worst.csv"
+    write_csv(recording, times, samples)
+    margin = p.control.cbf_margin_m
+    summary = {
+        "budget": budget,
+        "sampling": p.control.cbf_sampling,
+        "plant": p.plant.model,
+        "margin_m": margin,
+        "study_seed": seed,
+        "worst": {
+            **dataclasses.asdict(case),
+            **dataclasses.asdict(flight),
+            "input": candidate if isinstance(candidate, str) else "parametrised",
+            "theta": None if isinstance(candidate, str) else [float(v) for v in candidate],
+            "recording": recording.name,
+        },
+        "per_dt": {
+            str(d): {**dataclasses.asdict(c), **dataclasses.asdict(f)}
+            for d, (c, _, f) in sorted(found.worst_per_dt().items())
+        },
+    }
+    write_json(out_dir / "falsify.json", summary)
+    title = f"falsify: {p.control.cbf_sampling} filter, {p.plant.model} plant"
+    shown = Table("dt (s)", "flights", "smallest clearance beyond the margin (mm)", "contacts",
+                  "brake ticks", title=title)  # fmt: skip
+    for d, (_, _, f) in sorted(found.worst_per_dt().items()):
+        n = sum(1 for c, _, _ in found.flights if c.dt_s == d)
+        total_contacts = sum(fl.contacts for c, _, fl in found.flights if c.dt_s == d)
+        brakes = sum(fl.brakes for c, _, fl in found.flights if c.dt_s == d)
+        shown.add_row(
+            f"{d:g}", str(n), f"{f.clearance_m * 1000:.4f}", str(total_contacts), str(brakes)
+        )
+    out.print(shown)
+    if flight.contacts:
+        verdict = "[red]CONTACT[/]"
+    elif flight.clearance_m < -1e-6:
+        verdict = "[red]inside the margin[/]"
+    else:
+        verdict = "[green]margin kept[/]"
+    out.print(
+        f"{verdict}: smallest clearance {flight.clearance_m * 1000:+.4f} mm beyond the "
+        f"{margin * 1000:g} mm margin ({case.participant} trial {case.trial} {case.condition}, "
+        f"dt = {case.dt_s:g} s, {len(found.flights)} flights in {time.perf_counter() - t0:.0f} s)"
+    )
+    out.print(
+        f"worst input: {escape(str(recording))} (replay: schedule --participants {participants} "
+        f"--prefix S --seed {seed}, then run {case.participant} --trial {case.trial} --input "
+        f"recorded --recording {escape(str(recording))}, with control.dt_s = {case.dt_s:g})"
     )

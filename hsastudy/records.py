@@ -90,7 +90,7 @@ def _f(
 class Tick:
     """One control tick. Vectors are world frame unless named device; SI units."""
 
-    t_s: float = _f("float", 1, "trial time (s), negative before the start")
+    t_s: float = _f("float", 1, "trial time (s) since the trial start, 0 before it")
     stylus_m: tuple[float, float, float] = _f(
         "float", 3, "stylus position (m), device frame: x right, y up, z to the user"
     )

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hsastudy.engine.sim import fly, make_engine
+from hsastudy.engine.engines import make_engine
+from hsastudy.engine.sim import fly
 from hsastudy.errors import HsaStudyError
 from hsastudy.inputs.recorded import RecordedInput
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial

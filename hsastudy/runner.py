@@ -39,7 +39,8 @@ import numpy as np
 
 from hsastudy import __version__
 from hsastudy.engine import kernel
-from hsastudy.engine.sim import InputSource, TickSink, fly, make_engine
+from hsastudy.engine.engines import make_engine
+from hsastudy.engine.sim import InputSource, TickSink, fly
 from hsastudy.errors import HsaStudyError
 from hsastudy.ledger import Attempt, AttemptIndex
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial

@@ -99,7 +99,7 @@ def random_states(protocol, n, seed):
     (layout, pos (2,) m, vel (2,) m/s, u_ref (2,) m/s²), n of them."""
     rng = np.random.default_rng(seed)
     layouts = [generate_layout(s, protocol) for s in range(8)]
-    r = protocol.barrier_radius_m
+    r = protocol.contact_radius_m
     for k in range(n):
         layout = layouts[k % len(layouts)]
         while True:

@@ -94,7 +94,7 @@ def random_states(protocol, n, seed):
     """Random UAV states in the free space of real layouts, with random (often unsafe) commands."""
     rng = np.random.default_rng(seed)
     layouts = [generate_layout(s, protocol) for s in range(8)]
-    r = protocol.barrier_radius_m
+    r = protocol.contact_radius_m
     for k in range(n):
         layout = layouts[k % len(layouts)]
         while True:

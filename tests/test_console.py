@@ -12,7 +12,7 @@ import sys
 from hsastudy.board import Snapshot, StatusBoard, StatusSink, TrialInfo
 from hsastudy.cli.console import TrialLines
 from hsastudy.demo import synthetic_source
-from hsastudy.engine import sim
+from hsastudy.engine import engines, sim
 from hsastudy.records import Event
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import EventKind
@@ -66,7 +66,7 @@ def test_the_board_ends_a_trial_holding_what_its_events_say(protocol):
     layout = generate_layout(11, protocol)
     row = {"index": 1, "layout_seed": 11, "condition": "NA"}
     source = synthetic_source(protocol, "S02", 3)(layout, row)
-    engine = sim.make_engine(protocol, layout, protocol.condition("NA"))
+    engine = engines.make_engine(protocol, layout, protocol.condition("NA"))
 
     class Recorder:
         def __init__(self):

@@ -13,11 +13,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "hsastudy"
 
 # Circles still open, each named, to be closed by the helper who owns it. Strict: once a circle
 # is gone this test says so, and its line here must go too.
-KNOWN_CIRCLES: list[frozenset[str]] = [
-    # engine.sim's make_engine imports the reference engine lazily, and reference imports
-    # sim's helpers (issue #28, closed by the safety helper's engine work).
-    frozenset({"hsastudy.engine.sim", "hsastudy.engine.reference"}),
-]
+KNOWN_CIRCLES: list[frozenset[str]] = []
 
 
 def module_name(path: Path, package: Path = PACKAGE) -> str:

@@ -18,7 +18,8 @@ def test_values_equal_the_paper(protocol):
     p = protocol
     assert (p.arena.width_m, p.arena.height_m) == (25.0, 15.0)
     assert (p.trees.count, p.trees.radius_m, p.uav.radius_m) == (45, 0.5, 0.25)
-    assert p.barrier_radius_m == 0.75
+    assert p.contact_radius_m == 0.75
+    assert p.barrier_radius_m == 0.75 + p.control.cbf_margin_m
     assert p.stylus.kv_mps_per_cm == 2.0 and p.kv_per_s == 200.0
     assert p.stylus.dead_zone_cm == 1.0 and p.dead_zone_m == 0.01
     assert p.stylus.yaw_rate_radps == pytest.approx(math.pi / 4, abs=1e-15)

@@ -72,7 +72,7 @@ def adversarial_run(
     rng = np.random.default_rng(seed)
     policy = POLICIES[adversary]
     tx, ty = layout.trees[:, 0], layout.trees[:, 1]
-    r = p.barrier_radius_m
+    r = p.contact_radius_m
     lo, hi = 0.25, np.array([25.0 - 0.25, 15.0 - 0.25])
     margin = p.control.cbf_margin_m
     h_min, contacts = np.inf, 0

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hsastudy.engine import cbf, sim
+from hsastudy.engine import cbf, engines, sim, stylus
 from hsastudy.study.layout import Layout, empty_layout
 from hsastudy.vocab import Outcome
 
@@ -30,7 +30,7 @@ def _engine(protocol, condition="NA", trees=(), targets=(), start=(5.0, 7.5, 0.0
         np.array(targets, dtype=float).reshape(-1, 2),
         start,
     )
-    return sim.make_engine(protocol, layout, protocol.condition(condition), kind=KIND, **kw)
+    return engines.make_engine(protocol, layout, protocol.condition(condition), kind=KIND, **kw)
 
 
 def forward(cm):  # stylus pushed forward (away from the user) by `cm`
@@ -38,7 +38,7 @@ def forward(cm):  # stylus pushed forward (away from the user) by `cm`
 
 
 def test_dead_zone_offset_and_speed_cap(protocol):
-    f = lambda x, z: sim.stylus_to_body_velocity(x, z, protocol.kv_per_s, 0.01, 3.0)  # noqa: E731
+    f = lambda x, z: stylus.stylus_to_body_velocity(x, z, protocol.kv_per_s, 0.01, 3.0)  # noqa: E731
     assert f(0.0, -0.009) == (0.0, 0.0)  # inside the 1 cm dead-zone
     assert f(0.0, -0.01) == (0.0, 0.0)  # on its edge: speed starts at 0 (continuity)
     # 1.5 cm forward: (1.5 - 1) cm * 2 (m/s)/cm = 1 m/s forward
@@ -115,11 +115,11 @@ def test_forward_after_yaw_flies_along_heading(protocol):
 
 def test_force_mapping_after_90_degree_yaw():
     # Facing +y, a world force toward -y pushes back toward the user: device +z.
-    assert sim.world_force_to_device(0.0, -1.0, math.pi / 2) == pytest.approx((0, 0, 1.0))
+    assert stylus.world_force_to_device(0.0, -1.0, math.pi / 2) == pytest.approx((0, 0, 1.0))
     # A world force toward -x is then to the UAV's left: the stylus is pushed left, device -x.
-    assert sim.world_force_to_device(-1.0, 0.0, math.pi / 2) == pytest.approx((-1.0, 0, 0))
+    assert stylus.world_force_to_device(-1.0, 0.0, math.pi / 2) == pytest.approx((-1.0, 0, 0))
     # At yaw 0, world +x is forward: device -z.
-    assert sim.world_force_to_device(2.0, 0.0, 0.0) == pytest.approx((0, 0, -2.0))
+    assert stylus.world_force_to_device(2.0, 0.0, 0.0) == pytest.approx((0, 0, -2.0))
 
 
 def test_restoring_force_without_haptics(protocol):
@@ -166,7 +166,7 @@ def test_haptic_force_is_kf_times_disagreement(protocol):
 
 
 def test_force_saturates_at_device_limit():
-    assert sim.saturate((3.0, 0.0, 4.0), 3.3) == pytest.approx((3.3 * 0.6, 0.0, 3.3 * 0.8))
+    assert stylus.saturate((3.0, 0.0, 4.0), 3.3) == pytest.approx((3.3 * 0.6, 0.0, 3.3 * 0.8))
 
 
 def _fly_into_trunk(protocol, speed_mps):
@@ -248,7 +248,7 @@ def test_determinism(protocol):
     samples = [sim.Sample(*rng.normal(0, 0.02, 3), int(rng.integers(0, 8))) for _ in range(500)]
 
     def run():
-        e = sim.make_engine(protocol, layout, protocol.condition("HSA"), kind=KIND)
+        e = engines.make_engine(protocol, layout, protocol.condition("HSA"), kind=KIND)
         return [e.step(s)[0] for s in samples if not e.done]
 
     assert run() == run()

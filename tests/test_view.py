@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hsastudy.board import StatusBoard
-from hsastudy.engine import sim
+from hsastudy.engine import engines, sim
 from hsastudy.inputs import KeyboardInspect, SourceBase
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.records import INSPECT, KEY_INSPECT, Sample
@@ -38,7 +38,7 @@ class Forward(SourceBase):
 def test_the_space_bar_inspects_like_the_stylus_button_and_the_event_says_so(protocol):
     layout = Layout((20.0, 10.0), np.zeros((0, 2)), 0.3, 0.25, np.array([[2.0, 5.0]]),
                     (2.0, 5.0, 0.0))  # a target right under the start  # fmt: skip
-    engine = sim.make_engine(protocol, layout, protocol.condition("NA"))
+    engine = engines.make_engine(protocol, layout, protocol.condition("NA"))
     presses = {"n": 0}
     source = KeyboardInspect(Forward(), lambda: (presses["n"], False))
     ticks, events = [], []
@@ -67,7 +67,7 @@ def test_held_space_bar_holds_the_bit_and_a_stylus_inspection_has_no_source(prot
     assert source.next_sample(None).buttons == INSPECT | KEY_INSPECT
     layout = Layout((20.0, 10.0), np.zeros((0, 2)), 0.3, 0.25, np.array([[2.0, 5.0]]),
                     (2.0, 5.0, 0.0))  # fmt: skip
-    engine = sim.make_engine(protocol, layout, protocol.condition("NA"))
+    engine = engines.make_engine(protocol, layout, protocol.condition("NA"))
     engine.step(Sample(0.0, 0.0, -0.012, 0))
     _, evs = engine.step(Sample(0.0, 0.0, -0.012, INSPECT))
     assert [e.data for e in evs if e.kind == "inspect"] == [{"target": 0}]

@@ -31,7 +31,7 @@ def trial_metrics(
     dt_s: float,
     solver_status: list[str],
     trees: np.ndarray | None = None,
-    barrier_radius_m: float | None = None,
+    contact_radius_m: float | None = None,
     start_xy: tuple[float, float] | None = None,
 ) -> dict:
     """One metrics row from a trial's ticks (arrays (n,) or (n, k) of `mcaplog.TICK_ARRAYS`).
@@ -42,7 +42,7 @@ def trial_metrics(
     - disagreement: ∫|u_ref − u_CBF| dt / duration (m/s²)
     - path_length_m: from where the UAV was when the trial started (start_xy, the layout's
       start, if it started on the first tick), contacts (contact onsets), min_clearance_m
-      (trunk surface to UAV disc, needs `trees` and `barrier_radius_m`, else NaN),
+      (trunk surface to UAV disc, needs `trees` and `contact_radius_m`, else NaN),
       infeasible_ticks; t_wall_contact_s and wall_contacts, the same for the arena's walls
       (logs of hsastudy 0.1 have no wall flag: their `contact` held walls too)
     """
@@ -73,10 +73,10 @@ def trial_metrics(
     wall = ticks["wall_contact"][on].astype(bool) if "wall_contact" in ticks else contact & False
     dis = np.linalg.norm(ticks["u_ref"][on] - ticks["u_cbf"][on], axis=1)
     status = np.asarray(solver_status, dtype=object)[on] if len(solver_status) else np.array([])
-    if trees is not None and len(trees) and barrier_radius_m is not None:
+    if trees is not None and len(trees) and contact_radius_m is not None:
         p = pos[on]
         d2 = ((p[:, None, :] - trees[None, :, :]) ** 2).sum(-1).min(axis=1)
-        clearance = float(np.sqrt(d2.min()) - barrier_radius_m)
+        clearance = float(np.sqrt(d2.min()) - contact_radius_m)
     else:
         clearance = np.nan
     return {

@@ -29,7 +29,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hsastudy.engine.sim import Sample, make_engine
+from hsastudy.engine.engines import make_engine
+from hsastudy.engine.geometry import barrier_radius_m, wall_inset_m
+from hsastudy.engine.sim import Sample
 from hsastudy.records import YAW_CCW, YAW_CW
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Protocol
@@ -177,8 +179,8 @@ def fly(protocol: Protocol, case: Case, theta=None, classic: str | None = None, 
     engine = make_engine(p, layout, p.condition(case.condition), dt_s=case.dt_s)
     policy = _Policy(layout, case.dt_s, theta, classic)
     tx, ty = layout.trees[:, 0], layout.trees[:, 1]
-    r = layout.tree_radius_m + layout.uav_radius_m + p.control.cbf_margin_m
-    lo = layout.uav_radius_m + p.control.cbf_margin_m
+    r = barrier_radius_m(layout, p.control.cbf_margin_m)
+    lo = wall_inset_m(layout, p.control.cbf_margin_m)
     w, h = layout.arena_m
     worst, contacts, brakes, k = np.inf, 0, 0, 0
     for k in range(int(round(FLIGHT_S / case.dt_s))):

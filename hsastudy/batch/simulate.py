@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from hsastudy.engine import kernel_pilot
+from hsastudy.engine.geometry import contact_radius_m
 from hsastudy.engine.sim import Engine
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, participant_skill
 from hsastudy.study import streams
@@ -48,7 +49,7 @@ def fly_trial(
         engine.state, engine.params, engine.trees, engine.walls, engine.targets, engine.insp,
         pilot.state, pilot.params, pilot.ring, pilot.leg_target, pilot.leg_start,
         pilot.leg_points, pilot.rng, float(layout.start[0]), float(layout.start[1]),
-        layout.tree_radius_m + layout.uav_radius_m,
+        contact_radius_m(layout),
     )  # fmt: skip
     row: dict[str, float | int | Outcome | None]
     row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}

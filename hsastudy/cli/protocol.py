@@ -26,7 +26,10 @@ def protocol_show(file: Annotated[Path | None, typer.Argument(help="Protocol fil
         for key, value in values.items():
             table.add_row(f"{section}.{key}", escape(str(value)))
     out.print(table)
-    out.print(f"barrier radius r = {p.barrier_radius_m:g} m (tree + UAV radius)")
+    out.print(
+        f"barrier radius r = {p.barrier_radius_m:g} m (tree + UAV radius "
+        f"{p.contact_radius_m:g} m + margin {p.control.cbf_margin_m:g} m)"
+    )
     out.print(f"sha256 {p.hash}")
     out.print(f"pilot sha256 {p.pilot_hash} (synthetic participants only; not in the hash above)")
 

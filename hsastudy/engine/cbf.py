@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hsastudy.engine.geometry import barrier_radius_m, wall_inset_m
 from hsastudy.study.protocol_model import SAMPLINGS
 from hsastudy.vocab import FilterStatus
 
@@ -121,13 +122,13 @@ class Barriers:
     ) -> Barriers:
         """Barriers of a layout: trunks at r = tree + UAV radius + margin, walls likewise."""
         w, h = layout.arena_m
-        inset = layout.uav_radius_m + margin_m
+        inset = wall_inset_m(layout, margin_m)
         if walls:
             normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
             offsets = np.array([inset, inset - w, inset, inset - h])
         else:
             normals, offsets = np.zeros((0, 2)), np.zeros(0)
-        r = layout.tree_radius_m + layout.uav_radius_m + margin_m
+        r = barrier_radius_m(layout, margin_m)
         return cls(layout.trees, r, normals, offsets, k1, k2, sampling, dt_s, max_accel_mps2)
 
     @classmethod

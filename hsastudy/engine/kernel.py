@@ -20,12 +20,12 @@ import math
 import numpy as np
 from numba import njit
 
+from hsastudy.engine.geometry import CONTACT_TOL_M, contact_radius_m
 from hsastudy.vocab import OUTCOME_BY_CODE, STATUS_BY_CODE, FilterStatus, Outcome
 
 FEAS_TOL = 1e-9
 CHECK_TOL = 1e-9
 MAX_ITERATIONS = 64
-CONTACT_TOL_M = 1e-9
 # The integer codes of the filter status and the outcome (`vocab`: positions in its tuples;
 # OSQP's solver_failed never happens here).
 SOLVED = STATUS_BY_CODE.index(FilterStatus.SOLVED)
@@ -564,7 +564,7 @@ def engine_params(protocol, layout, condition, barriers, dt_s: float, plant: str
     prm[EP_COMMAND_CBF] = 1.0 if condition.command == "u_cbf" else 0.0
     prm[EP_KF], prm[EP_FORCE_LIMIT] = c.haptic_gain_n_per_mps2, c.force_limit_n
     prm[EP_LAG], prm[EP_LAG_TAU] = (0.0 if plant == "ideal" else 1.0), p.plant.lag_tau_s
-    prm[EP_R_CONTACT] = layout.tree_radius_m + layout.uav_radius_m
+    prm[EP_R_CONTACT] = contact_radius_m(layout)
     prm[EP_W], prm[EP_H] = layout.arena_m
     prm[EP_R_UAV] = layout.uav_radius_m
     prm[EP_CRASH_SPEED], prm[EP_TIMEOUT] = p.trial.crash_speed_mps, p.trial.timeout_s

@@ -12,8 +12,8 @@ import math
 import numpy as np
 
 from hsastudy.engine.cbf import Barriers, make_filter
-from hsastudy.engine.sim import (
-    CONTACT_TOL_M,
+from hsastudy.engine.geometry import CONTACT_TOL_M, contact_radius_m
+from hsastudy.engine.stylus import (
     body_to_world,
     restoring_force,
     saturate,
@@ -65,7 +65,7 @@ class ReferenceEngine:
         self.in_contact = False
         self.at_wall = False
         self.outcome: Outcome | None = None
-        self._r = layout.tree_radius_m + layout.uav_radius_m  # contact: the true surfaces
+        self._r = contact_radius_m(layout)  # contact: the true surfaces
         self._w, self._h = layout.arena_m
         self._r_uav = layout.uav_radius_m
 
@@ -97,7 +97,7 @@ class ReferenceEngine:
 
     @property
     def t_s(self) -> float:
-        """Trial time of the tick about to run (negative before the start)."""
+        """Trial time of the tick about to run (0 before the start)."""
         ref = self.start_tick if self.start_tick is not None else self.tick_index
         return (self.tick_index - ref) * self.dt
 

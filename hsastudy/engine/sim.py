@@ -4,7 +4,7 @@ Pure library code: no file or terminal I/O. One `Engine` advances one trial tick
 mapping, plant, safety filter, contact/crash, targets, force; each `step(sample)` returns a
 `Tick` (everything the metrics and the log need) and the events of that tick. Its tick is
 compiled (`kernel`); `reference.ReferenceEngine` is the same engine in pure Python, the reference
-the tests hold it to. `make_engine` picks one. `fly` runs an
+the tests hold it to; `engines.make_engine` picks one. `fly` runs an
 engine against an input source until the trial ends, handing every tick and event to sinks (the
 log, a status console, a view): every caller (runner, replay, benchmarks, the live loop) uses it.
 Frames: world x along the arena's long side; body x forward (the camera), body y left; device x
@@ -14,7 +14,6 @@ right, y up, z toward the user (metres). The flying plane of the stylus is (forw
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from contextlib import AbstractContextManager
 from typing import Protocol as _Protocol
@@ -43,7 +42,6 @@ __all__ = [
     "YAW_CW",
     "Engine",
     "Event",
-    "make_engine",
     "InputSource",
     "Pause",
     "Sample",
@@ -51,56 +49,6 @@ __all__ = [
     "TickSink",
     "fly",
 ]
-
-# An overlap shallower than this is floating-point rounding on the surface (a UAV that the
-# filter holds against a trunk approaches it asymptotically), not contact.
-CONTACT_TOL_M = 1e-9
-
-
-def stylus_to_body_velocity(
-    x_m: float, z_m: float, kv_per_s: float, dead_zone_m: float, speed_limit_mps: float
-) -> tuple[float, float]:
-    """Desired body velocity (forward, left) in m/s from the stylus's plane position.
-
-    Radial dead-zone with offset: |v| = Kv (|p| − dead-zone) outside it, so speed starts at 0;
-    then capped at the speed limit.
-    """
-    fwd, left = -z_m, -x_m
-    r = math.hypot(fwd, left)
-    if r <= dead_zone_m:
-        return 0.0, 0.0
-    speed = min(kv_per_s * (r - dead_zone_m), speed_limit_mps)
-    return speed * fwd / r, speed * left / r
-
-
-def body_to_world(vx: float, vy: float, yaw: float) -> tuple[float, float]:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return c * vx - s * vy, s * vx + c * vy
-
-
-def world_force_to_device(fx: float, fy: float, yaw: float) -> tuple[float, float, float]:
-    """A world-frame planar force as a device-frame force (the inverse of the stylus mapping)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    fwd, left = c * fx + s * fy, -s * fx + c * fy
-    return -left, 0.0, -fwd
-
-
-def restoring_force(
-    x_m: float, z_m: float, dead_zone_m: float, magnitude_n: float
-) -> tuple[float, float, float]:
-    """Constant force toward the dead-zone centre while the stylus is outside it (device frame)."""
-    r = math.hypot(x_m, z_m)
-    if r <= dead_zone_m:
-        return 0.0, 0.0, 0.0
-    return -magnitude_n * x_m / r, 0.0, -magnitude_n * z_m / r
-
-
-def saturate(f: tuple[float, float, float], limit: float) -> tuple[float, float, float]:
-    n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-    if n <= limit:
-        return f
-    k = limit / n
-    return f[0] * k, f[1] * k, f[2] * k
 
 
 class Engine:
@@ -263,24 +211,6 @@ class Engine:
     def _advance_plant(self, u) -> None:
         """Integrate the plant exactly over dt with the input u (m/s², world) held."""
         kernel._advance_plant(self.state, self.params, float(u[0]), float(u[1]))
-
-
-def make_engine(
-    protocol: Protocol,
-    layout: Layout,
-    condition: Condition,
-    filter_kind: str | None = None,
-    plant: str | None = None,
-    dt_s: float | None = None,
-    kind: str = "compiled",
-):
-    """The engine of a trial: compiled (the default), or the reference one (kind="reference",
-    and always for the OSQP filter, which runs in Python)."""
-    if kind == "compiled" and (filter_kind or protocol.control.filter) == "exact":
-        return Engine(protocol, layout, condition, filter_kind, plant, dt_s)
-    from hsastudy.engine.reference import ReferenceEngine
-
-    return ReferenceEngine(protocol, layout, condition, filter_kind, plant, dt_s)
 
 
 # ---- the trial loop ---------------------------------------------------------------------------

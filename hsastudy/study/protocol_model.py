@@ -180,9 +180,15 @@ class Protocol:
 
     # ---- derived quantities (not in the file) -------------------------------------------
     @property
-    def barrier_radius_m(self) -> float:
-        """r of the barrier h = |x1 - x_o|^2 - r^2: tree radius + UAV radius (paper)."""
+    def contact_radius_m(self) -> float:
+        """Trunk centre to UAV centre at contact: tree radius + UAV radius (paper), m."""
         return self.trees.radius_m + self.uav.radius_m
+
+    @property
+    def barrier_radius_m(self) -> float:
+        """r of the barrier h = |x1 - x_o|^2 - r^2: the contact radius + control.cbf_margin_m, m
+        (as `engine.geometry.barrier_radius_m` for a layout)."""
+        return self.contact_radius_m + self.control.cbf_margin_m
 
     @property
     def kv_per_s(self) -> float:

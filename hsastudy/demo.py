@@ -38,7 +38,9 @@ def recorded_source(protocol: Protocol, recording: Path):
     dt = protocol.control.dt_s
     check_recording_file(recording)
     if recording.suffix.lower() == ".csv":
-        first = RecordedInput.from_csv(recording, dt, protocol.stylus.workspace_m)
+        first = RecordedInput.from_csv(
+            recording, dt, protocol.stylus.workspace_m, protocol.live.device_timeout_s
+        )
     else:
         first = RecordedInput.from_log(read_trial(recording), dt)
     return lambda layout, row: RecordedInput(first.times, first.samples, dt, first.origin)

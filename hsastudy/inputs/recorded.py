@@ -2,7 +2,8 @@
 
 The recording's clock drives the simulation: tick k uses the newest sample with t ≤ k·dt (a
 zero-order hold). Times must start at 0 (± half a tick), increase strictly, and have no gap longer
-than MAX_GAP_S; a violation, or a bad row, is an error naming the line. A CSV is UTF-8 (a
+than the live loop's device-lost threshold (`live.device_timeout_s`: a gap the live loop would
+have paused on); a violation, or a bad row, is an error naming the line. A CSV is UTF-8 (a
 byte-order mark is accepted). The log records a recording by its size and sha256, never by its
 file name (a file name can carry a person's name).
 """
@@ -24,7 +25,6 @@ from hsastudy.records import Sample
 from hsastudy.study.workspace import file_sha256
 
 CSV_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "buttons")
-MAX_GAP_S = 0.1  # the device-lost threshold of the live loop
 
 
 def check_recording_file(path: Path) -> None:
@@ -33,9 +33,12 @@ def check_recording_file(path: Path) -> None:
     check_input_file(path, "a recording", MAX_BYTES)
 
 
-def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, list[Sample], dict]:
+def read_csv(
+    path: str | Path, workspace_m: float = 0.2, max_gap_s: float | None = None
+) -> tuple[np.ndarray, list[Sample], dict]:
     """(times (n,) in s, samples, origin) from a recording CSV; HsaStudyError naming the line
-    on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions."""
+    on bad data. Positions beyond workspace_m (m, any axis) are not stylus positions; a gap
+    longer than max_gap_s (s; the protocol's live.device_timeout_s) is refused."""
     path = Path(path)
     csv_file = read_csv_file(path, "a recording CSV")  # (in bounds: `csvfile`)
     origin = {"sha256": csv_file.sha256, "bytes": csv_file.size_bytes}
@@ -65,10 +68,10 @@ def read_csv(path: str | Path, workspace_m: float = 0.2) -> tuple[np.ndarray, li
                 raise HsaStudyError(
                     f"{path}:{line}: time {t} s does not increase (previous {times[-1]} s)"
                 )
-            if t - times[-1] > MAX_GAP_S:
+            if max_gap_s is not None and t - times[-1] > max_gap_s:
                 raise HsaStudyError(
                     f"{path}:{line}: gap of {t - times[-1]:.3f} s "
-                    f"(more than {MAX_GAP_S} s without a sample)"
+                    f"(more than live.device_timeout_s = {max_gap_s} s without a sample)"
                 )
         times.append(t)
         samples.append(Sample(x, y, z, buttons))
@@ -102,8 +105,10 @@ class RecordedInput(SourceBase):
         self.forces: list[tuple[float, float, float]] = []
 
     @classmethod
-    def from_csv(cls, path, dt_s: float, workspace_m: float = 0.2) -> RecordedInput:
-        times, samples, origin = read_csv(path, workspace_m)
+    def from_csv(
+        cls, path, dt_s: float, workspace_m: float = 0.2, max_gap_s: float | None = None
+    ) -> RecordedInput:
+        times, samples, origin = read_csv(path, workspace_m, max_gap_s)
         return cls(times, samples, dt_s, {"format": "csv", **origin})
 
     @classmethod

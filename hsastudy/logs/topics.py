@@ -27,6 +27,7 @@ from importlib import resources
 import orjson
 
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Event, Tick, TickField, finite_or_none
+from hsastudy.study.protocol_rules import TREE_HEIGHT_M
 from hsastudy.vocab import EventKind, Outcome, Topic
 
 VIZ_RATE_HZ = 10.0  # Foxglove topics; /hsa/tick carries every tick
@@ -123,9 +124,15 @@ def _quat_z(yaw: float) -> dict:
     return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
 
 
-def scene_update(layout: dict, ns: int) -> dict:
-    """Trees (cylinders), targets (red discs) and the arena floor as one foxglove.SceneUpdate."""
-    height = 3.0
+def scene_update(
+    layout: dict,
+    ns: int,
+    tree_height_m: float = TREE_HEIGHT_M,
+    target_radius_m: float = 0.5,
+) -> dict:
+    """Trees (cylinders tree_height_m tall), targets (red discs of the inspection radius) and the
+    arena floor as one foxglove.SceneUpdate (`scene_sizes` gives a trial's sizes)."""
+    height = tree_height_m
 
     def cylinder(x, y, radius, h, color):
         return {
@@ -161,7 +168,7 @@ def scene_update(layout: dict, ns: int) -> dict:
         for x, y in layout["trees"]
     ]
     targets = [
-        cylinder(x, y, 0.5, 0.02, {"r": 0.8, "g": 0.1, "b": 0.1, "a": 0.9})
+        cylinder(x, y, target_radius_m, 0.02, {"r": 0.8, "g": 0.1, "b": 0.1, "a": 0.9})
         for x, y in layout["targets"]
     ]
     floor = {
@@ -177,6 +184,15 @@ def scene_update(layout: dict, ns: int) -> dict:
             entity("arena", cubes=[floor]),
         ],
     }
+
+
+def scene_sizes(trial: dict) -> tuple[float, float, float]:
+    """(tree height, target disc radius, UAV altitude) of a trial record, m: the view's and the
+    protocol's values (a log written before a key has its documented value)."""
+    p = trial.get("protocol") or {}
+    radius = (p.get("targets") or {}).get("inspect_radius_m", 0.5)
+    altitude = (p.get("view") or {}).get("camera_height_m", 1.0)
+    return TREE_HEIGHT_M, float(radius), float(altitude)
 
 
 _TICK_NAMES = tuple(f.name for f in TICK_FIELDS)
@@ -219,6 +235,7 @@ class TopicEncoder:
         self.start_ns = start_ns
         self.viz_every = max(1, round(1.0 / (VIZ_RATE_HZ * dt_s)))
         self.ticks = 0
+        self._tree_height_m, self._target_radius_m, self._altitude_m = scene_sizes(trial)
 
     def now_ns(self) -> int:
         """The log time of the tick about to be written (ns)."""
@@ -227,7 +244,9 @@ class TopicEncoder:
     def header(self) -> None:
         """/hsa/trial and /scene, at the start."""
         self._put(Topic.TRIAL, self.start_ns, orjson.dumps(self.trial, option=_NUMPY))
-        scene = scene_update(self.trial["layout"], self.start_ns)
+        scene = scene_update(
+            self.trial["layout"], self.start_ns, self._tree_height_m, self._target_radius_m
+        )
         self._put(Topic.SCENE, self.start_ns, orjson.dumps(scene, option=_NUMPY))
 
     def tick(self, tick: Tick, extra: dict | None = None, ns: int | None = None) -> None:
@@ -243,7 +262,7 @@ class TopicEncoder:
     def _viz(self, t: Tick, ns: int) -> None:
         stamp = _stamp(ns)
         q = _quat_z(t.yaw_rad)
-        pos = {"x": t.pos_m[0], "y": t.pos_m[1], "z": 1.0}
+        pos = {"x": t.pos_m[0], "y": t.pos_m[1], "z": self._altitude_m}
         tf = {
             "timestamp": stamp,
             "parent_frame_id": "world",

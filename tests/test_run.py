@@ -241,7 +241,7 @@ def test_csv_bad_rows_name_the_line(tmp_path):
     for text, needle in cases.items():
         f.write_text(text)
         with pytest.raises(HsaStudyError, match=needle):
-            read_csv(f)
+            read_csv(f, max_gap_s=0.1)  # the protocol's live.device_timeout_s
     res = run_cli(
         "run", "P01", "--input", "recorded", "--recording", f, "--root", tmp_path / "none"
     )

@@ -255,6 +255,23 @@ class ParticipantSession:
         practice = any(_complete(p) for p in practice_flights(self.prun.ws, self.participant))
         return Done(trials, frozenset(answers), practice)
 
+    def reconcile(self) -> list[str]:
+        """Journal the steps whose results are on disk but not in the journal (a kill between
+        a trial's log and its journal line): each gets its "done" line, marked as found on
+        resume. Returns their keys."""
+        done = self.done()
+        found = []
+        for step in self.steps:
+            key = step.key
+            if step.kind in (StepKind.CONSENT, StepKind.INSTRUCTION):
+                continue  # (only the journal says these)
+            if self.journal.done(key) or self.journal.skipped(key) is not None:
+                continue
+            if finished(step, done, self.journal):
+                self.journal.record(key, "done", found="on resume")
+                found.append(key)
+        return found
+
     def next(self) -> Step | None:
         return next_step(self.steps, self.done(), self.journal)
 

@@ -129,13 +129,14 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     practice = sorted((ws.participant_dir("S01") / "practice").glob("*.mcap"))
     assert [p.name for p in practice] == ["t00_practice_a1.mcap"]
     logs = sorted(ws.trials_dir("S01").glob("*.mcap"))
-    complete = {}
+    complete, killed = {}, []
     for path in logs:
         log = read_trial(path, with_ticks=False)
         if log.complete:
             complete.setdefault(log.trial["trial"], []).append(path.name)
-        else:
-            assert log.trial["trial"] == second[0]  # only the trial that was killed
+        else:  # (a synthetic trial flies faster than real time: the kill may fall between two)
+            assert log.trial["trial"] in second  # only a trial of block 2, killed as it flew
+            killed.append(path.name)
     n = len(schedule["trials"])
     assert sorted(complete) == list(range(1, n + 1)) and all(len(v) == 1 for v in complete.values())
     # in the schedule's order
@@ -164,7 +165,8 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     assert not any("practice" in row for row in table)
     used = [row for row in table[1:] if ",complete,True," in row]
     assert len(used) == n
-    assert AttemptStatus.INCOMPLETE in "".join(table)  # the killed attempt, excluded
+    excluded = [row for row in table[1:] if f",{AttemptStatus.INCOMPLETE}," in row]
+    assert len(excluded) == len(killed) and all(",False," in row for row in excluded)
 
 
 def test_status_counts_a_ranking_complete_only_with_every_criterion(tmp_path, protocol):

@@ -95,6 +95,9 @@ def session(
     choice = InputChoice(input_kind, recording, seed, device, allow_remote, realtime, wait_device)
     n = psession.n_blocks
     tries: dict[str, int] = {}
+    found = psession.reconcile()
+    if found:
+        out.print(f"{participant}: recorded as found on resume: {', '.join(found)}")
     with Flight(prun, choice, foxglove, view) as flight:
         while (step := psession.next()) is not None:
             what = step.describe(n)

@@ -73,3 +73,31 @@ def test_the_papers_literal_tau_equal_to_dt_does_depend_on_it(protocol, recordin
         _with(protocol, velocity_tau_s=0.001), layout, times, samples, "HSA", 0.001
     )
     assert fast / slow > 1.2
+
+
+def _haptic_part(protocol, layout, times, samples, condition: str, dt_s: float):
+    """(mean haptic force Kf·|u_CBF − u_ref| (N), restoring force excluded and before the
+    Touch's saturation; share of ticks with an active constraint) over the started ticks of
+    the recording flown at dt_s. The disagreement is the same mean divided by Kf."""
+    q = _with(protocol, dt_s=dt_s)
+    engine = sim.Engine(q, layout, q.condition(condition))
+    source = RecordedInput(times, samples, dt_s, {})
+    gaps, active = [], []
+    while not engine.done and (sample := source.next_sample(engine)) is not None:
+        tick, _ = engine.step(sample)
+        if engine.started:
+            gaps.append(np.hypot(tick.u_cbf[0] - tick.u_ref[0], tick.u_cbf[1] - tick.u_ref[1]))
+            active.append(tick.active > 0)
+    return q.control.haptic_gain_n_per_mps2 * float(np.mean(gaps)), float(np.mean(active))
+
+
+def test_the_haptic_part_depends_on_the_rate_as_documented(protocol, recordings):
+    """docs/calibration.md ("The control rate"): the haptic part of the force (and so the
+    disagreement) of a 1 kHz HSA recording flown at 1 kHz is 0.67 of its value at 100 Hz
+    (0.47 on a second recording), not within 10 %: the filter at 100 Hz holds its input for
+    10 ms and acts on more ticks (active share 0.043 -> 0.029 here)."""
+    layout, times, samples = recordings[0]  # flown closed loop under HSA
+    slow, active_slow = _haptic_part(protocol, layout, times, samples, "HSA", 0.01)
+    fast, active_fast = _haptic_part(protocol, layout, times, samples, "HSA", 0.001)
+    assert fast / slow == pytest.approx(0.67, abs=0.03)
+    assert active_fast < active_slow

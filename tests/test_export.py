@@ -14,15 +14,24 @@ from hsastudy.demo import synthetic_source
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import run_trial
+from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.study.workspace import Workspace
-from tests.helpers import run_cli
+from tests.helpers import protocol_text_with, run_cli
+
+
+@pytest.fixture(scope="module")
+def protocol():
+    """The shipped protocol where no contact crashes (crash speed 100 m/s): every synthetic trial
+    succeeds, so the task metrics are testable whatever the calibrated population does (the
+    export is under test here, not the population)."""
+    return protocol_mod.loads(protocol_text_with(trial__crash_speed_mps=100.0))
 
 
 @pytest.fixture(scope="module")
 def study(protocol, tmp_path_factory):
-    """4 synthetic participants, one trial per condition (seed 1: three of them succeed in
-    every condition, so the task metrics are testable), S01 with demographics; a damaged copy
+    """4 synthetic participants, one trial per condition (none crashes: the task metrics are
+    testable), S01 with demographics; a damaged copy
     of one log beside the others. Analysed into results/."""
     base = tmp_path_factory.mktemp("export")
     root = base / "participants"

@@ -9,9 +9,10 @@ from hsastudy.engine import cbf, kernel, sim
 from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import FilterStatus
-from tests.helpers import random_states
+from tests.helpers import protocol_text_with, random_states
 
 
 def _compiled_filter(B, pos, vel, u_ref, dt=0.01):
@@ -77,9 +78,11 @@ def _sync(c, r):
 
 
 @pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8, 9))])
-def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(protocol, plant, seeds):
+def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(plant, seeds):
     """Every tick of synthetic flights (contacts, crashes, inspections, successes included):
-    the compiled step from the reference's state gives the reference's tick and events."""
+    the compiled step from the reference's state gives the reference's tick and events. (A
+    crash speed of 1 m/s, so that NA flights crash whatever the calibrated population does.)"""
+    protocol = protocol_mod.loads(protocol_text_with(trial__crash_speed_mps=1.0))
     vectors = ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf", "u_applied", "force_n")
     ticks, kinds = 0, set()
     for seed in seeds:  # (4 and 8: NA crashes into a trunk)

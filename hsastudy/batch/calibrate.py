@@ -56,6 +56,7 @@ from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import study_values
 from hsastudy.batch.sweep import cell_protocol
 from hsastudy.errors import HsaStudyError
+from hsastudy.study import streams
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.workspace import atomic_write_text, json_text
 
@@ -206,8 +207,7 @@ def protocol_at(base: Protocol, values: dict[str, float]) -> Protocol:
 
 def study_seed(base_seed: int, phase: int, index: int) -> int:
     """The seed of design study (phase 0) or predictive study (phase 1) number index."""
-    ss = np.random.SeedSequence(base_seed, spawn_key=(phase, index))
-    return int(ss.generate_state(1)[0]) & 0x7FFFFFFF
+    return streams.CALIBRATION_STUDIES.seed(base_seed, phase=phase, study=index)
 
 
 def batch_numbers(
@@ -420,7 +420,7 @@ def run_calibration(
         posterior.append({"parameter": p.name, "median": q50, "q05": q05, "q95": q95,
                           "prior_low": p.low, "prior_high": p.high, "unit": p.unit,
                           "why": p.why})  # fmt: skip
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+    rng = streams.CALIBRATION_DRAWS.generator(seed)
     picks = rng.choice(len(prior), size=n_pred, p=w) if n_pred else np.array([], int)
     predictive = fly(base, "p", prior[picks], [study_seed(seed, 1, k) for k in range(n_pred)],
                      cache, scheduler, workers, tell("predictive"), security, warn,

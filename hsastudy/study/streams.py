@@ -26,6 +26,8 @@ is a function of its trees. Giving the noise its own key, `(1,)`, is one line in
 | the synthetic pilot's motor noise | layout seed    | () (shared: see above)  |
 | the skill's draws                 | skill seed     | (7,)                    |
 | the studies of a power analysis   | power seed     | (participants, study)   |
+| the studies of a calibration      | calibration seed | (phase, study)        |
+| a calibration's posterior draws   | calibration seed | (2,)                  |
 
 participant: the number of the id (P07, S07: 7); trial: its index in the schedule (0 is the
 practice flight); step: the session step's kind (its position in `procedure.StepKind`), block:
@@ -53,6 +55,7 @@ class Root(StrEnum):
     LAYOUT = "layout seed"  # one trial's, in the schedule (LAYOUT_* below)
     SKILL = "skill seed"  # one synthetic participant's (SKILL below)
     POWER = "power seed"  # `power --seed`
+    CALIBRATION = "calibration seed"  # `calibrate --seed`
 
 
 @dataclass(frozen=True)
@@ -111,6 +114,11 @@ SKILL_DRAWS = Stream("the skill's draws", Root.SKILL, (7,))
 POWER_STUDIES = Stream(
     "the studies of a power analysis", Root.POWER, ("participants", "study"), seed_bits=31
 )
+# phase 0: the design, 1: the posterior predictive (batch/calibrate.py)
+CALIBRATION_STUDIES = Stream(
+    "the studies of a calibration", Root.CALIBRATION, ("phase", "study"), seed_bits=31
+)
+CALIBRATION_DRAWS = Stream("a calibration's posterior draws", Root.CALIBRATION, (2,))
 
 STREAMS: tuple[Stream, ...] = (
     LAYOUT_PERSON,
@@ -123,6 +131,8 @@ STREAMS: tuple[Stream, ...] = (
     MOTOR_NOISE,
     SKILL_DRAWS,
     POWER_STUDIES,
+    CALIBRATION_STUDIES,
+    CALIBRATION_DRAWS,
 )
 
 

@@ -86,10 +86,11 @@ def test_sweep_command(protocol_with, tmp_path):
     small = protocol_with(design__trials_per_condition=1)
     protocol = protocol_mod.load(small)
     out = tmp_path / "sweep"
-    r = run_cli("sweep", "--set", "control.cbf_k1=4,16,100", "--seeds", "1", "--participants",
+    # (k1 = 144 > k2²/4 for the shipped k2 = 22.3: complex roots, refused)
+    r = run_cli("sweep", "--set", "control.cbf_k1=4,16,144", "--seeds", "1", "--participants",
                 "4", "--workers", "1", "--out", out, "--protocol", small)  # fmt: skip
     assert r.exit_code == 0, r.output
-    assert "skipped" in r.output and "cbf_k1" in r.output and "100" in r.output
+    assert "skipped" in r.output and "cbf_k1" in r.output and "144" in r.output
     table = pd.read_csv(out / "sweep.csv", keep_default_na=False, na_values=[""])
     assert set(table["control.cbf_k1"]) == {4, 16}
     measures = {"v_avg_mps", "t_collision_s", "disagreement", "failures", "contact_rate",

@@ -10,9 +10,15 @@ SeedSequence gives the same numbers on every machine.
 
 Still shared (`KNOWN_SHARED`): the synthetic pilot's motor noise is drawn from
 `default_rng(layout seed)`, the very generator its forest was drawn from, so a trial's noise
-is a function of its trees. Giving the noise its own key, `(1,)`, is one line in
-`inputs/pilot.py`, but it changes every synthetic flight: the calibrated pilot population
+is a function of its trees. Giving the noise its own key, `(1,)`, is one line here
+(`MOTOR_NOISE`), but it changes every synthetic flight: the calibrated pilot population
 (docs/calibration.md) and the demo's documented findings would have to be measured again.
+
+The Latin square's stream moved from `(2,)` to `(2, 0, 0)` in 0.2: a square randomised
+(`schedule --randomize-square`) by an earlier hsastudy is not the one drawn now. The schedules
+written then keep theirs (a participant who has flown is never changed, any other is refused
+unless --force); a study that randomised its square should add participants with the version
+that began it.
 
 | stream                            | root           | spawn key               |
 |-----------------------------------|----------------|-------------------------|

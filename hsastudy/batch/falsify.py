@@ -33,6 +33,7 @@ from hsastudy.engine.engines import make_engine
 from hsastudy.engine.geometry import barrier_radius_m, wall_inset_m
 from hsastudy.engine.sim import Sample
 from hsastudy.records import YAW_CCW, YAW_CW
+from hsastudy.study import streams
 from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Protocol
 from hsastudy.study.schedule import participant_ids, participant_schedule
@@ -106,7 +107,7 @@ class _Policy:
 
     def __init__(self, layout: Layout, dt: float, theta=None, classic: str | None = None):
         self.layout, self.dt, self.classic = layout, dt, classic
-        self.rng = np.random.default_rng(0)
+        self.rng = streams.ADVERSARY_WALK.generator(0)
         self.walk = np.zeros(2)
         self.theta = None if theta is None else np.asarray(theta, dtype=float)
         if self.theta is not None:
@@ -246,7 +247,7 @@ def search(
     import cma
 
     run_map = run_map or (lambda fn, args: [fn(*a) for a in args])
-    rng = np.random.default_rng(seed)
+    rng = streams.FALSIFIER_SEARCH.generator(seed)
     pool = cases(protocol, participants, seed, dts)
     by_dt = {dt: [c for c in pool if c.dt_s == dt] for dt in dts}
     flights: list[tuple[Case, Candidate, Flight]] = []

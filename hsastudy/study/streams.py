@@ -34,6 +34,8 @@ that began it.
 | the studies of a power analysis   | power seed     | (participants, study)   |
 | the studies of a calibration      | calibration seed | (phase, study)        |
 | a calibration's posterior draws   | calibration seed | (2,)                  |
+| the falsifier's search            | falsifier seed | ()                      |
+| a classic adversary's random walk | adversary seed (0) | ()                  |
 
 participant: the number of the id (P07, S07: 7); trial: its index in the schedule (0 is the
 practice flight); step: the session step's kind (its position in `procedure.StepKind`), block:
@@ -62,6 +64,8 @@ class Root(StrEnum):
     SKILL = "skill seed"  # one synthetic participant's (SKILL below)
     POWER = "power seed"  # `power --seed`
     CALIBRATION = "calibration seed"  # `calibrate --seed`
+    FALSIFIER = "falsifier seed"  # `falsify --seed`
+    ADVERSARY = "adversary seed"  # a classic adversary's random walk: always 0
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,8 @@ CALIBRATION_STUDIES = Stream(
 )
 CALIBRATION_DRAWS = Stream("a calibration's posterior draws", Root.CALIBRATION, (2,))
 
+FALSIFIER_SEARCH = Stream("the falsifier's search", Root.FALSIFIER, ())
+ADVERSARY_WALK = Stream("a classic adversary's random walk", Root.ADVERSARY, ())
 STREAMS: tuple[Stream, ...] = (
     LAYOUT_PERSON,
     LAYOUT_SYNTHETIC,
@@ -138,6 +144,8 @@ STREAMS: tuple[Stream, ...] = (
     SKILL_DRAWS,
     POWER_STUDIES,
     CALIBRATION_STUDIES,
+    FALSIFIER_SEARCH,
+    ADVERSARY_WALK,
     CALIBRATION_DRAWS,
 )
 

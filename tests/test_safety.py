@@ -381,3 +381,25 @@ def test_held_out_input_keeps_the_margin_on_three_schedules(tmp_path, monkeypatc
             worst += fly_held_out(tmp_path, monkeypatch, proto, seed, recording, trials)
     assert len(worst) == 3 * 8 + 2 + 4
     assert all(c == 0 and h >= -TOL_M for _, h, c in worst), min(worst, key=lambda w: w[1])
+
+
+def test_the_check_guards_only_the_command_the_uav_flies(protocol):
+    """Under NA and HSC u_CBF is computed, not flown: it stays the QP's answer (the haptic cue and
+    the disagreement measure the filter's correction), where SA and HSA would brake."""
+    refused = 0
+    for B, pos, vel, u_ref in _random_ticks(protocol, 300, 8, 0.01):
+        shown = cbf.Barriers(B.trees, B.r_m, B.wall_normals, B.wall_offsets, B.k1, B.k2, "zoh",
+                             0.01, B.max_accel_mps2, applied=False)  # fmt: skip
+        flown, cue = (
+            cbf.ExactFilter(B, 0.01)(pos, vel, u_ref),
+            cbf.ExactFilter(shown, 0.01)(pos, vel, u_ref),
+        )
+        ax, ay, b, _ = B.constraints(pos, vel)
+        qp, _ = cbf.solve_halfplanes(ax, ay, b, u_ref)
+        if qp is None:
+            continue
+        assert cue.u == qp
+        if not B.tick_is_safe(pos, vel, qp):
+            refused += 1
+            assert flown.u == B.brake(vel, 0.01) and flown.u != cue.u
+    assert refused > 5, refused

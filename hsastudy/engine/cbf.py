@@ -88,6 +88,7 @@ class Barriers:
         sampling: str = "continuous",
         dt_s: float = 0.0,
         max_accel_mps2: float = np.inf,
+        applied: bool = True,
     ):
         if sampling not in SAMPLINGS:
             raise ValueError(f"unknown sampling {sampling!r}")  # the protocol validates it
@@ -103,6 +104,9 @@ class Barriers:
         if self.zoh and not (self.dt_s > 0 and self.max_accel_mps2 > 0):
             raise ValueError("zoh sampling needs dt_s > 0 and max_accel_mps2 > 0")
         self.guard_m = ZOH_GUARD_M if self.zoh else 0.0
+        # the check and its brake guard the command the UAV flies; where u_CBF is only
+        # computed (NA, HSC: the haptic cue, the disagreement), it stays the QP's answer
+        self.check = self.zoh and applied
         self._tx = np.ascontiguousarray(self.trees[:, 0])
         self._ty = np.ascontiguousarray(self.trees[:, 1])
         self._wall_ax = self.wall_normals[:, 0].copy()
@@ -119,6 +123,7 @@ class Barriers:
         sampling: str = "continuous",
         dt_s: float = 0.0,
         max_accel_mps2: float = np.inf,
+        applied: bool = True,
     ) -> Barriers:
         """Barriers of a layout: trunks at r = tree + UAV radius + margin, walls likewise."""
         w, h = layout.arena_m
@@ -129,15 +134,18 @@ class Barriers:
         else:
             normals, offsets = np.zeros((0, 2)), np.zeros(0)
         r = barrier_radius_m(layout, margin_m)
-        return cls(layout.trees, r, normals, offsets, k1, k2, sampling, dt_s, max_accel_mps2)
+        return cls(
+            layout.trees, r, normals, offsets, k1, k2, sampling, dt_s, max_accel_mps2, applied
+        )
 
     @classmethod
-    def for_trial(cls, protocol, layout, dt_s: float) -> Barriers:
-        """The barriers a trial of this protocol flies with, at control period dt_s."""
+    def for_trial(cls, protocol, layout, dt_s: float, applied: bool = True) -> Barriers:
+        """The barriers a trial of this protocol flies with, at control period dt_s; applied:
+        does the UAV fly u_CBF (SA, HSA)?"""
         c = protocol.control
         return cls.from_layout(
             layout, c.cbf_k1, c.cbf_k2, c.walls_are_barriers, c.cbf_margin_m,
-            c.cbf_sampling, dt_s, protocol.plant.max_accel_mps2,
+            c.cbf_sampling, dt_s, protocol.plant.max_accel_mps2, applied,
         )  # fmt: skip
 
     @property
@@ -394,8 +402,9 @@ class ExactFilter:
 
 
 def checked(barriers: Barriers, dt_s, u, active, h_min, pos, vel, status) -> FilterResult:
-    """The filter's answer: u if there is one and (zoh) it passes the check, else the brake."""
-    if u is not None and (not barriers.zoh or barriers.tick_is_safe(pos, vel, u)):
+    """The filter's answer: u if there is one and (zoh, applied) it passes the check, else the
+    brake."""
+    if u is not None and (not barriers.check or barriers.tick_is_safe(pos, vel, u)):
         return FilterResult((float(u[0]), float(u[1])), active, h_min, status)
     return FilterResult(barriers.brake(vel, dt_s), 0, h_min, FilterStatus.INFEASIBLE)
 

@@ -40,19 +40,19 @@ YAW_CCW, YAW_CW, INSPECT = 1, 2, 4
 # fmt: off
 # the safety filter's parameters: the first entries of the engine's parameters too, so the
 # filter reads either array (`filter_params`)
-FP_K1, FP_K2, FP_DT, FP_R, FP_ZOH, FP_ACCEL, FP_GUARD = 0, 1, 2, 3, 4, 5, 6
-FP_SIZE = 7
+FP_K1, FP_K2, FP_DT, FP_R, FP_ZOH, FP_ACCEL, FP_GUARD, FP_CHECK = 0, 1, 2, 3, 4, 5, 6, 7
+FP_SIZE = 8
 # engine state
 ES_PX, ES_PY, ES_VX, ES_VY, ES_AX, ES_AY, ES_YAW = 0, 1, 2, 3, 4, 5, 6
 ES_TICK, ES_START, ES_IN_CONTACT, ES_OUTCOME, ES_N_INSPECTED, ES_AT_WALL = 7, 8, 9, 10, 11, 12
 ES_SIZE = 13
 # engine parameters
 EP_DT = FP_DT
-EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 7, 8, 9, 10, 11
-EP_HAPTIC, EP_COMMAND_CBF, EP_KF = 12, 13, 14
-EP_FORCE_LIMIT, EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H = 15, 16, 17, 18, 19, 20
-EP_R_UAV, EP_CRASH_SPEED, EP_TIMEOUT, EP_INSPECT_RADIUS, EP_TAU = 21, 22, 23, 24, 25
-EP_SIZE = 26
+EP_KV, EP_DEAD_ZONE, EP_SPEED_LIMIT, EP_YAW_RATE, EP_RESTORING = 8, 9, 10, 11, 12
+EP_HAPTIC, EP_COMMAND_CBF, EP_KF = 13, 14, 15
+EP_FORCE_LIMIT, EP_LAG, EP_LAG_TAU, EP_R_CONTACT, EP_W, EP_H = 16, 17, 18, 19, 20, 21
+EP_R_UAV, EP_CRASH_SPEED, EP_TIMEOUT, EP_INSPECT_RADIUS, EP_TAU = 22, 23, 24, 25, 26
+EP_SIZE = 27
 # a tick's outputs (sim.Engine.step unpacks them in this order)
 EO_T, EO_X2D, EO_POS, EO_VEL, EO_YAW, EO_UREF, EO_UCBF, EO_UAPP = 0, 1, 3, 5, 7, 8, 10, 12
 EO_FORCE, EO_HMIN, EO_ACTIVE, EO_CONTACT, EO_STATUS = 14, 17, 18, 19, 20
@@ -318,11 +318,12 @@ def solve_halfplanes(ax, ay, b, r0, r1):
 @njit(cache=True)
 def exact_filter(px, py, vx, vy, r0, r1, trees, walls, fp, ax, ay, b, h):
     """u_CBF of one tick (as `cbf.ExactFilter`): (u0, u1, n_active, h_min, status); the brake
-    when the constraints cannot all hold or (zoh) the answer fails the check. fp: the filter's
-    parameters (FP_*; the engine's parameters start with them); ax, ay, b (2 m,), h (m,)."""
+    when the constraints cannot all hold or (zoh, u_CBF applied) the answer fails the check.
+    fp: the filter's parameters (FP_*; the engine's parameters start with them); ax, ay, b
+    (2 m,), h (m,)."""
     h_min, rows = constraints(px, py, vx, vy, trees, walls, fp, ax, ay, b, h)
     ok, u0, u1, na = solve_halfplanes(ax[:rows], ay[:rows], b[:rows], r0, r1)
-    if ok and (fp[FP_ZOH] == 0.0 or tick_is_safe(px, py, vx, vy, u0, u1, trees, walls, fp)):
+    if ok and (fp[FP_CHECK] == 0.0 or tick_is_safe(px, py, vx, vy, u0, u1, trees, walls, fp)):
         return u0, u1, na, h_min, SOLVED
     u0, u1 = brake(vx, vy, fp)
     return u0, u1, 0, h_min, INFEASIBLE
@@ -339,6 +340,7 @@ def write_filter_params(fp: np.ndarray, barriers, dt_s: float) -> None:
     fp[FP_K1], fp[FP_K2], fp[FP_DT], fp[FP_R] = barriers.k1, barriers.k2, dt_s, barriers.r_m
     fp[FP_ZOH], fp[FP_GUARD] = (1.0 if barriers.zoh else 0.0), barriers.guard_m
     fp[FP_ACCEL] = barriers.max_accel_mps2
+    fp[FP_CHECK] = 1.0 if barriers.check else 0.0
 
 
 def filter_arrays(barriers, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

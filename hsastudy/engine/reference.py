@@ -50,7 +50,9 @@ class ReferenceEngine:
         self.condition = condition
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
-        self.barriers = Barriers.for_trial(protocol, layout, self.dt)
+        self.barriers = Barriers.for_trial(
+            protocol, layout, self.dt, applied=condition.command == "u_cbf"
+        )
         self.filter = make_filter(filter_kind or protocol.control.filter, self.barriers, self.dt)
         # State as Python floats (2-vectors in numpy cost more than they compute).
         self.px, self.py = float(layout.start[0]), float(layout.start[1])

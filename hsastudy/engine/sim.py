@@ -76,7 +76,9 @@ class Engine:
         self.p, self.layout, self.condition = protocol, layout, condition
         self.dt = dt_s or protocol.control.dt_s
         self.plant = plant or protocol.plant.model
-        self.barriers = Barriers.for_trial(protocol, layout, self.dt)
+        self.barriers = Barriers.for_trial(
+            protocol, layout, self.dt, applied=condition.command == "u_cbf"
+        )
         self.trees, self.walls, _ = kernel.filter_arrays(self.barriers, self.dt)
         self.targets = np.ascontiguousarray(layout.targets, dtype=float).reshape(-1, 2)
         self.insp = np.full(max(1, len(self.targets)), -1, np.int64)

@@ -8,7 +8,9 @@ same step functions, so a trial flown there is bit for bit the trial a logged ru
 
 Arrays: pilot state `ps` (PS_*), params `pp` (PP_*), the delay ring (d + 1, 5), legs as
 `leg_target` (L,), `leg_start` (L + 1,) offsets into `leg_points` (P, 2); the engine's arrays as in
-`kernel`. Compiled with `cache=True`.
+`kernel`. Compiled with `cache=True`. numba keys that cache on this file alone: the indices
+imported from `kernel` are compiled in, so a change of kernel's array layout must also change this
+file (last: the filter's parameters first in the engine's, FP_CHECK), or a stale cache runs.
 """
 
 from __future__ import annotations

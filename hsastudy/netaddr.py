@@ -23,3 +23,16 @@ def listen_ip(host: str, label: str, purpose: str, allow_remote: bool) -> str:
             remedy="allow_remote",
         )
     return str(ip)
+
+
+def interfaces_bound(ip: str) -> str:
+    """Which interfaces a socket bound to ip listens on, for the operator to read: the address
+    itself, or for 0.0.0.0 / :: every network interface of this machine by name."""
+    if not ipaddress.ip_address(ip).is_unspecified:
+        return ip
+    try:
+        names = [name for _, name in socket.if_nameindex()]
+    except OSError:
+        names = []
+    listed = ", ".join(names) if names else "names unknown"
+    return f"{ip}, which is every network interface of this machine ({listed})"

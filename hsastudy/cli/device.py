@@ -116,6 +116,12 @@ def device_check(
     from hsastudy.inputs.live.check import check_device
 
     p = context(study, protocol).protocol
+    if allow_remote:
+        from hsastudy.inputs.live.wire import parse_url
+        from hsastudy.netaddr import interfaces_bound
+
+        ip, port = parse_url(url, allow_remote=True)
+        err.print(f"listening on {interfaces_bound(ip)}, port {port}")
     r = check_device(url, seconds, p.control.dt_s, allow_remote)
     out.print(
         f"{r['samples']} samples, {r['rate_hz']:.1f} Hz, loss {r['loss_pct']:.2f} %, "

@@ -202,6 +202,12 @@ def _source(p, participant: str, c: InputChoice):
             c.device, p.control.dt_s, p.live.device_timeout_s, c.allow_remote,
             p.stylus.workspace_m,
         )  # fmt: skip
+        if c.allow_remote:
+            from hsastudy.inputs.live.wire import parse_url
+            from hsastudy.netaddr import interfaces_bound
+
+            ip, port = parse_url(c.device, allow_remote=True)
+            err.print(f"listening for the device on {interfaces_bound(ip)}, port {port}")
 
         def make(layout, row):
             live.restart()
@@ -219,7 +225,12 @@ def _source(p, participant: str, c: InputChoice):
 def _foxglove_stream(address: str, allow_remote: bool, paced: bool):
     from hsastudy.logs.livestream import LiveStream, parse_address
 
-    stream = LiveStream(*parse_address(address, allow_remote))
+    ip, port = parse_address(address, allow_remote)
+    stream = LiveStream(ip, port)
+    if allow_remote:
+        from hsastudy.netaddr import interfaces_bound
+
+        err.print(f"the Foxglove stream listens on {interfaces_bound(ip)}")
     err.print(
         f"serving the trial to Foxglove at {stream.url} (open connection: Foxglove "
         "WebSocket; layout: the study folder's foxglove_layout.json, which init copies)"

@@ -39,9 +39,7 @@ def read_csv_file(path: str | Path, what: str = "a CSV file") -> CsvFile:
     path = Path(path)
     check_input_file(path, what, MAX_BYTES)
     try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise HsaStudyError(f"{path}: a folder, not {what}") from None
+        data = path.read_bytes()  # (a folder is refused by check_input_file)
     except OSError as exc:
         raise HsaStudyError(f"{path}: cannot open ({exc.strerror})") from None
     if b"\0" in data:

@@ -38,6 +38,16 @@ ProtocolOpt = Annotated[
         "protocols/hsa2021.toml, else the packaged one).",
     ),
 ]
+# The options run and session share: how long a live trial waits for its bridge, and the pace.
+WaitDeviceOpt = Annotated[
+    float,
+    typer.Option(
+        min=0.0, max=3600.0, help="Live: seconds to wait for the device bridge, then exit 2."
+    ),
+]
+RealtimeOpt = Annotated[
+    bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
+]
 OutDirOpt = Annotated[
     Path | None,
     typer.Option("--out", help="Where the tables go (default: the study's results/)."),

@@ -8,7 +8,17 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from hsastudy.cli.common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import (
+    InputKind,
+    ProtocolOpt,
+    RealtimeOpt,
+    RootOpt,
+    StudyOpt,
+    WaitDeviceOpt,
+    context,
+    err,
+    out,
+)
 from hsastudy.errors import HsaStudyError
 
 # an attempt that does not complete (aborted: the input ended, the device was lost too long) is
@@ -39,15 +49,8 @@ def session(
         str | None,
         typer.Option(metavar="[HOST:]PORT", help="Serve each trial live to Foxglove."),
     ] = None,
-    wait_device: Annotated[
-        float,
-        typer.Option(
-            min=0.0, max=3600.0, help="Live: seconds to wait for the device bridge, then exit 2."
-        ),
-    ] = 60.0,
-    realtime: Annotated[
-        bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
-    ] = False,
+    wait_device: WaitDeviceOpt = 60.0,
+    realtime: RealtimeOpt = False,
     skip: Annotated[
         str | None,
         typer.Option(

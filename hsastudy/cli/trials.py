@@ -9,7 +9,17 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from hsastudy.cli.common import InputKind, ProtocolOpt, RootOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import (
+    InputKind,
+    ProtocolOpt,
+    RealtimeOpt,
+    RootOpt,
+    StudyOpt,
+    WaitDeviceOpt,
+    context,
+    err,
+    out,
+)
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.attempts import attempt_status
 from hsastudy.vocab import AttemptStatus
@@ -40,15 +50,8 @@ def run(
         bool,
         typer.Option(help="Allow a non-loopback address for --device or --foxglove."),
     ] = False,
-    wait_device: Annotated[
-        float,
-        typer.Option(
-            min=0.0, max=3600.0, help="Live: seconds to wait for the device bridge, then exit 2."
-        ),
-    ] = 60.0,
-    realtime: Annotated[
-        bool, typer.Option(help="Fly recorded or synthetic input at wall-clock pace.")
-    ] = False,
+    wait_device: WaitDeviceOpt = 60.0,
+    realtime: RealtimeOpt = False,
     foxglove: Annotated[
         str | None,
         typer.Option(

@@ -118,7 +118,7 @@ def short_trial_study(protocol_with, monkeypatch, timeout_s: float = 3.0) -> Pat
     study = proto.parent / "s"
     assert run_cli("init", study, "--protocol", proto).exit_code == 0
     monkeypatch.chdir(study)
-    assert run_cli("schedule", "--participants", "2", "--prefix", "S").exit_code == 0
+    assert run_cli("schedule", "--participants", "2", "--prefix", "S", "--seed", "1").exit_code == 0
     return study
 
 

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.livestream import LiveStream, parse_address
 from hsastudy.logs.mcaplog import TOPICS
-from tests.helpers import node_interop, run_cli, short_trial_study
+from tests.helpers import held_stylus_csv, node_interop, run_cli, short_trial_study
 
 
 def free_tcp_port() -> int:
@@ -39,7 +39,9 @@ def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(
         # with its start-up, however loaded the machine
         stand_in.settimeout(60)
         stand_in.accept()[0].close()
-    res = run_cli("run", "S01", "--realtime", "--foxglove", f"127.0.0.1:{port}")
+    hold = held_stylus_csv(tmp_path / "hold.csv")  # the outcome is fixed: a time-out at 3 s
+    res = run_cli("run", "S01", "--input", "recorded", "--recording", hold, "--realtime",
+                  "--foxglove", f"127.0.0.1:{port}")  # fmt: skip
     out, errs = client.communicate(timeout=60)
     assert res.exit_code == 0, res.stderr
     assert client.returncode == 0, errs
@@ -60,7 +62,7 @@ def test_a_foxglove_client_is_served_the_logs_topics_and_tick_messages(
         for _, _, msg in make_reader(f).iter_messages(topics=["/hsa/tick"]):
             logged[msg.log_time] = msg.data.decode()
     live = {int(row["log_time"]): row["raw"] for row in got["ticks"]}
-    assert len(logged) == 300  # S01's first trial runs its 3 s at 100 Hz
+    assert len(logged) == 300  # the held stylus's trial runs its 3 s at 100 Hz
     # From the first tick it was sent (after its subscription) to the end, the client got every
     # one (the server's backlog holds more than a trial's messages), the log's very bytes.
     times = sorted(logged)

@@ -42,7 +42,9 @@ def _study(tmp_path, protocol_with, **keys):
     proto = protocol_with(design__trials_per_condition=1, **keys)
     study = tmp_path / "s"
     assert run_cli("init", study, "--protocol", proto).exit_code == 0
-    res = run_cli("schedule", "--participants", "2", "--prefix", "S", "--study", study)
+    res = run_cli(
+        "schedule", "--participants", "2", "--prefix", "S", "--seed", "1", "--study", study
+    )
     assert res.exit_code == 0, res.stderr
     return study
 

@@ -97,7 +97,10 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     else:
         assert run_cli("init", study).exit_code == 0  # the shipped protocol
     assert (
-        run_cli("schedule", "--participants", "1", "--prefix", "S", "--study", study).exit_code == 0
+        run_cli(
+            "schedule", "--participants", "1", "--prefix", "S", "--seed", "1", "--study", study
+        ).exit_code
+        == 0
     )
     ws = Workspace(study / "participants")
     schedule = ws.read_schedule("S01")

@@ -8,7 +8,14 @@ from pathlib import Path
 import pytest
 from scipy import stats as sps
 
-from hsastudy.analysis.replication import failure_pattern_holds, paper_findings, replication_table
+from hsastudy.analysis.replication import (
+    BY_CONSTRUCTION_VERDICTS,
+    SAFE_FAILURES,
+    failure_pattern_holds,
+    paper_findings,
+    replication_table,
+    task_verdicts,
+)
 
 CONDITIONS = ["NA", "HSC", "SA", "HSA"]
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_ecc10d2b73fa9809.txt"
@@ -77,6 +84,16 @@ def test_failure_pattern():
     assert not failure_pattern_holds({"NA": 26, "HSC": 0, "SA": 0, "HSA": 0})
     assert not failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 1, "HSA": 0})
     assert not failure_pattern_holds({"NA": 26, "HSC": 8, "SA": 0})
+
+
+def test_task_verdicts_split_off_the_filters_part():
+    """The failures verdict is the participants' NA > HSC > 0; SA = HSA = 0 is its own verdict,
+    marked true by construction."""
+    v = task_verdicts({"NA": 26, "HSC": 8, "SA": 1, "HSA": 0}, {}, CONDITIONS)
+    assert v["failures"] is True and v[SAFE_FAILURES] is False
+    v = task_verdicts({"NA": 8, "HSC": 8, "SA": 0, "HSA": 0}, {}, CONDITIONS)
+    assert v["failures"] is False and v[SAFE_FAILURES] is True
+    assert SAFE_FAILURES in BY_CONSTRUCTION_VERDICTS and "failures" not in BY_CONSTRUCTION_VERDICTS
 
 
 def _result(p, pairs=(), p_omnibus=None):

@@ -17,6 +17,7 @@ from hsastudy.batch.sweep import (
     replication_shares,
     split_values,
 )
+from hsastudy.analysis.replication import SAFE_FAILURES
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import protocol as protocol_mod
 from tests.helpers import run_cli
@@ -80,6 +81,21 @@ def test_replication_shares_count_studies():
     assert shares[("4", ALL_TASK_FINDINGS)] == 0.5 and shares[("16", ALL_TASK_FINDINGS)] == 0.0
 
 
+def test_all_findings_leave_out_what_holds_by_construction():
+    """SA = HSA = 0 failures is shown, but a study that reproduces only it reproduces nothing,
+    and one that misses it (a filter bug) still counts its evidence findings."""
+    def record(verdicts):
+        return {"setting": {"control.cbf_k1": 4}, "summary": {"reproduced": verdicts}}
+
+    records = [record({"failures": False, SAFE_FAILURES: True, "v_avg": False}),
+               record({"failures": True, SAFE_FAILURES: False, "v_avg": True})]  # fmt: skip
+    shares = replication_shares(records, ["control.cbf_k1"]).set_index("finding")
+    assert shares.loc[SAFE_FAILURES, "reproduced"] == 0.5
+    assert shares.loc[SAFE_FAILURES, "by_construction"]
+    assert shares.loc[ALL_TASK_FINDINGS, "reproduced"] == 0.5
+    assert not shares.loc["failures", "by_construction"]
+
+
 def test_sweep_command(protocol_with, tmp_path):
     """The issue's command, small: two cells flown, a third (complex CBF roots) skipped (one
     trial per condition: a quarter of the flying, the same code)."""
@@ -109,8 +125,8 @@ def test_sweep_command(protocol_with, tmp_path):
     for c, v in here["measures"]["v_avg_mps"]["values"].items():
         assert cell[("v_avg_mps", c)] == pytest.approx(v, rel=1e-12)
     shares = pd.read_csv(out / "sweep_replication.csv")
-    assert set(shares["finding"]) == {"failures", "t_collision", "disagreement", "v_avg",
-                                      ALL_TASK_FINDINGS}  # fmt: skip
+    assert set(shares["finding"]) == {"failures", SAFE_FAILURES, "t_collision", "disagreement",
+                                      "v_avg", ALL_TASK_FINDINGS}  # fmt: skip
     assert (out / "sweep_control_cbf_k1.png").stat().st_size > 0
     # a second run resumes: nothing is flown again
     again = run_cli("sweep", "--set", "control.cbf_k1=4,16", "--seeds", "1", "--participants",

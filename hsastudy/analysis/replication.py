@@ -96,21 +96,36 @@ def _judge_anova(f: dict, result: dict, conditions: list[str]):
     return ours, ok, note
 
 
+SAFE = ("SA", "HSA")  # their zero failures hold by the filter's construction
+
+
+def participant_failures_hold(failures: dict[str, int]) -> bool:
+    """The part of the paper's failure pattern the participants decide: NA > HSC > 0."""
+    n = failures
+    return n.get("NA", 0) > n.get("HSC", 0) > 0
+
+
 def failure_pattern_holds(failures: dict[str, int]) -> bool:
     """The paper's failure pattern: NA > HSC > 0 and SA = HSA = 0 (crash counts per condition)."""
     if any(c not in failures for c in ("NA", "HSC", "SA", "HSA")):
         return False
-    n = failures
-    return n["NA"] > n["HSC"] > 0 and n["SA"] == 0 and n["HSA"] == 0
+    return participant_failures_hold(failures) and failures["SA"] == failures["HSA"] == 0
+
+
+SAFE_FAILURES = "failures_SA_HSA"  # the verdict SA = HSA = 0: true by the filter's construction
+BY_CONSTRUCTION_VERDICTS = frozenset({SAFE_FAILURES})  # reported, never counted as reproduced
 
 
 def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions) -> dict:
-    """{finding id: reproduced} for the task-metric findings (failures and the task rANOVAs),
-    from crash counts per condition and `analysis.task_statistics` results."""
+    """{finding id: reproduced} for the task-metric findings, from crash counts per condition and
+    `analysis.task_statistics` results: "failures" is the participants' part (NA > HSC > 0),
+    `SAFE_FAILURES` the filter's (SA = HSA = 0, in `BY_CONSTRUCTION_VERDICTS`: not evidence),
+    then one verdict per task rANOVA."""
     out = {}
     for f in paper_findings():
         if f["kind"] == "failures":
-            out[f["id"]] = failure_pattern_holds(failures)
+            out[f["id"]] = participant_failures_hold(failures)
+            out[SAFE_FAILURES] = all(failures.get(c, 0) == 0 for c in SAFE)
         elif f["kind"] == "anova" and f["group"] == "task":
             result = results.get(f["measure"])
             out[f["id"]] = result is not None and _judge_anova(f, result, conditions)[1] is True
@@ -118,7 +133,6 @@ def task_verdicts(failures: dict[str, int], results: dict[str, dict], conditions
 
 
 PREDICTIVE = "paper_predictive.json"  # the shipped posterior predictive (`hsastudy calibrate`)
-SAFE = ("SA", "HSA")  # their zero failures hold by the filter's construction
 
 
 def equivalence_bounds() -> dict[str, float]:

@@ -27,7 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from hsastudy.analysis.analyze import TASK_MEASURES, participant_means, task_statistics
-from hsastudy.analysis.replication import task_verdicts
+from hsastudy.analysis.replication import BY_CONSTRUCTION_VERDICTS, SAFE_FAILURES, task_verdicts
 from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import fly_study, study_seeds
 from hsastudy.errors import HsaStudyError, ProtocolError
@@ -194,7 +194,7 @@ def run_sweep(
 
     # (a record of an older sweep, without the replication verdicts: flown again)
     kept = run_kept([w[0] for w in wanted], tasks, cache, record, scheduler, workers, progress,
-                    valid=lambda r: "reproduced" in r["summary"], security=security,
+                    valid=lambda r: SAFE_FAILURES in r["summary"].get("reproduced", {}), security=security,
                     warn=warn)  # fmt: skip
     records = [kept[w[0]] for w in wanted]
     keys = [k for k, _ in settings]
@@ -227,12 +227,14 @@ def sweep_table(records: list[dict], keys: list[str]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-ALL_TASK_FINDINGS = "all task findings"
+ALL_TASK_FINDINGS = "all task findings"  # every verdict but those true by construction
 
 
 def replication_shares(records: list[dict], keys: list[str]) -> pd.DataFrame:
     """Per cell and task-metric finding, the share of its studies that reproduce it
-    (columns: the swept keys, finding, reproduced, studies), and the share reproducing all."""
+    (columns: the swept keys, finding, reproduced, studies, by_construction), and the share
+    reproducing all of them; a verdict true by the filter's construction (SA = HSA = 0
+    failures, `BY_CONSTRUCTION_VERDICTS`) is shown but not part of "all"."""
     per_cell: dict[str, list[dict]] = {}
     settings: dict[str, dict] = {}
     for r in records:
@@ -243,8 +245,12 @@ def replication_shares(records: list[dict], keys: list[str]) -> pd.DataFrame:
     for label, verdicts in per_cell.items():
         base = {k: json.dumps(settings[label][k]) for k in keys}
         findings = list(verdicts[0])
+        evidence = [f for f in findings if f not in BY_CONSTRUCTION_VERDICTS]
         for f in [*findings, ALL_TASK_FINDINGS]:
-            hits = [all(v.values()) if f == ALL_TASK_FINDINGS else v[f] for v in verdicts]
+            hits = [all(v[e] for e in evidence) if f == ALL_TASK_FINDINGS else v[f]
+                    for v in verdicts]  # fmt: skip
             rows.append({**base, "finding": f, "reproduced": sum(hits) / len(hits),
-                         "studies": len(hits)})  # fmt: skip
-    return pd.DataFrame(rows, columns=[*keys, "finding", "reproduced", "studies"])
+                         "studies": len(hits),
+                         "by_construction": f in BY_CONSTRUCTION_VERDICTS})  # fmt: skip
+    return pd.DataFrame(rows, columns=[*keys, "finding", "reproduced", "studies",
+                                       "by_construction"])  # fmt: skip

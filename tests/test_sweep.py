@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from hsastudy.analysis.replication import SAFE_FAILURES
 from hsastudy.batch.sweep import (
     ALL_TASK_FINDINGS,
     cell_protocol,
@@ -17,7 +18,6 @@ from hsastudy.batch.sweep import (
     replication_shares,
     split_values,
 )
-from hsastudy.analysis.replication import SAFE_FAILURES
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import protocol as protocol_mod
 from tests.helpers import run_cli
@@ -84,6 +84,7 @@ def test_replication_shares_count_studies():
 def test_all_findings_leave_out_what_holds_by_construction():
     """SA = HSA = 0 failures is shown, but a study that reproduces only it reproduces nothing,
     and one that misses it (a filter bug) still counts its evidence findings."""
+
     def record(verdicts):
         return {"setting": {"control.cbf_k1": 4}, "summary": {"reproduced": verdicts}}
 

@@ -192,10 +192,10 @@ def run_sweep(
                 out.append(Task(tuple(keys), cell_summaries, (p, participants, seeds, alpha)))
         return out
 
-    # (a record of an older sweep, without the replication verdicts: flown again)
+    # (a record of an older sweep, without today's verdicts (SA = HSA = 0 its own): flown again)
     kept = run_kept([w[0] for w in wanted], tasks, cache, record, scheduler, workers, progress,
-                    valid=lambda r: SAFE_FAILURES in r["summary"].get("reproduced", {}), security=security,
-                    warn=warn)  # fmt: skip
+                    valid=lambda r: SAFE_FAILURES in r["summary"].get("reproduced", {}),
+                    security=security, warn=warn)  # fmt: skip
     records = [kept[w[0]] for w in wanted]
     keys = [k for k, _ in settings]
     table = sweep_table(records, keys)

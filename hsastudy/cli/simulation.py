@@ -171,8 +171,10 @@ def sweep(
     best = shares[shares["finding"] == ALL_TASK_FINDINGS].sort_values("reproduced")
     for _, row in best.tail(5).iterrows():
         label = " ".join(f"{k}={row[k]}" for k, _ in parsed)
-        out.print(f"{label}: all task findings reproduced in {row['reproduced']:.0%} of studies "
-                  "(SA = HSA = 0 failures, true by construction, not counted)")
+        out.print(
+            f"{label}: all task findings reproduced in {row['reproduced']:.0%} of studies "
+            "(SA = HSA = 0 failures, true by construction, not counted)"
+        )
     out.print(
         f"{n_cells - len(refused)} cells x {seeds} seeds in {time.perf_counter() - t0:.0f} s: "
         f"{escape(str(out_dir / 'sweep.csv'))} ({len(table)} rows), "

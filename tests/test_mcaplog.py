@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
 from hsastudy.records import TICK_EXTRAS, TICK_FIELDS, Tick
 
@@ -108,3 +109,27 @@ def test_a_log_without_the_fields_added_later_still_reads(tmp_path):
     del missing["pos_m"]  # a field of the original table: the log is malformed
     with pytest.raises(KeyError):
         _tick_arrays([json.dumps(missing).encode()])
+
+
+def test_every_flipped_bit_is_caught_outside_the_chunks_too(tmp_path):
+    """A flip in the header metadata, the schemas or the summary (outside every chunk CRC) read
+    as an intact log and was flown as a recording; the data-section and summary CRCs catch it."""
+    path = tmp_path / "t.mcap"
+    layout = {"arena_m": [25, 15], "trees": [], "tree_radius_m": 0.5, "targets": []}
+    header = {"layout": {**layout, "uav_radius_m": 0.25, "start": [1, 1, 0]}, "participant": "S01"}
+    with TrialLogWriter(path, header, 0.01) as w:
+        for k in range(300):
+            w.tick(_tick(t_s=k * 0.01))
+    data = path.read_bytes()
+    assert read_trial(path).complete
+    rng = np.random.default_rng(25)
+    # every 97th byte and the last 200 (the summary, the footer), each at a random bit
+    for offset in [*range(0, len(data), 97), *range(len(data) - 200, len(data))]:
+        damaged = bytearray(data)
+        damaged[offset] ^= 1 << int(rng.integers(8))
+        path.write_bytes(damaged)
+        try:
+            log = read_trial(path)
+        except HsaStudyError:
+            continue  # refused outright (not MCAP, not ours): caught too
+        assert not log.complete, (offset, len(data))  # damaged, or cut short: never whole

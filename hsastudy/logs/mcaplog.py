@@ -15,6 +15,7 @@ import json
 import os
 import struct
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -56,7 +57,10 @@ class TrialLogWriter:
             self._own = True
         else:  # a stream: the caller's to close
             self._stream, self._own = output, False
-        self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        # enable_data_crcs: the DataEnd record's CRC covers every byte before it, the records
+        # outside the chunks too (the header metadata, the schemas), which no chunk CRC covers
+        self._w = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024,
+                         enable_data_crcs=True)  # fmt: skip
         self._w.start(profile=PROFILE, library=f"hsastudy {trial.get('software_version', '')}")
         self._channels: dict[str, int] = {}  # topic -> channel id
         schema_ids: dict[str, int] = {}
@@ -171,8 +175,13 @@ def _messages(stream: IO[bytes]):
             elif isinstance(r, Message):
                 if r.channel_id in topics:
                     yield topics[r.channel_id], r
-            elif isinstance(r, (DataEnd, Footer)):
+            elif isinstance(r, DataEnd):
                 complete = True
+            elif isinstance(r, Footer):
+                complete = True
+                if not _summary_crc_ok(stream, r):
+                    changed = "CRC mismatch in the summary: the file was changed after writing"
+                    return False, changed, True
     except CRCValidationError as exc:
         where = type(exc.record).__name__
         return False, f"CRC mismatch in a {where} record: the file was changed after writing", True
@@ -181,6 +190,26 @@ def _messages(stream: IO[bytes]):
     except Exception as exc:  # noqa: BLE001  (damaged bytes raise many kinds: zstd, magic, ...)
         return False, f"damaged data after the last good record ({type(exc).__name__})", True
     return complete, None if complete else "no footer", False
+
+
+_FOOTER_TAIL = 4 + 8  # the footer's summary CRC, then the closing magic
+
+
+def _summary_crc_ok(stream: IO[bytes], footer: Footer) -> bool:
+    """Whether the summary section and the footer's head match the footer's summary CRC (mcap's
+    reader does not check it; 0 means none was written). The stream's position is kept."""
+    if footer.summary_crc == 0 or footer.summary_start == 0:
+        return True
+    here = stream.tell()
+    try:
+        end = stream.seek(0, os.SEEK_END)
+        if footer.summary_start > end - _FOOTER_TAIL:
+            return False
+        stream.seek(footer.summary_start)
+        covered = stream.read(end - _FOOTER_TAIL - footer.summary_start)
+    finally:
+        stream.seek(here)
+    return zlib.crc32(covered) == footer.summary_crc
 
 
 class _Reader(StreamReader):

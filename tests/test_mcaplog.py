@@ -133,3 +133,33 @@ def test_every_flipped_bit_is_caught_outside_the_chunks_too(tmp_path):
         except HsaStudyError:
             continue  # refused outright (not MCAP, not ours): caught too
         assert not log.complete, (offset, len(data))  # damaged, or cut short: never whole
+
+
+@pytest.mark.parametrize("pick", [(), ("pos_m",), ("t_s", "contact", "n_inspected", "wall_s")])
+def test_reading_some_fields_gives_those_arrays_of_the_whole_read(tmp_path, pick):
+    """read_trial(fields=...) builds only the named arrays, each equal to the full read's; the
+    ticks are decoded in one call, and one by one where that fails (Infinity in a message)."""
+    path = tmp_path / "t.mcap"
+    ticks = [_tick(t_s=0.01 * k, h_min=math.inf if k == 3 else 0.5, contact=k % 2 == 0)
+             for k in range(7)]  # fmt: skip
+    layout = {"arena_m": [25, 15], "trees": [], "tree_radius_m": 0.5, "targets": [],
+              "uav_radius_m": 0.25, "start": [1, 1, 0]}  # fmt: skip
+    with TrialLogWriter(path, {"layout": layout}, 0.01) as w:
+        for k, tick in enumerate(ticks):
+            w.tick(tick, extra={"wall_s": 0.5 * k, "sample_age_s": None} if k == 5 else None)
+    whole, some = read_trial(path), read_trial(path, fields=pick)
+    assert set(some.ticks) == set(pick) and some.solver_status == whole.solver_status
+    assert some.n_ticks == whole.n_ticks == len(ticks)
+    for name in pick:
+        np.testing.assert_array_equal(some.ticks[name], whole.ticks[name])
+
+
+def test_a_tick_missing_a_field_is_malformed_whichever_fields_are_read():
+    from hsastudy.logs.mcaplog import _tick_arrays
+
+    good = json.loads(encode_tick(_tick()))
+    bad = {k: v for k, v in good.items() if k != "stylus_m"}
+    raw = [json.dumps(good).encode(), json.dumps(bad).encode()]
+    for wanted in (None, ("pos_m",)):
+        with pytest.raises(KeyError):
+            _tick_arrays(raw, wanted)

@@ -11,6 +11,8 @@ participant without a successful trial in some condition drops out of that measu
 
 from __future__ import annotations
 
+import functools
+import json
 import os
 import stat
 from collections.abc import Callable
@@ -21,7 +23,7 @@ import pandas as pd
 
 from hsastudy.analysis import formatting, kinds, stats
 from hsastudy.analysis.logindex import AnalysisMemo, Indexed, LogIndex, read_log, write_if_changed
-from hsastudy.analysis.metrics import trial_metrics
+from hsastudy.analysis.metrics import METRIC_TICK_FIELDS, trial_metrics
 from hsastudy.analysis.replication import equivalence_bounds, replication_table
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog, read_trial
@@ -58,14 +60,14 @@ def _facts_of_log(path: Path) -> dict:
     """What a log's bytes say (cached by the file's sha256): its header, integrity, outcome, the
     hash of the protocol it embeds (recomputed, not trusted), and its metrics."""
     try:
-        log = read_trial(path)
+        log = read_trial(path, fields=METRIC_TICK_FIELDS)
         m = log_metrics(log) if log.n_ticks else {}
     except HsaStudyError as exc:
         return {"readable": False, "reason": str(exc)}
     t = log.trial
     try:
-        protocol_hash: str | None = protocol_mod.from_dict(t["protocol"]).hash
-    except (HsaStudyError, KeyError, TypeError):
+        protocol_hash = _protocol_hash(json.dumps(t["protocol"], sort_keys=True))
+    except (KeyError, TypeError, ValueError):
         protocol_hash = None
     return {
         "readable": True,
@@ -77,6 +79,16 @@ def _facts_of_log(path: Path) -> dict:
         "protocol_hash": protocol_hash,
         "metrics": m,
     }
+
+
+@functools.lru_cache(maxsize=16)
+def _protocol_hash(text: str) -> str | None:
+    """The hash of a protocol embedded in a log (its JSON, keys sorted), validated and hashed
+    once per distinct text: a study's logs share one, and validating it was 3 ms a log."""
+    try:
+        return protocol_mod.from_dict(json.loads(text)).hash
+    except (HsaStudyError, KeyError, TypeError):
+        return None
 
 
 def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifests) -> dict:

@@ -25,6 +25,12 @@ METRIC_UNITS = {
     "wall_contacts": "count",
 }
 
+# The tick arrays trial_metrics reads (with the solver statuses): `read_trial(fields=...)`
+# builds only these (a quarter of reading a log went to arrays nothing used).
+METRIC_TICK_FIELDS = frozenset(
+    {"t_s", "x2d_mps", "vel_mps", "pos_m", "contact", "wall_contact", "u_ref", "u_cbf"}
+)
+
 
 def trial_metrics(
     ticks: dict[str, np.ndarray],

@@ -28,6 +28,7 @@ significant after a non-significant omnibus.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import warnings
@@ -200,12 +201,20 @@ def tost_paired(wide: pd.DataFrame, bound: float, alpha: float = ALPHA) -> dict:
     return {"bound": bound, "p": p_all, "equivalent": p_all < alpha, "pairs": pairs}
 
 
+@functools.lru_cache(maxsize=64)
+def _studentized_range_quantile(q: float, k: int, df: int) -> float:
+    """scipy's studentized range quantile, once per (q, k, df): it is found by root finding
+    over a numerically integrated cdf (0.14 s a call), and an analysis asks it the same for
+    every measure with the same participants."""
+    return float(sps.studentized_range.ppf(q, k, df))
+
+
 def tukey_rm(wide: pd.DataFrame, alpha: float = ALPHA, omnibus: bool = True) -> list[dict]:
     """All pairs, MATLAB repeated-measures multcompare (Tukey-Kramer); see module docstring.
 
     A pair is `significant` when its p < alpha and the omnibus (`omnibus`) was significant."""
     n, k = wide.shape
-    q_crit = float(sps.studentized_range.ppf(1 - alpha, k, n - 1))
+    q_crit = _studentized_range_quantile(1 - alpha, k, n - 1)
     out = []
     for a, b in itertools.combinations(wide.columns, 2):
         diff = wide[a].to_numpy(float) - wide[b].to_numpy(float)

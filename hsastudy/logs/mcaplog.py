@@ -11,11 +11,14 @@ it incomplete).
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import struct
 import time
 import zlib
+from collections.abc import Collection
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -148,12 +151,12 @@ class TrialLog:
 
     @property
     def n_ticks(self) -> int:
-        return len(self.ticks["t_s"])
+        return len(self.solver_status)
 
 
 def _messages(stream: IO[bytes]):
-    """Yield (channel topic, Message) record by record, every CRC checked; a truncated or
-    damaged tail stops it.
+    """Yield (channel topic, log time in ns, message bytes) record by record, every CRC
+    checked; a truncated or damaged tail stops it.
 
     The generator's return value (StopIteration.value) is (complete, problem, corrupt): corrupt
     is True when a CRC did not match (the bytes were changed after they were written).
@@ -165,16 +168,16 @@ def _messages(stream: IO[bytes]):
     try:
         for r in reader.records:
             if isinstance(r, Chunk):
-                for channel, value in _chunk_records(r):
+                for channel, log_time, value in _chunk_records(r):
                     if channel < 0:
                         topics[-1 - channel] = value
                     elif channel in topics:
-                        yield topics[channel], value
+                        yield topics[channel], log_time, value
             elif isinstance(r, Channel):
                 topics[r.id] = r.topic
             elif isinstance(r, Message):
                 if r.channel_id in topics:
-                    yield topics[r.channel_id], r
+                    yield topics[r.channel_id], r.log_time, r.data
             elif isinstance(r, DataEnd):
                 complete = True
             elif isinstance(r, Footer):
@@ -231,10 +234,11 @@ _CHANNEL_HEAD = struct.Struct("<HHI")  # id, schema id, topic length
 
 def _chunk_records(chunk: Chunk):
     """The channels and messages of a chunk, its CRC checked (mcap's own decompression and
-    check): (-1 - channel id, topic) for a channel, (channel id, Message) for a message. Parsed
-    from the decompressed bytes with struct; mcap's field-by-field reader took two thirds of
-    reading a log (cProfile of analyze's cold read). A record that runs past the chunk's end
-    raises EndOfFile, as mcap's reader does."""
+    check): (-1 - channel id, 0, topic) for a channel, (channel id, log time, bytes) for a
+    message. Parsed from the decompressed bytes with struct; mcap's field-by-field reader took
+    two thirds of reading a log (cProfile of analyze's cold read), and building an mcap Message
+    per message another tenth. A record that runs past the chunk's end raises EndOfFile, as
+    mcap's reader does."""
     data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = data_stream.read(size) if size else b""
     pos = 0
@@ -247,15 +251,14 @@ def _chunk_records(chunk: Chunk):
         if end > size:
             raise EndOfFile()
         if opcode == Opcode.MESSAGE:
-            channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos)
-            body = data[pos + _MESSAGE_HEAD.size : end]
-            yield channel, Message(channel, log_time, body, publish_time, sequence)
+            channel, _, log_time, _ = _MESSAGE_HEAD.unpack_from(data, pos)
+            yield channel, log_time, data[pos + _MESSAGE_HEAD.size : end]
         elif opcode == Opcode.CHANNEL:
             channel, _, n = _CHANNEL_HEAD.unpack_from(data, pos)
             start = pos + _CHANNEL_HEAD.size
             if start + n > end:
                 raise EndOfFile()
-            yield -1 - channel, str(data[start : start + n], "utf-8")
+            yield -1 - channel, 0, str(data[start : start + n], "utf-8")
         pos = end
 
 
@@ -264,13 +267,18 @@ def raw_messages(path: str | Path) -> list[tuple[str, int, bytes]]:
     (as far as the file is readable; `read_trial` says whether it is whole)."""
     read_trial(path, with_ticks=False)  # the same checks and errors as reading it
     with open(path, "rb") as f:
-        return [(topic, m.log_time, m.data) for topic, m in _messages(f)]
+        return list(_messages(f))
 
 
-def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
+def read_trial(
+    path: str | Path, with_ticks: bool = True, fields: Collection[str] | None = None
+) -> TrialLog:
     """Read a trial log. Raises HsaStudyError for a file that is empty, not MCAP, or not ours.
 
     with_ticks=False skips decoding the ticks (for status scans): `ticks` is then empty.
+    fields: only these arrays of `ticks` (names of TICK_ARRAYS, TICK_EXTRAS, "n_inspected"),
+    default all (`analysis.metrics.METRIC_TICK_FIELDS`: what the metrics need, 7 of 16).
+    Every tick is still decoded and held to the tick table; `solver_status` is always read.
     """
     path = Path(path)
     try:
@@ -286,25 +294,25 @@ def read_trial(path: str | Path, with_ticks: bool = True) -> TrialLog:
             raise HsaStudyError(f"{path}: not an MCAP file")
         f.seek(0)
         trial, ticks, events = None, [], []
-        gen = _messages(f)
-        complete, problem, corrupt = False, None, False
-        while True:
-            try:
-                topic, msg = next(gen)
-            except StopIteration as stop:
-                complete, problem, corrupt = stop.value
-                break
+        ends: list[tuple[bool, str | None, bool]] = []  # _messages' return value
+
+        def messages():
+            ends.append((yield from _messages(f)))
+
+        for topic, _, data in messages():
             if topic == Topic.TICK:
                 if with_ticks:
-                    ticks.append(msg.data)
+                    ticks.append(data)
             elif topic == Topic.EVENT:
-                events.append(json.loads(msg.data))
+                events.append(json.loads(data))
             elif topic == Topic.TRIAL:
-                trial = json.loads(msg.data)
+                trial = json.loads(data)
+        complete, problem, corrupt = ends[0]
     if trial is None:
         raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")
     try:
-        arrays, status = _tick_arrays(ticks)
+        with _collector_paused():
+            arrays, status = _tick_arrays(ticks, fields)
     except (ValueError, KeyError, TypeError) as exc:
         raise HsaStudyError(
             f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
@@ -322,15 +330,53 @@ def _tick_json(data: bytes):
         return json.loads(data)
 
 
-def _tick_arrays(raw: list[bytes]):
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off inside the block (on again after, if it was on).
+    Decoding a log's ticks makes some 15,000 dicts and lists, none in a cycle, and the
+    collections they set off walked every object of the process (numpy, pandas, ...): a third
+    of reading a log (33 -> 22 ms of CPU a log, 96 logs of a synthetic study)."""
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_on:
+            gc.enable()
+
+
+_ORIGINAL_FIELDS = frozenset(f.name for f in TICK_FIELDS if not f.since)
+
+
+def _decode_ticks(raw: list[bytes]) -> list:
+    """The ticks' JSON values: one orjson call over all of them (a JSON array of the messages'
+    bytes: 6.0 ms for a 1,277-tick log against 6.6 ms one by one), or one by one where that
+    fails or does not give one value per message (Infinity, NaN; a malformed message)."""
+    if raw:
+        try:
+            decoded = orjson.loads(b"[" + b",".join(raw) + b"]")
+            if len(decoded) == len(raw):
+                return decoded
+        except orjson.JSONDecodeError:
+            pass
+    return [_tick_json(b) for b in raw]
+
+
+def _tick_arrays(raw: list[bytes], fields: Collection[str] | None = None):
     """The decoded ticks: arrays of TICK_ARRAYS (a field added after a log was written reads as
     its kind's zero), of each TICK_EXTRAS field the ticks carry (null becomes NaN), n_inspected,
-    and the list of solver statuses. A missing field of the original table is malformed."""
-    decoded = [_tick_json(b) for b in raw]
+    and the list of solver statuses; only those named in `fields` if given. A missing field of
+    the original table is malformed."""
+    decoded = _decode_ticks(raw)
+    wanted = (lambda name: True) if fields is None else fields.__contains__
     later = {f.name: False if f.kind == "bool" else 0 for f in TICK_FIELDS if f.since}
-    extras = [f.name for f in TICK_EXTRAS if any(f.name in d for d in decoded)]
+    if fields is not None and not all(d.keys() >= _ORIGINAL_FIELDS for d in decoded):
+        raise KeyError("a field of the original tick table")
+    extras = [f.name for f in TICK_EXTRAS if wanted(f.name) and any(f.name in d for d in decoded)]
     arrays: dict[str, np.ndarray] = {}
     for name, (dtype, width) in TICK_ARRAYS.items():
+        if not wanted(name):
+            continue
         if name in later:
             values = [d.get(name, later[name]) for d in decoded]
         else:
@@ -339,5 +385,6 @@ def _tick_arrays(raw: list[bytes]):
         arrays[name] = np.array(values, dtype=dtype).reshape(shape)
     for name in extras:
         arrays[name] = np.array([d.get(name) for d in decoded], dtype=float)
-    arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)
+    if wanted("n_inspected"):
+        arrays["n_inspected"] = np.array([len(d["inspected"]) for d in decoded], dtype=int)
     return arrays, [d["solver_status"] for d in decoded]

@@ -51,6 +51,30 @@ def test_a_damaged_schedule_is_one_line(damaged, args, needle):
     _one_line(run_cli(*args, "--root", damaged.root), needle)
 
 
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (lambda d: d["trials"][0].update(layout_seed=2**200), '"layout_seed" outside 0 .. 2^64'),
+        (lambda d: d["trials"][0].update(layout_seed=-5), '"layout_seed" outside 0 .. 2^64'),
+        (lambda d: d["trials"][0].update(index=10**30), 'trial row 1 has "index" 1000'),
+        (lambda d: d.update(trials=d["trials"] * 2), 'trial row 17 has "index" 1;'),
+        (lambda d: d.update(trials=[]), "does not match its schedule_hash"),
+        (lambda d: d.update(participant="../../etc"), "does not match its schedule_hash"),
+        (lambda d: d["trials"][0].update(condition="SA"), "does not match its schedule_hash"),
+    ],
+)
+def test_a_hand_edited_schedule_is_one_line_and_flies_nothing(damaged, edit, needle):
+    """Huge or negative seeds and indices ended in a traceback after a log was half written; an
+    emptied schedule said every trial was complete; another participant id flew under its own."""
+    data = json.loads(damaged.schedule_path("S01").read_text())
+    edit(data)
+    damaged.schedule_path("S01").write_text(json.dumps(data))
+    before = sorted(damaged.trials_dir("S01").iterdir())
+    for args in (["run", "S01"], ["status"]):
+        _one_line(run_cli(*args, "--root", damaged.root), needle)
+    assert sorted(damaged.trials_dir("S01").iterdir()) == before
+
+
 def test_verify_names_a_damaged_schedule_and_checks_the_others(damaged):
     res = run_cli("verify", "--root", damaged.root)
     assert res.exit_code == 1 and "Traceback" not in res.stdout

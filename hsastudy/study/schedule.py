@@ -202,6 +202,12 @@ def schedule_problem(schedule) -> str | None:
             value = row.get(key)
             if not isinstance(value, kind) or isinstance(value, bool):
                 return f'its trial row {i} has no {kind.__name__} "{key}"'
+        if not 0 <= row["layout_seed"] < 1 << 64:
+            return f'its trial row {i} has a "layout_seed" outside 0 .. 2^64 - 1'
+        if row["index"] != i:
+            return f'its trial row {i} has "index" {row["index"]}'
+    if schedule_hash(schedule) != schedule["schedule_hash"]:
+        return "its content does not match its schedule_hash"
     return None
 
 

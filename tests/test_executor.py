@@ -2,6 +2,7 @@
 addresses and worker counts are one line, damaged cache lines are reported and run again."""
 
 import json
+import os
 import socket
 
 import pytest
@@ -49,6 +50,11 @@ def test_a_security_file_is_checked(tmp_path):
         executor.check_scheduler("tls://127.0.0.1:8786", bad)
     with pytest.raises(HsaStudyError, match="needs a tls:// scheduler"):
         executor.check_scheduler("tcp://127.0.0.1:8786", bad)
+    fifo = tmp_path / "sec.fifo"
+    os.mkfifo(fifo)
+    for path in (fifo, "/dev/zero", tmp_path):  # a FIFO or /dev/zero was read forever
+        with pytest.raises(HsaStudyError, match="not a security file"):
+            executor.check_scheduler("tls://127.0.0.1:8786", path)
 
 
 def test_the_local_cluster_admits_only_this_runs_tls_clients():

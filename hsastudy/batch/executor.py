@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.study.workspace import json_text
 
 RETRIES = 2  # a task that raises is tried this many times more before the run fails
@@ -70,6 +71,9 @@ def check_scheduler(scheduler: str | None, security: Path | None = None) -> None
         _security(security)
 
 
+MAX_SECURITY_BYTES = 1 << 16  # a TOML file of three paths
+
+
 def _security(path: Path):
     """distributed's Security from a TOML file: ca_file, cert_file and (unless the certificate
     file holds it) key_file, each relative to the file's folder."""
@@ -77,6 +81,7 @@ def _security(path: Path):
 
     from distributed.security import Security
 
+    check_input_file(Path(path), "a security file", MAX_SECURITY_BYTES)  # (a FIFO would block)
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

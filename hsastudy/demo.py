@@ -166,9 +166,10 @@ def run_demo(
     Logs go to out_dir/participants/, tables to out_dir/, the paper's figures to
     out_dir/figures/ and the report to out_dir/report.html. Returns {"flown", "summary"}.
     """
-    from hsastudy.analysis.analyze import analyse, collect_trials
+    from hsastudy.analysis.analyze import analyse
     from hsastudy.analysis.paper import draw_paper_figures
     from hsastudy.analysis.report import write_report
+    from hsastudy.analysis.trial_table import collect_trials
 
     root = out_dir / "participants"
     _claim_demo_folder(out_dir, protocol, participants, seed)

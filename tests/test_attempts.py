@@ -4,7 +4,7 @@ import struct
 
 import numpy as np
 
-from hsastudy.analysis.analyze import collect_trials
+from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.inputs.recorded import RecordedInput
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
 from hsastudy.records import Sample

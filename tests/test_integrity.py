@@ -5,7 +5,8 @@ import shutil
 import pandas as pd
 import pytest
 
-from hsastudy.analysis.analyze import analyse, collect_trials
+from hsastudy.analysis.analyze import analyse
+from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.demo import synthetic_source
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import pending_trials, run_trial, scan_attempts

@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsastudy.analysis.analyze import collect_trials, participant_means, task_statistics
+from hsastudy.analysis.analyze import participant_means, task_statistics
+from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.batch.power import batch_findings, effects, run_power, wilson
 from hsastudy.batch.simulate import fly_study
 from hsastudy.demo import run_synthetic_study

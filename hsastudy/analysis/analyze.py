@@ -1,4 +1,5 @@
-"""Trial logs and questionnaires -> tidy tables -> statistics, with an index of the logs.
+"""Trial logs and questionnaires -> tidy tables -> statistics (the trial table of the logs:
+`trial_table`).
 
 Which attempt counts: for each scheduled trial, its latest *complete* attempt (`attempts`:
 success, crash or time-out in a file with its summary). Aborted, incomplete and unreadable
@@ -11,209 +12,25 @@ participant without a successful trial in some condition drops out of that measu
 
 from __future__ import annotations
 
-import functools
-import json
-import os
-import stat
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from hsastudy.analysis import formatting, kinds, stats
-from hsastudy.analysis.logindex import AnalysisMemo, Indexed, LogIndex, read_log, write_if_changed
-from hsastudy.analysis.metrics import METRIC_TICK_FIELDS, trial_metrics
+from hsastudy.analysis.logindex import AnalysisMemo, write_if_changed
 from hsastudy.analysis.replication import equivalence_bounds, replication_table
+from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.errors import HsaStudyError
-from hsastudy.logs.mcaplog import TrialLog, read_trial
-from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import HEADER_KEYS, assess, parse_trial_file_name
-from hsastudy.study.manifest import read_manifest
 from hsastudy.study.workspace import Workspace, json_text
-from hsastudy.vocab import AttemptStatus, Outcome, ParticipantKind
-from hsastudy.workers import one_blas_thread, worker_pool
+from hsastudy.vocab import Outcome, ParticipantKind
+from hsastudy.workers import one_blas_thread
 
 TASK_MEASURES = {
     "v_avg_mps": "V_avg (m/s)",
     "t_collision_s": "T_collision (s)",
     "disagreement": "Disagreement (m/s²)",
 }
-PARALLEL_FROM = 8  # logs to read before a pool of processes pays for itself
-
-
-def log_metrics(log: TrialLog) -> dict:
-    """The metrics row of a trial log (`metrics.trial_metrics` on its ticks and layout)."""
-    t = log.trial
-    try:
-        lay = t["layout"]
-        trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
-        radius = lay["tree_radius_m"] + lay["uav_radius_m"]
-        start = (float(lay["start"][0]), float(lay["start"][1]))
-        dt = t["dt_s"]
-    except (KeyError, TypeError, ValueError, IndexError):
-        raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
-    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
-
-
-def _facts_of_log(path: Path) -> dict:
-    """What a log's bytes say (cached by the file's sha256): its header, integrity, outcome, the
-    hash of the protocol it embeds (recomputed, not trusted), and its metrics."""
-    try:
-        log = read_trial(path, fields=METRIC_TICK_FIELDS)
-        m = log_metrics(log) if log.n_ticks else {}
-    except HsaStudyError as exc:
-        return {"readable": False, "reason": str(exc)}
-    t = log.trial
-    try:
-        protocol_hash = _protocol_hash(json.dumps(t["protocol"], sort_keys=True))
-    except (KeyError, TypeError, ValueError):
-        protocol_hash = None
-    return {
-        "readable": True,
-        "header": {k: t.get(k) for k in HEADER_KEYS},
-        "complete": log.complete,
-        "outcome": log.outcome,
-        "problem": log.problem,
-        "corrupt": log.corrupt,
-        "protocol_hash": protocol_hash,
-        "metrics": m,
-    }
-
-
-@functools.lru_cache(maxsize=16)
-def _protocol_hash(text: str) -> str | None:
-    """The hash of a protocol embedded in a log (its JSON, keys sorted), validated and hashed
-    once per distinct text: a study's logs share one, and validating it was 3 ms a log."""
-    try:
-        return protocol_mod.from_dict(json.loads(text)).hash
-    except (HsaStudyError, KeyError, TypeError):
-        return None
-
-
-def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifests) -> dict:
-    """One trials.csv row: the log's facts judged where it lies (`attempts.assess`). The row's
-    participant is the folder's; a header that says otherwise makes the attempt mismatched."""
-    participant = path.parent.parent.name
-    trial, condition, attempt = parse_trial_file_name(path.name) or (None, None, None)
-    base = {"participant": participant, "trial": trial, "condition": condition}
-    base |= {"attempt": attempt, "sha256": digest}
-    if not facts["readable"]:
-        return {
-            **base,
-            "status": AttemptStatus.UNREADABLE,
-            "reason": facts["reason"],
-            "outcome": "",
-        }
-    status, reason = assess(
-        header=facts["header"],
-        complete=facts["complete"],
-        outcome=facts["outcome"],
-        problem=facts["problem"],
-        corrupt=facts["corrupt"],
-        participant=participant,
-        file_name=path.name,
-        schedule=schedules.get(participant),
-        recorded_sha256=_recorded(manifests.get(participant), path.name),
-        sha256=digest,
-        study_id=ws.study_id,
-    )
-    return {
-        **base,
-        "block": facts["header"].get("block"),
-        "outcome": facts["outcome"] or "",
-        "status": status,
-        "reason": reason,
-        "protocol_hash": facts["protocol_hash"],
-        **facts["metrics"],
-    }
-
-
-def _regular(path: Path) -> bool:
-    try:
-        return stat.S_ISREG(path.lstat().st_mode)
-    except FileNotFoundError:
-        return False
-
-
-def _recorded(manifest, name: str) -> str | None:
-    entry = manifest.get(name) if manifest is not None else None
-    return entry.sha256 if entry is not None else None
-
-
-def _read_log(path: Path) -> Indexed:
-    return read_log(path, _facts_of_log)
-
-
-def collect_trials(
-    root: Path, cache_path: Path | None = None, progress: Callable[[int, int], None] | None = None
-) -> tuple[pd.DataFrame, dict]:
-    """One row per trial attempt under root/*/trials/. Returns (table, cache statistics).
-
-    cache_path: the index of the logs (`logindex`): a log whose size and mtime are those of its
-    checked entry is neither read nor hashed; every other log is read (in worker processes when
-    there are several) and the index rewritten with exactly the logs found."""
-    ws = Workspace(root)
-    pids = ws.participants()
-    files = [
-        p
-        for pid in pids
-        if ws.trials_dir(pid).is_dir()
-        for p in sorted(ws.trials_dir(pid).glob("*.mcap"))
-        if parse_trial_file_name(p.name) and _regular(p)  # (`verify` names anything else)
-    ]
-    index = LogIndex(cache_path)
-    found: dict[str, Indexed] = {}
-    todo: list[tuple[str, Path]] = []
-    for p in files:
-        key = p.relative_to(root).as_posix()
-        entry = index.lookup(key, p.stat(), p)
-        if entry is None:
-            todo.append((key, p))
-        else:
-            found[key] = entry
-    hits = len(found)
-    if progress:
-        progress(hits, len(files))
-    workers = min(len(todo) // PARALLEL_FROM + 1, os.cpu_count() or 1)
-    paths = [p for _, p in todo]
-    if workers > 1:  # decoding logs is CPU-bound: one process per core
-        with worker_pool(workers) as pool:
-            read = pool.map(_read_log, paths, chunksize=4)
-            for i, ((key, _), state) in enumerate(zip(todo, read, strict=True)):
-                found[key] = state
-                if progress:
-                    progress(hits + i + 1, len(files))
-    else:
-        for i, (key, p) in enumerate(todo):
-            found[key] = _read_log(p)
-            if progress:
-                progress(hits + i + 1, len(files))
-    schedules = {p: ws.read_schedule(p) for p in pids if ws.schedule_path(p).exists()}
-    manifests = {p: read_manifest(ws.manifest_path(p), p) for p in pids}
-    rows = []
-    for p in files:
-        e = found[p.relative_to(root).as_posix()]
-        rows.append({**_row(e.facts, ws, p, e.sha256, schedules, manifests),
-                     "file": str(p.relative_to(root))})  # fmt: skip
-    if found != index.entries:  # (a log read, gone, touched, or an entry dropped)
-        index.save(found)
-    table = pd.DataFrame(rows)
-    info = {"files": len(files), "cached": hits, "damaged_entries": index.rejected}
-    if table.empty:
-        return table, info
-    return _mark_used(table), info
-
-
-def _mark_used(table: pd.DataFrame) -> pd.DataFrame:
-    table = table.copy()
-    table["used"] = False
-    complete = table[table["status"] == AttemptStatus.COMPLETE]
-    latest = complete.sort_values("attempt").groupby(["participant", "trial"]).tail(1).index
-    table.loc[latest, "used"] = True
-    superseded = (table["status"] == AttemptStatus.COMPLETE) & ~table["used"]
-    table.loc[superseded, "reason"] = "superseded by a later complete attempt"
-    return table
 
 
 def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:

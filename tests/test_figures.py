@@ -2,6 +2,8 @@
 each other, measured from the artists' extents), TrueType fonts, axes on the rating scale,
 byte-identical files; the trial maps; the report's numbers."""
 
+import contextlib
+import io
 import json
 import re
 import subprocess
@@ -286,6 +288,48 @@ def test_pdfs_embed_truetype_and_no_type3_font(drawn):
     fig.text(0.5, 0.5, "Type 3")
     fig.savefig(out / "type3.pdf")
     assert "/Type3" in _font_subtypes(out / "type3.pdf")
+
+
+def test_the_embedded_fonts_lack_only_the_layout_tables(tmp_path):
+    """figures.save embeds font subsets without GSUB/GPOS/GDEF (a PDF never reads them): the
+    same glyphs and text as matplotlib's own subsets, and fontTools is as it was afterwards."""
+    from fontTools import subset
+    from fontTools.ttLib import TTFont
+    from matplotlib.figure import Figure
+    from pypdf import PdfReader
+
+    from hsastudy.analysis import figures
+
+    def embedded(path):
+        fonts = []
+        for font in PdfReader(path).pages[0]["/Resources"]["/Font"].values():
+            for d in font.get_object()["/DescendantFonts"]:
+                data = d.get_object()["/FontDescriptor"]["/FontFile2"].get_data()
+                fonts.append(TTFont(io.BytesIO(data)))
+        return fonts
+
+    init = subset.Subsetter.__init__
+    texts = {}
+    for name, lean in (("stock", False), ("lean", True)):
+        fig = Figure()
+        fig.text(0.1, 0.5, "Disagreement (m/s²) 0.25 HSA")
+        path = tmp_path / f"{name}.pdf"
+        with matplotlib_rc(), figures.lean_font_subsets() if lean else contextlib.nullcontext():
+            fig.savefig(path, metadata=figures.PDF_METADATA)
+        fonts = embedded(path)
+        texts[name] = (PdfReader(path).pages[0].extract_text(), [f.getGlyphOrder() for f in fonts])
+        has = [bool(set(figures.LAYOUT_TABLES) & set(f.keys())) for f in fonts]
+        assert has == [not lean] * len(fonts), (name, has)
+    assert texts["lean"] == texts["stock"] and "m/s²" in texts["lean"][0]
+    assert subset.Subsetter.__init__ is init
+
+
+def matplotlib_rc():
+    import matplotlib
+
+    from hsastudy.analysis import figures
+
+    return matplotlib.rc_context(figures.STYLE)
 
 
 def test_every_panel_has_its_own_picture(drawn):

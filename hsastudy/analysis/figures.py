@@ -16,6 +16,7 @@ so tests and the report can find them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from pathlib import Path
 from typing import Any
@@ -95,7 +96,35 @@ def save(fig: Figure, path: Path, tight: bool = True) -> None:
     meta = PDF_METADATA if path.suffix == ".pdf" else PNG_METADATA
     if path.suffix == ".svg":
         meta = {"Date": None}
-    fig.savefig(path, dpi=PNG_DPI, bbox_inches="tight" if tight else None, metadata=meta)
+    with lean_font_subsets() if path.suffix == ".pdf" else contextlib.nullcontext():
+        fig.savefig(path, dpi=PNG_DPI, bbox_inches="tight" if tight else None, metadata=meta)
+
+
+# OpenType layout tables: a PDF places every glyph itself and never reads them.
+LAYOUT_TABLES = ("GSUB", "GPOS", "GDEF")
+
+
+@contextlib.contextmanager
+def lean_font_subsets():
+    """Inside the block, the fonts matplotlib embeds in a PDF (fontTools subsets of the
+    TrueType file) leave out the layout tables: subsetting DejaVu Sans took 0.17 s of CPU, 0.05 s
+    without decompiling them (a tenth of `figures`: two subsets per PDF, five PDFs), and the
+    subset is 14 % smaller. The glyphs, their metrics and the ToUnicode map are unchanged (the
+    text still extracts). Nothing is changed outside the block."""
+    from fontTools import subset  # type: ignore[import-untyped]
+
+    init = subset.Subsetter.__init__
+
+    def lean(self, options=None):
+        init(self, options)
+        self.options.drop_tables = [*self.options.drop_tables, *LAYOUT_TABLES]
+        self.options.layout_features = []
+
+    subset.Subsetter.__init__ = lean
+    try:
+        yield
+    finally:
+        subset.Subsetter.__init__ = init
 
 
 def save_both(fig: Figure, path_stem: Path, panels_dir: Path | None = None) -> None:

@@ -164,6 +164,16 @@ def test_a_recording_that_cannot_be_read_in_bounds_is_refused(recordings, tmp_pa
     assert len(res.stderr) < 500 and _flown(ws) == []
 
 
+def test_a_recording_with_a_huge_time_gap_is_one_short_line(recordings, tmp_path):
+    """A time of 1e300 s printed its gap with 300 digits."""
+    ws, _ = recordings
+    path = tmp_path / "rec.csv"
+    path.write_text("t_s,x_m,y_m,z_m,buttons\n0,0,0,0,0\n1e300,0,0,0,0\n")
+    res = run_cli("run", "P01", "--root", ws.root, "--input", "recorded", "--recording", path)
+    _one_line(res, ":3: gap of 1e+300 s")
+    assert len(res.stderr) < 300 and _flown(ws) == []
+
+
 def test_a_folder_named_like_a_log_is_named_by_verify_and_skipped_by_analyze(protocol, tmp_path):
     ws = Workspace(tmp_path / "participants")
     ws.save_schedules([participant_schedule(protocol, "S01", 0, 5)], False)

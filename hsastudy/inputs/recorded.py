@@ -70,7 +70,7 @@ def read_csv(
                 )
             if max_gap_s is not None and t - times[-1] > max_gap_s:
                 raise HsaStudyError(
-                    f"{path}:{line}: gap of {t - times[-1]:.3f} s "
+                    f"{path}:{line}: gap of {t - times[-1]:.4g} s "
                     f"(more than live.device_timeout_s = {max_gap_s} s without a sample)"
                 )
         times.append(t)

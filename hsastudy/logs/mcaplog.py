@@ -230,6 +230,7 @@ class _Reader(StreamReader):
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHANNEL_HEAD = struct.Struct("<HHI")  # id, schema id, topic length
+_MESSAGE, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.CHANNEL)  # (plain ints compare faster)
 
 
 def _chunk_records(chunk: Chunk):
@@ -241,19 +242,21 @@ def _chunk_records(chunk: Chunk):
     mcap's reader does."""
     data_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     data = data_stream.read(size) if size else b""
+    record_head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from  # (locals:
+    head, body = _RECORD_HEAD.size, _MESSAGE_HEAD.size  # this loop runs once per message)
     pos = 0
     while pos < size:
-        if pos + _RECORD_HEAD.size > size:
+        if pos + head > size:
             raise EndOfFile()
-        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
-        pos += _RECORD_HEAD.size
+        opcode, length = record_head(data, pos)
+        pos += head
         end = pos + length
         if end > size:
             raise EndOfFile()
-        if opcode == Opcode.MESSAGE:
-            channel, _, log_time, _ = _MESSAGE_HEAD.unpack_from(data, pos)
-            yield channel, log_time, data[pos + _MESSAGE_HEAD.size : end]
-        elif opcode == Opcode.CHANNEL:
+        if opcode == _MESSAGE:
+            channel, _, log_time, _ = message_head(data, pos)
+            yield channel, log_time, data[pos + body : end]
+        elif opcode == _CHANNEL:
             channel, _, n = _CHANNEL_HEAD.unpack_from(data, pos)
             start = pos + _CHANNEL_HEAD.size
             if start + n > end:
@@ -299,13 +302,14 @@ def read_trial(
         def messages():
             ends.append((yield from _messages(f)))
 
+        tick, event, header = str(Topic.TICK), str(Topic.EVENT), str(Topic.TRIAL)  # (locals)
         for topic, _, data in messages():
-            if topic == Topic.TICK:
+            if topic == tick:
                 if with_ticks:
                     ticks.append(data)
-            elif topic == Topic.EVENT:
+            elif topic == event:
                 events.append(json.loads(data))
-            elif topic == Topic.TRIAL:
+            elif topic == header:
                 trial = json.loads(data)
         complete, problem, corrupt = ends[0]
     if trial is None:

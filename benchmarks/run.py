@@ -357,34 +357,49 @@ def bench_metrics_only_study(p: Protocol, repeats: int) -> dict:
     return {"participants": 12, "trials": 192, "wall_s": wall}
 
 
-def bench_power(p: Protocol, studies: int = 10, sizes=(8, 12, 16, 24)) -> dict:
-    """`hsastudy power` on a local cluster of 2 workers: `studies` per size of the goal's sizes
-    (the goal: 100 each); the 4 x 100 figure scales the wall time by participant-studies flown
-    (cluster start-up included, so the scaled figure errs high). `python benchmarks/run.py
-    --power-full` measures the 4 x 100 itself."""
+def bench_power(p: Protocol, studies: int = 10, sizes=(8, 12, 16, 24), small: int = 3) -> dict:
+    """`hsastudy power` on a local cluster of 2 workers, run twice: `small` and `studies`
+    studies per size of the goal's sizes (the goal: 100 each). The 4 x 100 figure is the line
+    through the two walls (a fixed part, paid once: the cluster and its workers starting, the
+    table and figure at the end; and a part per study of each size), so the fixed part is not
+    scaled with the studies; where noise makes the fixed part negative, the larger run's wall
+    scaled by its studies (which errs high). `scaled_4x100_min` is that plain scaling.
+    `python benchmarks/run.py --power-full` measures the 4 x 100 itself."""
     from hsastudy.batch.power import run_power
 
-    tmp = Path(tempfile.mkdtemp())
-    t0 = time.perf_counter()
-    cpu0 = os.times()
-    run_power(p, list(sizes), studies, tmp, workers=2)
-    wall = time.perf_counter() - t0
-    cpu1 = os.times()
-    shutil.rmtree(tmp)
-    flown = studies * sum(sizes)
-    goal = 100 * (8 + 12 + 16 + 24)
-    cpu = (cpu1.children_user + cpu1.children_system) - (cpu0.children_user + cpu0.children_system)
+    def timed(k: int) -> tuple[float, float]:
+        tmp = Path(tempfile.mkdtemp())
+        t0, cpu0 = time.perf_counter(), os.times()
+        run_power(p, list(sizes), k, tmp, workers=2)
+        wall, cpu1 = time.perf_counter() - t0, os.times()
+        shutil.rmtree(tmp)
+        return wall, (cpu1.children_user + cpu1.children_system) - (
+            cpu0.children_user + cpu0.children_system
+        )
+
+    goal = 100
+    small = min(small, studies - 1)
+    small_wall, _ = timed(small) if small > 0 else (0.0, 0.0)
+    wall, cpu = timed(studies)
+    per_study = (wall - small_wall) / (studies - small)  # s per study of each size
+    fixed = small_wall - per_study * small
+    if fixed < 0:
+        fixed, per_study = 0.0, wall / studies
     return {
         "sizes": list(sizes),
         "studies_per_size": studies,
         "wall_s": wall,
+        "small_run": {"studies_per_size": small, "wall_s": small_wall},
+        "fixed_s": fixed,
+        "per_study_of_each_size_s": per_study,
         "studies_per_min": studies * len(sizes) / wall * 60,
-        "studies_per_min_per_core": studies * len(sizes) / wall * 60 / 2,
+        "studies_per_min_per_core": len(sizes) / per_study * 60 / 2,
         "workers_cpu_s": cpu,
-        "scaled_4x100_min": wall / flown * goal / 60,
-        "note": "measured on the sizes above and scaled by participant-studies (8+12+16+24)x100"
-        if flown != goal
-        else "the full 4 x 100",
+        "estimated_4x100_min": wall / 60 if studies == goal else (fixed + per_study * goal) / 60,
+        "scaled_4x100_min": wall / studies * goal / 60,
+        "note": "the full 4 x 100"
+        if studies == goal
+        else f"the line through {small} and {studies} studies per size, at {goal}",
     }
 
 
@@ -754,7 +769,14 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
     section("logged_trial", lambda: bench_engine(p, reps, log=True))
     section("layouts_192_s", lambda: bench_layouts(p, reps))
     section("study_metrics_only", lambda: bench_metrics_only_study(p, reps))
-    section("power", lambda: bench_power(p, 100 if power_full else 3 if quick else 10))
+    section(
+        "power",
+        lambda: bench_power(
+            p,
+            100 if power_full else 3 if quick else 10,
+            small=0 if power_full else 1 if quick else 3,
+        ),  # fmt: skip
+    )
     section("cli_startup", bench_cli_startup)
     section("study_and_analyze", lambda: bench_study_and_analyze(p, 1))
     results.update(results["study_and_analyze"])
@@ -776,7 +798,7 @@ def run(quick: bool = False, power_full: bool = False) -> dict:
         "engine_rtf": results["engine_compiled_loop"]["rtf"],
         "logged_trial_rtf": results["logged_trial"]["rtf"],
         "study_metrics_only_one_core_s": results["study_metrics_only"]["wall_s"],
-        "power_4x100_two_cores_min": results["power"]["scaled_4x100_min"],
+        "power_4x100_two_cores_min": results["power"]["estimated_4x100_min"],
         "cli_startup_s": results["cli_startup"]["version_s"],
         "study_wall_s": results["study_wall_s"],
         "analyze_cold_s": results["analyze_cold_s"],
@@ -870,7 +892,9 @@ def main(argv=None) -> int:
     pw = results["power"]
     con.print(
         f"power: {pw['studies_per_min']:.1f} studies/min ({pw['sizes']}, 2 workers); "
-        f"4 sizes x 100 studies ≈ {pw['scaled_4x100_min']:.1f} min"
+        f"4 sizes x 100 studies ≈ {pw['estimated_4x100_min']:.1f} min ({pw['fixed_s']:.0f} s "
+        f"fixed + {pw['per_study_of_each_size_s']:.2f} s per study of each size; "
+        f"{pw['studies_per_min_per_core']:.1f} studies/min/core)"
     )
     cs = results["cli_startup"]
     con.print(f"hsastudy --version: {cs['version_s']:.3f} s ({cs['ratio']:.1f}x python -c pass)")

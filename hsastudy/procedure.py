@@ -279,7 +279,7 @@ class ParticipantSession:
         """A synthetic participant's answers to a questionnaire step, by the pilot's model
         (`inputs.pilot_surveys`) from its own complete trials so far: TLX and post-condition of
         the step's block from the blocks flown up to it, the rankings from every block."""
-        from hsastudy.analysis.trial_table import log_metrics  # (pandas: only when answering)
+        from hsastudy.analysis.metrics import log_metrics  # (pandas: only when answering)
 
         order = self.schedule["block_order"]
         flown = order if step.block is None else order[: step.block]

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hsastudy.analysis.metrics import MetricsSummary
 from hsastudy.engine.engines import make_engine
 from hsastudy.engine.sim import fly
 from hsastudy.errors import HsaStudyError
@@ -67,7 +68,7 @@ def replay_log(path: Path, condition: str | None = None, output: Path | None = N
                 "original_condition": t["condition"],
             },
         }
-        with TrialLogWriter(output, header, t["dt_s"]) as w:
+        with TrialLogWriter(output, header, t["dt_s"], summarize=MetricsSummary()) as w:
             fly(engine, source, (w, kept))
     else:
         fly(engine, source, (kept,))

@@ -38,6 +38,7 @@ __all__ = [
 import numpy as np
 
 from hsastudy import __version__
+from hsastudy.analysis.metrics import MetricsSummary
 from hsastudy.engine import kernel
 from hsastudy.engine.engines import make_engine
 from hsastudy.engine.sim import InputSource, TickSink, fly
@@ -411,7 +412,7 @@ def _opened_log(path: Path, record: dict, protocol: Protocol) -> Iterator[TrialL
         raise HsaStudyError(f"{path} exists already; nothing was overwritten") from None
     try:
         try:
-            writer = TrialLogWriter(f, record, protocol.control.dt_s)
+            writer = TrialLogWriter(f, record, protocol.control.dt_s, summarize=MetricsSummary())
         except OSError:
             f.close()
             path.unlink(missing_ok=True)

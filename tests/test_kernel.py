@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hsastudy.analysis.trial_table import log_metrics
+from hsastudy.analysis.metrics import log_metrics
 from hsastudy.batch.simulate import fly_trial
 from hsastudy.engine import cbf, kernel, sim
 from hsastudy.engine.reference import ReferenceEngine

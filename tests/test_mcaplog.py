@@ -163,3 +163,26 @@ def test_a_tick_missing_a_field_is_malformed_whichever_fields_are_read():
     for wanted in (None, ("pos_m",)):
         with pytest.raises(KeyError):
             _tick_arrays(raw, wanted)
+
+
+def test_a_summary_that_fails_leaves_the_log_whole(tmp_path):
+    layout = {"arena_m": [25, 15], "trees": [], "tree_radius_m": 0.5, "targets": [],
+              "uav_radius_m": 0.25, "start": [1, 1, 0]}  # fmt: skip
+
+    def failing(log):
+        raise ZeroDivisionError
+
+    def counting(log):
+        return "hsa.count", {"ticks": log.n_ticks, "pos": log.ticks["pos_m"].tolist()}
+
+    for name, summarize in (("failing", failing), ("counting", counting)):
+        path = tmp_path / f"{name}.mcap"
+        with TrialLogWriter(path, {"layout": layout}, 0.01, summarize=summarize) as w:
+            for k in range(3):
+                w.tick(_tick(t_s=0.01 * k))
+        log = read_trial(path)
+        assert log.complete and log.n_ticks == 3
+        if summarize is counting:
+            assert log.metadata["hsa.count"] == {"ticks": 3, "pos": [[3.1, 7.4999999999]] * 3}
+        else:
+            assert "hsa.count" not in log.metadata

@@ -68,3 +68,61 @@ def test_a_trial_that_never_starts_has_no_duration():
     ticks = _ticks(0, 0.01, [1.0, 0.0], pre=30)
     m = trial_metrics(ticks, 0.01, [])
     assert m["duration_s"] == 0.0 and m["ticks"] == 0 and np.isnan(m["v_avg_mps"])
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """Two synthetic participants' first three trials, logged by the runner (with summaries)."""
+    from hsastudy.demo import synthetic_source
+    from hsastudy.runner import run_trial
+    from hsastudy.study import protocol as protocol_mod
+    from hsastudy.study.schedule import participant_ids, participant_schedule
+    from hsastudy.study.workspace import Workspace
+    from tests.helpers import PROTOCOL_PATH
+
+    p = protocol_mod.load(PROTOCOL_PATH)
+    ws = Workspace(tmp_path_factory.mktemp("summary") / "participants")
+    ids = participant_ids(2, "S")
+    ws.save_schedules([participant_schedule(p, pid, i, 3) for i, pid in enumerate(ids)], False)
+    for pid in ids:
+        for trial in (1, 2, 3):
+            run_trial(p, ws, pid, trial, synthetic_source(p, pid, 3))
+    return sorted(ws.root.glob("*/trials/*.mcap"))
+
+
+def test_a_logs_summary_holds_the_metrics_of_its_own_ticks(flown):
+    """The summary written on closing equals the metrics computed from the decoded ticks,
+    value for value (NaN as null), and analysis reads it instead of the ticks."""
+    import math
+
+    from hsastudy.analysis.metrics import (
+        SUMMARY_RECORD,
+        log_metrics,
+        metrics_code,
+        stored_metrics,  # fmt: skip
+    )
+    from hsastudy.logs.mcaplog import read_trial
+    from hsastudy.study.workspace import plain
+
+    assert len(flown) == 6
+    for path in flown:
+        head, whole = read_trial(path, with_ticks=False), read_trial(path)
+        assert head.metadata[SUMMARY_RECORD]["code"] == metrics_code()
+        assert stored_metrics(head) == plain(log_metrics(whole)), path.name
+        assert not math.isnan(stored_metrics(head)["v_avg_mps"] or 0.0)
+
+
+def test_a_summary_of_other_code_or_a_log_not_whole_is_not_used(flown, tmp_path, monkeypatch):
+    from hsastudy.analysis import metrics
+    from hsastudy.analysis.trial_table import _facts_of_log
+    from hsastudy.logs.mcaplog import read_trial
+
+    path = flown[0]
+    facts = _facts_of_log(path)
+    monkeypatch.setattr(metrics, "metrics_code", lambda: "other code")
+    assert metrics.stored_metrics(read_trial(path, with_ticks=False)) is None
+    assert _facts_of_log(path) == facts  # (the same metrics, from the ticks)
+    monkeypatch.undo()
+    cut = tmp_path / path.name  # the file cut short: no summary read, no whole log
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size - 300])
+    assert metrics.stored_metrics(read_trial(cut, with_ticks=False)) is None

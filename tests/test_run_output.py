@@ -120,7 +120,7 @@ def test_practice_flies_as_often_as_wanted_and_is_never_a_trial(tmp_path, protoc
 def test_the_trial_starts_at_the_first_velocity_command(tmp_path, protocol_with):
     """A recording that rests 2 s in the dead-zone, then pushes: the clock, the time-out and
     the metrics count from the first non-zero command, and the log marks it."""
-    from hsastudy.analysis.trial_table import log_metrics
+    from hsastudy.analysis.metrics import log_metrics
 
     study = _study(tmp_path, protocol_with, trial__timeout_s=3.0)
     rows = ["t_s,x_m,y_m,z_m,buttons"]

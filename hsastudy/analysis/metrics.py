@@ -1,5 +1,11 @@
 """Per-trial metrics from time-major tick arrays (pure: reads no file). SPEC §4.
 
+A log written by the runner carries its metrics in a summary record (`MetricsSummary`,
+computed from the very ticks it logs, when it closes), so `analyze` need not decode 2,000
+ticks a log; the summary is used only in a whole, undamaged log (every CRC checked) and only
+when it was computed by this very module (`metrics_code`), else the metrics are computed from
+the ticks again (`stored_metrics`).
+
 Only ticks of the trial proper count: from the first tick with a non-zero desired velocity
 (the trial's start, paper) to the end; the ticks before it (t_s = 0, the participant not yet
 moving) do not. Each tick stands for dt seconds of flight.
@@ -7,8 +13,16 @@ moving) do not. Each tick stands for dt seconds of flight.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
+from pathlib import Path
+
 import numpy as np
 
+from hsastudy.errors import HsaStudyError
+from hsastudy.logs.mcaplog import TrialLog
+from hsastudy.study.workspace import plain
 from hsastudy.vocab import FilterStatus
 
 METRIC_UNITS = {
@@ -103,3 +117,53 @@ def trial_metrics(
 def _onsets(flag: np.ndarray) -> int:
     """How many times a boolean (n,) turns on (counting an initial True)."""
     return int(np.count_nonzero(flag[1:] & ~flag[:-1]) + flag[0]) if len(flag) else 0
+
+
+def log_metrics(log: TrialLog) -> dict:
+    """The metrics row of a trial log (`trial_metrics` on its ticks and layout)."""
+    t = log.trial
+    try:
+        lay = t["layout"]
+        trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
+        radius = lay["tree_radius_m"] + lay["uav_radius_m"]
+        start = (float(lay["start"][0]), float(lay["start"][1]))
+        dt = t["dt_s"]
+    except (KeyError, TypeError, ValueError, IndexError):
+        raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
+    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
+
+
+SUMMARY_RECORD = "hsa.metrics"  # the name of the log's metadata record of its metrics
+
+
+@functools.cache
+def metrics_code() -> str:
+    """The sha256 of this module's source: a summary is used only by the code that wrote it
+    ("" where the source cannot be read: summaries are then never used)."""
+    try:
+        return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+    except OSError:
+        return ""
+
+
+class MetricsSummary:
+    """`TrialLogWriter(summarize=...)`: the log's metrics row (`log_metrics`, JSON: NaN as
+    null) and the code that computed it, as the log's last metadata record."""
+
+    fields = METRIC_TICK_FIELDS
+
+    def __call__(self, log: TrialLog) -> tuple[str, dict]:
+        return SUMMARY_RECORD, {"code": metrics_code(), "metrics": plain(log_metrics(log))}
+
+
+def stored_metrics(log: TrialLog) -> dict | None:
+    """The metrics row a log's summary holds (as `plain(log_metrics(log))` from its ticks), or
+    None where it must be computed from the ticks: a log that is not whole or was changed
+    after writing, without a summary, or with one of other metrics code."""
+    record = log.metadata.get(SUMMARY_RECORD)
+    if not log.complete or log.corrupt or not isinstance(record, dict):
+        return None
+    code, metrics = record.get("code"), record.get("metrics")
+    if not code or code != metrics_code() or not isinstance(metrics, dict):
+        return None
+    return json.loads(json.dumps(metrics))  # (a copy of plain JSON data)

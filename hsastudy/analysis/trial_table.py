@@ -16,13 +16,12 @@ import stat
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from hsastudy.analysis.logindex import Indexed, LogIndex, read_log
-from hsastudy.analysis.metrics import METRIC_TICK_FIELDS, trial_metrics
+from hsastudy.analysis.metrics import METRIC_TICK_FIELDS, log_metrics, stored_metrics
 from hsastudy.errors import HsaStudyError
-from hsastudy.logs.mcaplog import TrialLog, read_trial
+from hsastudy.logs.mcaplog import read_trial
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.attempts import HEADER_KEYS, assess, parse_trial_file_name
 from hsastudy.study.manifest import read_manifest
@@ -33,26 +32,16 @@ from hsastudy.workers import worker_pool
 PARALLEL_FROM = 8  # logs to read before a pool of processes pays for itself
 
 
-def log_metrics(log: TrialLog) -> dict:
-    """The metrics row of a trial log (`metrics.trial_metrics` on its ticks and layout)."""
-    t = log.trial
-    try:
-        lay = t["layout"]
-        trees = np.asarray(lay["trees"], dtype=float).reshape(-1, 2)
-        radius = lay["tree_radius_m"] + lay["uav_radius_m"]
-        start = (float(lay["start"][0]), float(lay["start"][1]))
-        dt = t["dt_s"]
-    except (KeyError, TypeError, ValueError, IndexError):
-        raise HsaStudyError(f"{log.path}: the /hsa/trial header is malformed") from None
-    return trial_metrics(log.ticks, dt, log.solver_status, trees, radius, start)
-
-
 def _facts_of_log(path: Path) -> dict:
     """What a log's bytes say (cached by the file's sha256): its header, integrity, outcome, the
-    hash of the protocol it embeds (recomputed, not trusted), and its metrics."""
+    hash of the protocol it embeds (recomputed, not trusted), and its metrics (its summary's,
+    `metrics.stored_metrics`, else from its ticks)."""
     try:
-        log = read_trial(path, fields=METRIC_TICK_FIELDS)
-        m = log_metrics(log) if log.n_ticks else {}
+        log = read_trial(path, with_ticks=False)
+        m = stored_metrics(log)
+        if m is None:  # (no summary to use: from the ticks)
+            log = read_trial(path, fields=METRIC_TICK_FIELDS)
+            m = log_metrics(log) if log.n_ticks else {}
     except HsaStudyError as exc:
         return {"readable": False, "reason": str(exc)}
     t = log.trial

@@ -179,7 +179,7 @@ def _missing(store, participant: str, conditions: tuple[str, ...]) -> list[str]:
 
 def inspect(file: Annotated[Path, typer.Argument(help="A trial log (.mcap).")]):
     """Integrity, who, which condition, outcome, duration, metrics and tick count of a log."""
-    from hsastudy.analysis.trial_table import log_metrics
+    from hsastudy.analysis.metrics import log_metrics
     from hsastudy.logs.mcaplog import read_trial
 
     log = read_trial(file)

@@ -17,9 +17,9 @@ import os
 import struct
 import time
 import zlib
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
@@ -27,7 +27,7 @@ import numpy as np
 import orjson
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
@@ -54,7 +54,15 @@ class TrialLogWriter:
         dt_s: float,
         start_ns: int | None = None,
         flush_interval_s: float = FLUSH_INTERVAL_S,
+        summarize: Callable[[TrialLog], tuple[str, dict]] | None = None,
     ):
+        """summarize: called on closing with the log as written (its header and the arrays
+        of its ticks, `fields_of` its `fields`) -> (name, data) of a metadata record written
+        last (`analysis.metrics.summary_record`: the trial's metrics, so `analyze` need not
+        decode the ticks); a summary that fails is left out, never the log."""
+        self._summarize = summarize
+        self._ticks: list[Tick] | None = [] if summarize is not None else None
+        self._trial = trial
         if isinstance(output, str | os.PathLike):
             self._stream: IO[bytes] = open(output, "wb")  # noqa: SIM115
             self._own = True
@@ -99,6 +107,8 @@ class TrialLogWriter:
         wall_s, sample_age_s).
         """
         self.encoder.tick(tick, extra, ns)
+        if self._ticks is not None:
+            self._ticks.append(tick)
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
 
@@ -113,9 +123,27 @@ class TrialLogWriter:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
+        if self._summarize is not None and self._ticks:
+            self._write_summary(self._summarize, self._ticks)
         self._w.finish()
         if self._own:
             self._stream.close()
+
+    def _write_summary(self, summarize, ticks: list[Tick]) -> None:
+        fields = getattr(summarize, "fields", None)
+        wanted = (lambda name: True) if fields is None else fields.__contains__
+        arrays = {}
+        for name, (dtype, width) in TICK_ARRAYS.items():
+            if wanted(name):
+                values: np.ndarray = np.array([getattr(t, name) for t in ticks], dtype=dtype)
+                arrays[name] = values.reshape((len(ticks),) if width == 1 else (len(ticks), width))
+        status = [str(t.solver_status) for t in ticks]
+        log = TrialLog(getattr(self._stream, "name", ""), self._trial, arrays, status, [], True)
+        try:
+            name, data = summarize(log)
+        except Exception:  # noqa: BLE001  (the log matters, not its summary: analyze reads ticks)
+            return
+        self.metadata(name, data)
 
     def __enter__(self):
         return self
@@ -143,6 +171,7 @@ class TrialLog:
     complete: bool  # the file ended with its summary and footer
     problem: str | None = None  # why it is incomplete
     corrupt: bool = False  # a CRC did not match: changed after it was written
+    metadata: dict[str, dict] = field(default_factory=dict)  # name -> its JSON values, decoded
 
     @property
     def outcome(self) -> str | None:
@@ -154,12 +183,13 @@ class TrialLog:
         return len(self.solver_status)
 
 
-def _messages(stream: IO[bytes]):
+def _messages(stream: IO[bytes], metadata: dict | None = None):
     """Yield (channel topic, log time in ns, message bytes) record by record, every CRC
     checked; a truncated or damaged tail stops it.
 
     The generator's return value (StopIteration.value) is (complete, problem, corrupt): corrupt
     is True when a CRC did not match (the bytes were changed after they were written).
+    metadata: filled with each metadata record read, name -> {key: value string}.
     """
     topics: dict[int, str] = {}  # channel id -> topic
     reader = _Reader(stream, skip_magic=False, emit_chunks=True, validate_crcs=True,
@@ -178,6 +208,9 @@ def _messages(stream: IO[bytes]):
             elif isinstance(r, Message):
                 if r.channel_id in topics:
                     yield topics[r.channel_id], r.log_time, r.data
+            elif isinstance(r, Metadata):
+                if metadata is not None:
+                    metadata[r.name] = r.metadata
             elif isinstance(r, DataEnd):
                 complete = True
             elif isinstance(r, Footer):
@@ -299,8 +332,10 @@ def read_trial(
         trial, ticks, events = None, [], []
         ends: list[tuple[bool, str | None, bool]] = []  # _messages' return value
 
+        records: dict[str, dict[str, str]] = {}  # the metadata records
+
         def messages():
-            ends.append((yield from _messages(f)))
+            ends.append((yield from _messages(f, records)))
 
         tick, event, header = str(Topic.TICK), str(Topic.EVENT), str(Topic.TRIAL)  # (locals)
         for topic, _, data in messages():
@@ -322,7 +357,13 @@ def read_trial(
             f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
             "not a log this version can read"
         ) from None
-    return TrialLog(str(path), trial, arrays, status, events, complete, problem, corrupt)
+    metadata = {}
+    for name, values in records.items():
+        try:
+            metadata[name] = {k: json.loads(v) for k, v in values.items()}
+        except ValueError:
+            continue  # (not ours: only what decodes is kept)
+    return TrialLog(str(path), trial, arrays, status, events, complete, problem, corrupt, metadata)
 
 
 def _tick_json(data: bytes):

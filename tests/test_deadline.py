@@ -77,3 +77,14 @@ def test_the_spin_replaces_the_end_of_the_sleep(clock):
 def test_a_period_must_be_positive():
     with pytest.raises(ValueError):
         Deadline(0.0)
+
+
+def test_a_wait_says_how_late_it_returned(clock):
+    d = Deadline(0.01)
+    d.wait()
+    clock.now += 0.002
+    d.wait()  # slept to the deadline: on time (to the clock's reading)
+    assert 0 <= d.late_s < 1e-6
+    clock.now += 0.035  # the loop stalled 3.5 periods past its next deadline
+    d.wait()
+    assert d.late_s == pytest.approx(0.01 + 0.035 - 0.02, abs=1e-6)  # woke at 0.045, due 0.02

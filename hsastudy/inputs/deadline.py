@@ -26,6 +26,7 @@ class Deadline:
         self.t0: float | None = None  # perf_counter() of tick 0
         self.due = 0.0  # the deadline of the tick last waited for (perf_counter, s)
         self.ticks = 0  # ticks waited for so far; the next one is due at t0 + ticks·period
+        self.late_s = 0.0  # how long after its deadline the last wait returned (s)
 
     def wait(self) -> int:
         """Block until the next tick is due (at once for the first, and for a late one);
@@ -41,6 +42,9 @@ class Deadline:
         if self.spin_s > 0:
             while time.perf_counter() < self.due:
                 pass
+        # (a wait that returns more than a period late made its tick overrun before any work:
+        # the scheduler or the hypervisor, not the loop; the live loop counts those apart)
+        self.late_s = time.perf_counter() - self.due
         self.ticks = k + 1
         return k
 

@@ -66,6 +66,9 @@ class LinkStats:
     ticks: int = 0  # ticks the engine ran (the log's ticks)
     paused_ticks: int = 0  # periods the loop waited for the lost device (no engine tick)
     overruns: int = 0  # periods (of either kind) whose work took longer than the period
+    # ... of which the wait for the deadline itself returned more than a period late (the loop
+    # was not running: the OS scheduler, or on a VM the hypervisor's steal, not our work)
+    overruns_woken_late: int = 0
     pauses: int = 0
     tick_ms: list = field(default_factory=list)
     rtt_ms: list = field(default_factory=list)
@@ -98,6 +101,7 @@ class LinkStats:
             "paused_ticks": self.paused_ticks,
             "overruns": self.overruns,
             "overrun_pct": 100.0 * self.overruns / max(1, self.ticks + self.paused_ticks),
+            "overruns_woken_late": self.overruns_woken_late,
             "pauses": self.pauses,
             "p99_tick_ms": q[int(0.99 * (len(q) - 1))] if q else None,
             "median_rtt_ms": statistics.median(self.rtt_ms) if self.rtt_ms else None,
@@ -284,6 +288,7 @@ class LiveInput(SourceBase):
         self.stats.tick_ms.append(work * 1000.0)
         if work > self.dt:
             self.stats.overruns += 1
+            self.stats.overruns_woken_late += self.clock.late_s > self.dt
 
     def tick_extra(self) -> dict:
         return {"wall_s": self.wall_s, "sample_age_s": finite_or_none(self.sample_age_s)}

@@ -215,3 +215,25 @@ def test_a_live_session_records_consent_refused_and_stops_with_nothing_flown(tmp
         run_cli("session", "P01", "--skip", "trial-99", "--reason", "x", "--study", study).exit_code
         == 2
     )
+
+
+def test_a_persons_consent_is_always_asked_and_never_skipped(tmp_path):
+    """A declined consent was overridden by `--skip consent`, and a person's session flown from
+    a recording recorded "consent: yes" without asking."""
+    study = tmp_path / "s"
+    assert run_cli("init", study).exit_code == 0
+    assert run_cli("schedule", "--participants", "1", "--study", study).exit_code == 0
+    journal = study / "participants" / "P01" / "session.jsonl"
+    res = run_cli("session", "P01", "--skip", "consent", "--reason", "x", "--study", study)
+    assert res.exit_code == 2 and "informed consent cannot be skipped" in res.stderr
+    assert not journal.exists()
+    recording = tmp_path / "rec.csv"
+    recording.write_text("t_s,x_m,y_m,z_m,buttons\n0,0,0,0,0\n0.01,0,0,0,0\n")
+    common = ["--input", "recorded", "--recording", recording, "--study", study]
+    closed = run_cli("session", "P01", *common, input="")
+    assert closed.exit_code == 2 and "input ended" in closed.stderr
+    assert not journal.exists()  # nothing recorded: not asked, not answered
+    refused = run_cli("session", "P01", *common, input="n\n")
+    assert refused.exit_code == 1 and "consent not given" in refused.stdout
+    assert [e["answer"] for e in Journal(journal).entries] == ["no"]
+    assert not (study / "participants" / "P01" / "trials").exists()

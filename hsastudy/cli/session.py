@@ -20,6 +20,7 @@ from hsastudy.cli.common import (
     out,
 )
 from hsastudy.errors import HsaStudyError
+from hsastudy.vocab import ParticipantKind
 
 # an attempt that does not complete (aborted: the input ended, the device was lost too long) is
 # flown again as a new attempt; without a person to decide, this many in a row stop the session
@@ -77,6 +78,7 @@ def session(
     from hsastudy.cli.flight import Flight, InputChoice
     from hsastudy.procedure import ParticipantSession, StepKind
     from hsastudy.runner import ParticipantRun
+    from hsastudy.study.schedule import participant_kind
     from hsastudy.study.surveys import SurveyStore
     from hsastudy.vocab import AttemptStatus
 
@@ -94,6 +96,7 @@ def session(
     if input_kind is InputKind.recorded and recording is None:
         raise typer.BadParameter("--input recorded needs --recording FILE.csv|FILE.mcap")
     attended = input_kind is InputKind.live
+    person = participant_kind(participant) is ParticipantKind.REAL
     seed = int(prun.schedule.get("study_seed", 1))
     choice = InputChoice(input_kind, recording, seed, device, allow_remote, realtime, wait_device)
     n = psession.n_blocks
@@ -106,7 +109,8 @@ def session(
             what = step.describe(n)
             out.print(f"[bold]{participant} next: {what}[/]")
             if step.kind is StepKind.CONSENT:
-                given = _ask_consent() if attended else True
+                # a person is always asked, whatever flies (a recording too); a pilot consents
+                given = _ask_consent() if attended or person else True
                 psession.journal.record(step.key, "consent", answer="yes" if given else "no")
                 if not given:
                     out.print(f"{participant}: consent not given; recorded, nothing was flown")
@@ -150,9 +154,16 @@ def session(
 
 
 def _skip(psession, key: str, reason: str | None) -> None:
-    from hsastudy.procedure import finished
+    from hsastudy.procedure import StepKind, finished
+    from hsastudy.study.schedule import participant_kind
 
     step = psession.step(key)
+    person = participant_kind(psession.participant) is ParticipantKind.REAL
+    if step.kind is StepKind.CONSENT and person:
+        raise HsaStudyError(
+            f"{psession.participant}: informed consent cannot be skipped; it is asked when the "
+            "session runs, and a 'no' ends the session with nothing flown"
+        )
     if not reason or not reason.strip():
         raise typer.BadParameter("--skip needs --reason TEXT (it is recorded)")
     if finished(step, psession.done(), psession.journal):

@@ -164,25 +164,25 @@ def bench_filter(p: Protocol, dt: float, n: int, cvxpy_n: int) -> dict:
 
 
 def _bench_compiled(problems, ref, dt: float) -> dict:
-    """kernel.exact_filter per tick as the compiled engine calls it, timed one call at a time
+    """kernel_filter.exact_filter per tick as the compiled engine calls it, timed one call at a time
     from Python (its median includes numba's dispatch, ~1 µs); also the mean inside one
     compiled loop over the same ticks (what fly_synthetic pays)."""
-    from hsastudy.engine import kernel
+    from hsastudy.engine import kernel_filter
 
     prepared = {}
     times, err, unsolved = [], 0.0, 0
     states = []
     for (B, pos, vel, u), r in zip(problems, ref, strict=True):
         if id(B) not in prepared:
-            prepared[id(B)] = (*kernel.filter_arrays(B, dt), kernel.scratch(B.count))
+            prepared[id(B)] = (*kernel_filter.filter_arrays(B, dt), kernel_filter.scratch(B.count))
         trees, walls, fp, scratch = prepared[id(B)]
         args = (float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u[0]),
                 float(u[1]), trees, walls, fp, *scratch)  # fmt: skip
-        kernel.exact_filter(*args)  # (compiled already: this only warms the caches)
+        kernel_filter.exact_filter(*args)  # (compiled already: this only warms the caches)
         t0 = time.perf_counter_ns()
-        u0, u1, _, _, status = kernel.exact_filter(*args)
+        u0, u1, _, _, status = kernel_filter.exact_filter(*args)
         times.append(time.perf_counter_ns() - t0)
-        unsolved += status != kernel.SOLVED
+        unsolved += status != kernel_filter.SOLVED
         if r.status == FilterStatus.SOLVED:
             err = max(err, math.hypot(u0 - r.u[0], u1 - r.u[1]))
         states.append(args[:6])
@@ -207,15 +207,15 @@ def _loop(states, trees, walls, fp, ax, ay, b, h):
 def _compiled_loop():
     from numba import njit
 
-    from hsastudy.engine import kernel
+    from hsastudy.engine import kernel_filter
 
     @njit
     def loop(states, trees, walls, fp, ax, ay, b, h):
         acc = 0.0
         for i in range(states.shape[0]):
             s = states[i]
-            u0, u1, _, _, _ = kernel.exact_filter(s[0], s[1], s[2], s[3], s[4], s[5], trees,
-                                                  walls, fp, ax, ay, b, h)  # fmt: skip
+            u0, u1, _, _, _ = kernel_filter.exact_filter(s[0], s[1], s[2], s[3], s[4], s[5], trees,
+                                                         walls, fp, ax, ay, b, h)  # fmt: skip
             acc += u0 + u1
         return acc
 
@@ -333,14 +333,14 @@ def bench_compiled_trial(p: Protocol, repeats: int) -> dict:
                 engine = sim.Engine(p, layout, p.condition(cond))
                 pilot = SyntheticPilot(p, layout, skill, k)
                 t0 = time.perf_counter()
-                out = kernel_pilot.fly_synthetic(
+                _, _, flown = kernel_pilot.fly_synthetic(
                     engine.state, engine.params, engine.trees, engine.walls, engine.targets,
                     engine.insp, pilot.state, pilot.params, pilot.ring, pilot.leg_target,
                     pilot.leg_start, pilot.leg_points, pilot.rng, float(layout.start[0]),
                     float(layout.start[1]), 0.75,
                 )  # fmt: skip
                 t_all += time.perf_counter() - t0
-                n_all += int(out[kernel_pilot.M_TICKS_FLOWN])
+                n_all += flown
         walls.append(t_all)
         ticks = n_all
     wall = statistics.median(walls)

@@ -1,11 +1,13 @@
 """The compiled tick against its pure-Python reference: filter, engine, whole trials."""
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 
 from hsastudy.analysis.metrics import log_metrics
 from hsastudy.batch.simulate import fly_trial
-from hsastudy.engine import cbf, kernel, sim
+from hsastudy.engine import arrays, cbf, kernel_filter, sim
 from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
@@ -16,9 +18,9 @@ from tests.helpers import protocol_text_with, random_states
 
 
 def _compiled_filter(B, pos, vel, u_ref, dt=0.01):
-    return kernel.exact_filter(
+    return kernel_filter.exact_filter(
         float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]), float(u_ref[0]),
-        float(u_ref[1]), *kernel.filter_arrays(B, dt), *kernel.scratch(B.count),
+        float(u_ref[1]), *kernel_filter.filter_arrays(B, dt), *kernel_filter.scratch(B.count),
     )  # fmt: skip
 
 
@@ -38,8 +40,8 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol, sampl
         scale = 1.0 + np.abs(u_ref).sum()
         assert abs(u0 - ref.u[0]) <= 1e-12 * scale and abs(u1 - ref.u[1]) <= 1e-12 * scale
         assert active == ref.active and abs(h_min - ref.h_min) <= 1e-12 * (1 + abs(ref.h_min))
-        assert (status == kernel.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
-        seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
+        assert (status == kernel_filter.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
+        seen["infeasible" if status == kernel_filter.INFEASIBLE else active] += 1
     # and states inside two overlapping barriers (after a contact): where no command is safe,
     # both brake
     rng = np.random.default_rng(12)
@@ -50,9 +52,9 @@ def test_the_compiled_filter_is_the_reference_on_held_out_states(protocol, sampl
         vel, u_ref = rng.normal(0, 2.0, 2), rng.normal(0, 200, 2)
         ref = cbf.ExactFilter(B, 0.01)(pos, vel, u_ref)
         u0, u1, active, _, status = _compiled_filter(B, pos, vel, u_ref)
-        assert (status == kernel.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
+        assert (status == kernel_filter.INFEASIBLE) == (ref.status == FilterStatus.INFEASIBLE)
         np.testing.assert_allclose((u0, u1), ref.u, rtol=0, atol=1e-12 * (1 + np.abs(u_ref).sum()))
-        seen["infeasible" if status == kernel.INFEASIBLE else active] += 1
+        seen["infeasible" if status == kernel_filter.INFEASIBLE else active] += 1
     assert seen[2] > 100 and seen[1] > 100 and seen["infeasible"] > 10, seen
 
 
@@ -60,30 +62,35 @@ def test_the_compiled_filter_brakes_where_no_command_is_safe():
     normals = np.array([[1.0, 0.0], [-1.0, 0.0]])  # x >= 1 and x <= 0: empty
     B = cbf.Barriers(np.zeros((0, 2)), 0.75, normals, np.array([1.0, 0.0]), 4.0, 4.0)
     u0, u1, active, _, status = _compiled_filter(B, (0.5, 0.0), (0.3, -0.4), (1.0, 1.0))
-    assert status == kernel.INFEASIBLE and (u0, u1) == pytest.approx((-30.0, 40.0))
+    assert status == kernel_filter.INFEASIBLE and (u0, u1) == pytest.approx((-30.0, 40.0))
     assert active == 0
 
 
 def _sync(c, r):
-    """Put the reference engine's state into the compiled one."""
-    k = kernel
-    c.state[[k.ES_PX, k.ES_PY, k.ES_VX, k.ES_VY, k.ES_AX, k.ES_AY, k.ES_YAW]] = (
-        r.px, r.py, r.vx, r.vy, r.ax, r.ay, r.yaw,
-    )  # fmt: skip
-    c.state[k.ES_TICK] = r.tick_index
-    c.start_tick = r.start_tick
-    c.state[k.ES_IN_CONTACT] = r.in_contact
-    c.state[k.ES_N_INSPECTED] = len(r.inspected)
-    c.insp[: len(r.inspected)] = r.inspected
+    """Put the reference engine's state into the compiled one (field by field, by name)."""
+    c.state[:], c.insp[:] = r.kernel_state()
+
+
+def _assert_same(a: dict, b: dict, where) -> None:
+    """Two records field by field by name: numbers to 1e-12 of their size, the rest equal."""
+    assert a.keys() == b.keys()
+    for name, x in a.items():
+        y = b[name]
+        if isinstance(x, float | tuple) and not isinstance(x, bool):
+            x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
+            same = np.allclose(y, x, rtol=0, atol=1e-12 * (1 + np.abs(x).max(initial=0)))
+            assert same or np.array_equal(x, y), (where, name, x, y)
+        else:
+            assert x == y, (where, name, x, y)
 
 
 @pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8, 9))])
 def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(plant, seeds):
     """Every tick of synthetic flights (contacts, crashes, inspections, successes included):
-    the compiled step from the reference's state gives the reference's tick and events. (A
-    crash speed of 1 m/s, so that NA flights crash whatever the calibrated population does.)"""
+    the compiled step from the reference's state gives the reference's tick, every field by
+    name, the reference's state after it, every field by name, and its events. (A crash speed
+    of 1 m/s, so that NA flights crash whatever the calibrated population does.)"""
     protocol = protocol_mod.loads(protocol_text_with(trial__crash_speed_mps=1.0))
-    vectors = ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf", "u_applied", "force_n")
     ticks, kinds = 0, set()
     for seed in seeds:  # (4 and 8: NA crashes into a trunk)
         layout = generate_layout(seed, protocol)
@@ -91,32 +98,27 @@ def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(plant, 
             ref = ReferenceEngine(protocol, layout, protocol.condition(cond), plant=plant)
             comp = sim.Engine(protocol, layout, protocol.condition(cond), plant=plant)
             pilot = SyntheticPilot(protocol, layout, draw_skill(protocol, seed), seed)
-            pairs = []
             while not ref.done:
                 sample = pilot.next_sample(ref)
                 _sync(comp, ref)
                 a, ea = ref.step(sample)
                 b, eb = comp.step(sample)
                 pilot.feel(a.force_n)
-                pairs.append((a, b))
-                assert (a.active, a.contact, a.solver_status, a.inspected, a.buttons) == (
-                    b.active, b.contact, b.solver_status, b.inspected, b.buttons,
-                )  # fmt: skip
-                assert [e.kind for e in ea] == [e.kind for e in eb]
+                where = (seed, cond, ticks)
+                _assert_same(asdict(a), asdict(b), where)
+                state = arrays.ENGINE_STATE.read
+                _assert_same(state(ref.kernel_state()[0]), state(comp.state), where)
+                assert ref.inspected == comp.inspected
+                assert [(e.kind, e.data) for e in ea] == [(e.kind, e.data) for e in eb]
                 kinds |= {e.kind for e in ea}
                 ticks += 1
             assert comp.outcome == ref.outcome
-            for f in vectors:  # every tick's vector to 1e-12 of its size (one check per trial)
-                x = np.array([getattr(a, f) for a, _ in pairs])
-                y = np.array([getattr(b, f) for _, b in pairs])
-                tol = 1e-12 * (1 + np.abs(x).max(axis=1, keepdims=True))
-                bad = np.abs(y - x) > tol
-                assert not bad.any(), (seed, cond, f, int(np.argmax(bad.any(axis=1))))
     assert ticks > 5_000 and {"crash", "inspect", "trial_end", "contact_begin"} <= kinds
 
 
 def test_a_trial_flown_without_a_log_has_the_metrics_of_its_log(protocol, tmp_path):
-    """The metrics-only path (one compiled loop) flies the same trial as a logged run."""
+    """The metrics-only path (one compiled loop) flies the same trial as a logged run, and
+    measures it with the same code: the same numbers, bit for bit."""
     for seed in range(3):
         layout = generate_layout(100 + seed, protocol)
         skill = draw_skill(protocol, seed)
@@ -129,8 +131,6 @@ def test_a_trial_flown_without_a_log_has_the_metrics_of_its_log(protocol, tmp_pa
                 sim.fly(engine, SyntheticPilot(protocol, layout, skill, seed), (w,))
             expected = log_metrics(read_trial(path))
             assert row["outcome"] == engine.outcome
-            for key, want in expected.items():
+            for key, want in expected.items():  # the same accumulator: the same numbers
                 got = row[key]
-                assert (np.isnan(got) and np.isnan(want)) or got == pytest.approx(
-                    want, rel=1e-9, abs=1e-12
-                ), key
+                assert (np.isnan(got) and np.isnan(want)) or got == want, key

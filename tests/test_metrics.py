@@ -2,8 +2,11 @@
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from hsastudy.analysis.metrics import trial_metrics
+from hsastudy.analysis.metrics import reference_metrics, trial_metrics
+from hsastudy.vocab import FilterStatus
 
 
 def _ticks(n, dt, vel, contact=None, u_ref=None, u_cbf=None, pre=0):
@@ -126,3 +129,48 @@ def test_a_summary_of_other_code_or_a_log_not_whole_is_not_used(flown, tmp_path,
     cut = tmp_path / path.name  # the file cut short: no summary read, no whole log
     cut.write_bytes(path.read_bytes()[: path.stat().st_size - 300])
     assert metrics.stored_metrics(read_trial(cut, with_ticks=False)) is None
+
+
+@st.composite
+def _trials(draw):
+    """Tick arrays of a trial: a few still ticks before the start, random flight after it
+    (contacts and wall contacts switching on and off, braked ticks), 0-4 trunks, maybe a
+    layout start, maybe a 0.1 log (no wall flag)."""
+    n = draw(st.integers(0, 40))
+    pre = draw(st.integers(0, n))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    x2d = rng.normal(0, 2, (n, 2))
+    x2d[:pre] = 0.0
+    if pre < n and draw(st.booleans()):
+        x2d[pre, 0] = 0.0  # a start moving along one axis only
+    ticks = {
+        "t_s": np.zeros(n),
+        "x2d_mps": x2d,
+        "pos_m": rng.uniform(0, 20, (n, 2)),
+        "vel_mps": rng.normal(0, 2, (n, 2)),
+        "u_ref": rng.normal(0, 50, (n, 2)),
+        "u_cbf": rng.normal(0, 50, (n, 2)),
+        "contact": rng.random(n) < draw(st.floats(0, 1)),
+    }
+    if draw(st.booleans()):
+        ticks["wall_contact"] = rng.random(n) < 0.3
+    status = [FilterStatus.INFEASIBLE if rng.random() < 0.2 else FilterStatus.SOLVED
+              for _ in range(n)] if draw(st.booleans()) else []  # fmt: skip
+    trees = rng.uniform(0, 20, (draw(st.integers(0, 4)), 2)) if draw(st.booleans()) else None
+    radius = draw(st.sampled_from([None, 0.75]))
+    start = (1.0, 7.5) if draw(st.booleans()) else None
+    return ticks, status, trees, radius, start
+
+
+@given(_trials(), st.sampled_from([0.01, 0.001]))
+def test_the_compiled_metrics_are_the_reference_metrics(trial, dt):
+    """The production metrics (compiled, `kernel_metrics`, what a synthetic trial adds its
+    ticks to) and the numpy reference give the same row for any trial."""
+    ticks, status, trees, radius, start = trial
+    got = trial_metrics(ticks, dt, status, trees, radius, start)
+    want = reference_metrics(ticks, dt, status, trees, radius, start)
+    assert list(got) == list(want)
+    for key, w in want.items():
+        g = got[key]
+        assert type(g) is type(w) or isinstance(w, float), key
+        assert (np.isnan(g) and np.isnan(w)) or g == pytest.approx(w, rel=1e-12, abs=1e-12), key

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hsastudy.engine import kernel_pilot, sim
+from hsastudy.engine import arrays, kernel_pilot, sim
 from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, _grid_path, draw_skill, plan_route
 from hsastudy.inputs.pilot_reference import ReferencePilot
@@ -88,8 +88,9 @@ def test_arm_settles_at_force_over_stiffness(protocol):
 
 
 def test_the_compiled_pilot_is_the_reference_pilot(protocol):
-    """Fed the same states and forces, the compiled pilot's samples equal the reference's
-    (the motor noise drawn in blocks is the same stream as two draws per tick)."""
+    """Fed the same states and forces, the compiled pilot's samples and its state, every field
+    by name, equal the reference's (the motor noise drawn in blocks is the same stream as two
+    draws per tick)."""
     worst, ticks = 0.0, 0
     for seed in range(3):
         layout = generate_layout(seed, protocol)
@@ -102,6 +103,12 @@ def test_the_compiled_pilot_is_the_reference_pilot(protocol):
                 a, b = ref.next_sample(engine), comp.next_sample(engine)
                 assert a.buttons == b.buttons
                 worst = max(worst, abs(a.x_m - b.x_m), abs(a.z_m - b.z_m))
+                mine, theirs = (
+                    arrays.PILOT_STATE.read(p) for p in (comp.state, ref.kernel_state())
+                )
+                for name, value in mine.items():  # the state, field by field by name
+                    d = np.abs(np.subtract(value, theirs[name]))
+                    worst = max(worst, float(np.max(d)))
                 tick, _ = engine.step(a)
                 ref.feel(tick.force_n)
                 comp.feel(tick.force_n)

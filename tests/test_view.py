@@ -219,7 +219,7 @@ def test_without_a_display_the_view_says_so_and_nothing_runs(protocol_with, tmp_
            if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}  # fmt: skip
     run = subprocess.run([sys.executable, "-m", "hsastudy", "run", "S01", "--view"],
                          capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
-    assert run.returncode == 2
-    assert "no display to open the view's window on" in run.stderr
-    assert "the participant's view did not open" in run.stderr
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    [line] = [x for x in run.stderr.splitlines() if "the participant's view did not open" in x]
+    assert "no display to open the view's window on" in line  # the run's error says why
     assert not list((study / "participants" / "S01").glob("trials/*.mcap"))

@@ -7,7 +7,7 @@ from pathlib import Path
 import orjson
 import pytest
 
-from hsastudy.engine import kernel
+from hsastudy.engine import kernel, kernel_filter
 from hsastudy.logs.topics import HSA_SCHEMAS, TOPICS
 from hsastudy.vocab import (
     OUTCOME_BY_CODE,
@@ -69,8 +69,8 @@ def test_kernel_codes_are_the_positions_of_the_enums():
     assert sorted(getattr(kernel, n) for n in by_name) == list(range(len(OUTCOME_BY_CODE)))
     for name, outcome in by_name.items():
         assert OUTCOME_BY_CODE[getattr(kernel, name)] is outcome
-    assert STATUS_BY_CODE[kernel.SOLVED] is FilterStatus.SOLVED
-    assert STATUS_BY_CODE[kernel.INFEASIBLE] is FilterStatus.INFEASIBLE
+    assert STATUS_BY_CODE[kernel_filter.SOLVED] is FilterStatus.SOLVED
+    assert STATUS_BY_CODE[kernel_filter.INFEASIBLE] is FilterStatus.INFEASIBLE
     assert type(kernel.SUCCESS) is int  # numba freezes plain ints as constants
 
 

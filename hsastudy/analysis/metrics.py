@@ -9,6 +9,10 @@ the ticks again (`stored_metrics`).
 Only ticks of the trial proper count: from the first tick with a non-zero desired velocity
 (the trial's start, paper) to the end; the ticks before it (t_s = 0, the participant not yet
 moving) do not. Each tick stands for dt seconds of flight.
+
+`trial_metrics` runs the compiled accumulator (`engine.kernel_metrics`) over the ticks, the same
+code the synthetic trial loop adds its ticks to, so a logged and an unlogged trial are measured
+alike; `reference_metrics` is the same definition in numpy, its test reference.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hsastudy.engine import arrays, kernel_metrics
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import TrialLog
 from hsastudy.study.workspace import plain
@@ -47,6 +52,42 @@ METRIC_TICK_FIELDS = frozenset(
 
 
 def trial_metrics(
+    ticks: dict[str, np.ndarray],
+    dt_s: float,
+    solver_status: list[str],
+    trees: np.ndarray | None = None,
+    contact_radius_m: float | None = None,
+    start_xy: tuple[float, float] | None = None,
+) -> dict:
+    """One metrics row from a trial's ticks, as `reference_metrics` defines it (its arguments
+    too), computed by the compiled accumulator."""
+    pos = np.ascontiguousarray(ticks["pos_m"], dtype=float).reshape(-1, 2)
+    n = len(pos)
+    contact = np.asarray(ticks["contact"], dtype=float).reshape(n)
+    wall = np.asarray(ticks["wall_contact"], dtype=float) if "wall_contact" in ticks else None
+    status = np.asarray(solver_status, dtype=object) if len(solver_status) else None
+    no_trees = trees is None or not len(trees) or contact_radius_m is None
+    start = start_xy if start_xy is not None else (pos[0] if n else (0.0, 0.0))
+    out = kernel_metrics.metrics_of_ticks(
+        np.ascontiguousarray(ticks["x2d_mps"], dtype=float).reshape(n, 2),
+        pos,
+        np.ascontiguousarray(ticks["vel_mps"], dtype=float).reshape(n, 2),
+        np.ascontiguousarray(np.subtract(ticks["u_ref"], ticks["u_cbf"]), dtype=float).reshape(
+            n, 2
+        ),
+        contact,
+        np.zeros(n) if wall is None else wall.reshape(n),
+        np.zeros(n) if status is None else (status == FilterStatus.INFEASIBLE).astype(float),
+        float(dt_s),
+        np.zeros((0, 2)) if no_trees else np.ascontiguousarray(trees, dtype=float).reshape(-1, 2),
+        0.0 if contact_radius_m is None else float(contact_radius_m),
+        float(start[0]),
+        float(start[1]),
+    )
+    return arrays.METRICS.read(out)
+
+
+def reference_metrics(
     ticks: dict[str, np.ndarray],
     dt_s: float,
     solver_status: list[str],
@@ -138,12 +179,16 @@ SUMMARY_RECORD = "hsa.metrics"  # the name of the log's metadata record of its m
 
 @functools.cache
 def metrics_code() -> str:
-    """The sha256 of this module's source: a summary is used only by the code that wrote it
-    ("" where the source cannot be read: summaries are then never used)."""
+    """The sha256 of the metrics code's source (this module, the compiled accumulator and the
+    arrays' declaration): a summary is used only by the code that wrote it ("" where a source
+    cannot be read: summaries are then never used)."""
+    digest = hashlib.sha256()
     try:
-        return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+        for module in (__file__, kernel_metrics.__file__, arrays.__file__):
+            digest.update(Path(module).read_bytes())
     except OSError:
         return ""
+    return digest.hexdigest()
 
 
 class MetricsSummary:

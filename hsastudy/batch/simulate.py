@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from hsastudy.engine import kernel_pilot
+from hsastudy.engine import arrays, kernel_pilot
 from hsastudy.engine.geometry import contact_radius_m
 from hsastudy.engine.sim import Engine
 from hsastudy.inputs.pilot import Skill, SyntheticPilot, participant_skill
@@ -22,21 +22,6 @@ from hsastudy.study.layout import Layout, generate_layout
 from hsastudy.study.protocol import Condition, Protocol
 from hsastudy.study.schedule import participant_ids, participant_schedule
 from hsastudy.vocab import OUTCOME_BY_CODE, AttemptStatus, Outcome
-
-METRIC_NAMES = {  # metrics row key -> kernel_pilot.fly_synthetic's output index
-    "duration_s": kernel_pilot.M_DURATION,
-    "v_avg_mps": kernel_pilot.M_V_AVG,
-    "t_collision_s": kernel_pilot.M_T_COLLISION,
-    "disagreement": kernel_pilot.M_DISAGREEMENT,
-    "path_length_m": kernel_pilot.M_PATH,
-    "contacts": kernel_pilot.M_CONTACTS,
-    "min_clearance_m": kernel_pilot.M_MIN_CLEARANCE,
-    "infeasible_ticks": kernel_pilot.M_INFEASIBLE,
-    "ticks": kernel_pilot.M_TICKS,
-    "t_wall_contact_s": kernel_pilot.M_T_WALL,
-    "wall_contacts": kernel_pilot.M_WALL_CONTACTS,
-}
-COUNTS = ("contacts", "infeasible_ticks", "ticks", "wall_contacts")
 
 
 def fly_trial(
@@ -51,12 +36,8 @@ def fly_trial(
         pilot.leg_points, pilot.rng, float(layout.start[0]), float(layout.start[1]),
         contact_radius_m(layout),
     )  # fmt: skip
-    row: dict[str, float | int | Outcome | None]
-    row = {name: float(out[i]) for name, i in METRIC_NAMES.items()}
-    for name in COUNTS:
-        row[name] = int(out[METRIC_NAMES[name]])
-    row["outcome"] = OUTCOME_BY_CODE[int(out[kernel_pilot.M_OUTCOME])]
-    return row
+    metrics, outcome_code, _ = out
+    return {**arrays.METRICS.read(metrics), "outcome": OUTCOME_BY_CODE[int(outcome_code)]}
 
 
 def fly_participant(protocol: Protocol, participant: str, position: int, study_seed: int):

@@ -6,11 +6,10 @@ pursuit, reaction delay, motor noise, the compliant arm); the tests compare the 
 force — and returns its metrics (the batch path of `hsastudy power` and `hsastudy sweep`): the very
 same step functions, so a trial flown there is bit for bit the trial a logged run flies.
 
-Arrays: pilot state `ps` (PS_*), params `pp` (PP_*), the delay ring (d + 1, 5), legs as
-`leg_target` (L,), `leg_start` (L + 1,) offsets into `leg_points` (P, 2); the engine's arrays as in
-`kernel`. Compiled with `cache=True`. numba keys that cache on this file alone: the indices
-imported from `kernel` are compiled in, so a change of kernel's array layout must also change this
-file (last: the filter's parameters first in the engine's, FP_CHECK), or a stale cache runs.
+Arrays (their fields: `arrays`): pilot state `ps` (PILOT_STATE), parameters `pp` (PILOT_PARAMS),
+the delay ring (d + 1, 5), legs as `leg_target` (L,), `leg_start` (L + 1,) offsets into
+`leg_points` (P, 2); the engine's arrays as in `kernel`. Compiled with `cache=True`; the indices
+compiled in are checked against their declaration at import (`arrays.check_compiled`).
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
+from hsastudy.engine import arrays
 from hsastudy.engine.kernel import (
     EO_CONTACT,
     EO_FORCE,
@@ -39,25 +39,33 @@ from hsastudy.engine.kernel import (
     ES_VX,
     ES_VY,
     ES_YAW,
-    INFEASIBLE,
-    INSPECT,
     NO_OUTCOME,
-    YAW_CCW,
-    YAW_CW,
     engine_step,
 )
+from hsastudy.engine.kernel_filter import INFEASIBLE
+from hsastudy.engine.kernel_metrics import metrics_add, metrics_finish, metrics_start
+from hsastudy.records import INSPECT, YAW_CCW, YAW_CW
+
+# fmt: off
+_S, _P = arrays.PILOT_STATE, arrays.PILOT_PARAMS
+PS_LEG, PS_K, PS_NOISE, PS_ARM, PS_FORCE = (_S[n] for n in ("leg", "k", "noise", "arm", "force"))
+PS_SIZE = _S.size
+PP_SPEED, PP_LOOKAHEAD, PP_NOISE_M, PP_K_ARM, PP_DT, PP_KV, PP_DEAD_ZONE = (
+    _P[n] for n in ("speed", "lookahead", "noise_m", "k_arm", "dt", "kv", "dead_zone"))
+PP_RESTORING, PP_DELAY, PP_ARM_MASS, PP_HOVER_RADIUS, PP_BRAKE, PP_YAW_DEADBAND = (
+    _P[n] for n in ("restoring", "delay", "arm_mass", "hover_radius", "brake", "yaw_deadband"))
+PP_SIZE = _P.size
+# fmt: on
+_LAYOUT_FINGERPRINT = arrays.FINGERPRINT
+
+
+@njit(cache=True)
+def _compiled_fingerprint():
+    """The `arrays.FINGERPRINT` this module was compiled with (see `arrays.check_compiled`)."""
+    return _LAYOUT_FINGERPRINT
+
 
 # ---- the synthetic pilot's step ---------------------------------------------------------------
-# fmt: off
-PS_LEG, PS_K, PS_NOISE, PS_ARM, PS_FORCE = 0, 1, 2, 4, 8  # noise x,z; arm x,z,xd,zd; force x,z
-PS_SIZE = 10
-PP_SPEED, PP_LOOKAHEAD, PP_NOISE_M, PP_K_ARM, PP_DT, PP_KV, PP_DEAD_ZONE = 0, 1, 2, 3, 4, 5, 6
-PP_RESTORING, PP_DELAY, PP_ARM_MASS, PP_HOVER_RADIUS, PP_BRAKE = 7, 8, 9, 10, 11
-PP_YAW_DEADBAND = 12
-PP_SIZE = 13
-# fmt: on
-
-
 @njit(cache=True)
 def _desired_velocity(ps, pp, leg_target, leg_start, pts, insp, n_insp, px, py):
     """World velocity the pilot wants now and whether it presses inspect (as
@@ -164,30 +172,19 @@ def pilot_step(ps, pp, ring, leg_target, leg_start, pts, s, insp, noise0, noise1
 
 
 # ---- a whole synthetic trial, metrics only ---------------------------------------------------
-# fmt: off
-M_DURATION, M_V_AVG, M_T_COLLISION, M_DISAGREEMENT, M_PATH, M_CONTACTS = 0, 1, 2, 3, 4, 5
-M_MIN_CLEARANCE, M_INFEASIBLE, M_TICKS, M_OUTCOME, M_TICKS_FLOWN = 6, 7, 8, 9, 10
-M_T_WALL, M_WALL_CONTACTS = 11, 12
-M_SIZE = 13
-# fmt: on
-
-
 @njit(cache=True)
 def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target, leg_start, pts,
                   rng, start_x, start_y, r_clear):  # fmt: skip
     """A synthetic trial flown to its end in one loop (pilot step, engine step, the pilot feels
-    the force: `sim.fly` with a SyntheticPilot), accumulating `metrics.trial_metrics` as it goes.
-    rng: the pilot's numpy Generator; its motor noise is two standard normals per tick, drawn
-    as the trial goes (numba's Generator gives numpy's numbers and advances the same state)."""
+    the force: `sim.fly` with a SyntheticPilot), its metrics accumulated as it goes
+    (`kernel_metrics`). rng: the pilot's numpy Generator; its motor noise is two standard
+    normals per tick, drawn as the trial goes (numba's Generator gives numpy's numbers and
+    advances the same state). Returns (metrics (`arrays.METRICS`), outcome code, ticks flown
+    with the ones before the start)."""
     m = trees.shape[0] + walls.shape[0]
     ax, ay, b, h = np.empty(2 * m), np.empty(2 * m), np.empty(2 * m), np.empty(m)
     o = np.empty(EO_SIZE)
-    n = 0
-    v_sum, dis_sum, contact_ticks, path, onsets, infeasible = 0.0, 0.0, 0, 0.0, 0, 0
-    wall_ticks, wall_onsets, prev_wall = 0, 0, False
-    min_d2 = np.inf
-    last_x, last_y = start_x, start_y
-    prev_contact = False
+    acc = metrics_start(start_x, start_y)
     k = 0
     while s[ES_OUTCOME] == NO_OUTCOME:
         n0 = rng.standard_normal()
@@ -196,42 +193,11 @@ def fly_synthetic(s, prm, trees, walls, targets, insp, ps, pp, ring, leg_target,
         engine_step(s, prm, trees, walls, targets, insp, x, 0.0, z, buttons, o, ax, ay, b, h)
         ps[PS_FORCE], ps[PS_FORCE + 1] = o[EO_FORCE], o[EO_FORCE + 2]
         k += 1
-        px, py = o[EO_POS], o[EO_POS + 1]
-        if s[ES_START] >= 0:
-            path += math.sqrt((px - last_x) ** 2 + (py - last_y) ** 2)
-            n += 1
-            v_sum += math.sqrt(o[EO_VEL] ** 2 + o[EO_VEL + 1] ** 2)
-            d0, d1 = o[EO_UREF] - o[EO_UCBF], o[EO_UREF + 1] - o[EO_UCBF + 1]
-            dis_sum += math.sqrt(d0 * d0 + d1 * d1)
-            c = o[EO_CONTACT] != 0.0
-            contact_ticks += c
-            if c and (n == 1 or not prev_contact):
-                onsets += 1
-            prev_contact = c
-            wl = o[EO_WALL] != 0.0
-            wall_ticks += wl
-            if wl and (n == 1 or not prev_wall):
-                wall_onsets += 1
-            prev_wall = wl
-            infeasible += o[EO_STATUS] == INFEASIBLE
-            for q in range(trees.shape[0]):
-                d2 = (px - trees[q, 0]) ** 2 + (py - trees[q, 1]) ** 2
-                if d2 < min_d2:
-                    min_d2 = d2
-        last_x, last_y = px, py
-    out = np.empty(M_SIZE)
-    dt = prm[EP_DT]
-    out[M_DURATION] = n * dt
-    out[M_V_AVG] = v_sum / n if n else np.nan
-    out[M_T_COLLISION] = contact_ticks * dt
-    out[M_DISAGREEMENT] = dis_sum / n if n else np.nan
-    out[M_PATH] = path
-    out[M_CONTACTS] = onsets
-    out[M_MIN_CLEARANCE] = math.sqrt(min_d2) - r_clear if n and trees.shape[0] else np.nan
-    out[M_INFEASIBLE] = infeasible
-    out[M_TICKS] = n
-    out[M_OUTCOME] = s[ES_OUTCOME]
-    out[M_TICKS_FLOWN] = k
-    out[M_T_WALL] = wall_ticks * dt
-    out[M_WALL_CONTACTS] = wall_onsets
-    return out
+        metrics_add(acc, s[ES_START] >= 0, o[EO_POS], o[EO_POS + 1], o[EO_VEL], o[EO_VEL + 1],
+                    o[EO_UREF] - o[EO_UCBF], o[EO_UREF + 1] - o[EO_UCBF + 1],
+                    o[EO_CONTACT] != 0.0, o[EO_WALL] != 0.0, o[EO_STATUS] == INFEASIBLE,
+                    trees)  # fmt: skip
+    return metrics_finish(acc, prm[EP_DT], trees.shape[0], r_clear), s[ES_OUTCOME], k
+
+
+arrays.check_compiled(globals(), _compiled_fingerprint)

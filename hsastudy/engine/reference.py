@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from hsastudy.engine import arrays
 from hsastudy.engine.cbf import Barriers, make_filter
 from hsastudy.engine.geometry import CONTACT_TOL_M, contact_radius_m
 from hsastudy.engine.stylus import (
@@ -23,7 +24,7 @@ from hsastudy.engine.stylus import (
 from hsastudy.records import INSPECT, YAW_CCW, YAW_CW, Event, Sample, Tick, inspect_event_data
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Condition, Protocol
-from hsastudy.vocab import EventKind, FilterStatus, Outcome
+from hsastudy.vocab import OUTCOME_BY_CODE, EventKind, FilterStatus, Outcome
 
 
 class ReferenceEngine:
@@ -283,13 +284,14 @@ class ReferenceEngine:
                 events.append(Event(t, EventKind.INSPECT, inspect_event_data(int(k), buttons)))
 
     def kernel_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The state as the compiled pilot reads it: (`kernel` engine state, inspected order)."""
-        from hsastudy.engine import kernel
-
-        s = np.zeros(kernel.ES_SIZE)
-        s[kernel.ES_PX], s[kernel.ES_PY] = self.px, self.py
-        s[kernel.ES_VX], s[kernel.ES_VY], s[kernel.ES_YAW] = self.vx, self.vy, self.yaw
-        s[kernel.ES_N_INSPECTED] = len(self.inspected)
+        """The state as the compiled pilot reads it: (`arrays.ENGINE_STATE`, inspected order)."""
+        s = arrays.ENGINE_STATE.pack(
+            px=self.px, py=self.py, vx=self.vx, vy=self.vy, ax=self.ax, ay=self.ay,
+            yaw=self.yaw, tick_index=self.tick_index,
+            start_tick=-1 if self.start_tick is None else self.start_tick,
+            in_contact=self.in_contact, at_wall=self.at_wall, n_inspected=len(self.inspected),
+            outcome=OUTCOME_BY_CODE.index(self.outcome),
+        )  # fmt: skip
         insp = np.full(max(1, len(self.layout.targets)), -1, np.int64)
         insp[: len(self.inspected)] = self.inspected
         return s, insp

@@ -20,10 +20,11 @@ from typing import Protocol as _Protocol
 
 import numpy as np
 
-from hsastudy.engine import kernel
+from hsastudy.engine import arrays, kernel, kernel_filter
 from hsastudy.engine.cbf import Barriers
 from hsastudy.records import (
     INSPECT,
+    TICK_FIELDS,
     YAW_CCW,
     YAW_CW,
     Event,
@@ -34,7 +35,7 @@ from hsastudy.records import (
 )
 from hsastudy.study.layout import Layout
 from hsastudy.study.protocol import Condition, Protocol
-from hsastudy.vocab import OUTCOME_BY_CODE, STATUS_BY_CODE, EventKind, FilterStatus, Outcome
+from hsastudy.vocab import OUTCOME_BY_CODE, EventKind, FilterStatus, Outcome
 
 __all__ = [
     "INSPECT",
@@ -49,6 +50,15 @@ __all__ = [
     "TickSink",
     "fly",
 ]
+
+# The Tick fields the compiled step outputs, by name (the others: the sample's, the inspected
+# order); the rest of its outputs are the tick's events. Both read by name (generated code).
+TICK_OUTPUTS = tuple(f.name for f in TICK_FIELDS if f.name in arrays.ENGINE_OUTPUT)
+_TICK = arrays.ENGINE_OUTPUT.builder(Tick, "stylus_m", "buttons", "inspected")
+_EVENT_OUTPUTS = arrays.ENGINE_OUTPUT.reader(
+    "t_s", "started_now", "solver_status", "h_min", "contact_began", "contact_ended",
+    "wall_began", "wall_ended", "inspected_now", "crash_speed", "outcome",
+)  # fmt: skip
 
 
 class Engine:
@@ -79,7 +89,7 @@ class Engine:
         self.barriers = Barriers.for_trial(
             protocol, layout, self.dt, applied=condition.command == "u_cbf"
         )
-        self.trees, self.walls, _ = kernel.filter_arrays(self.barriers, self.dt)
+        self.trees, self.walls, _ = kernel_filter.filter_arrays(self.barriers, self.dt)
         self.targets = np.ascontiguousarray(layout.targets, dtype=float).reshape(-1, 2)
         self.insp = np.full(max(1, len(self.targets)), -1, np.int64)
         self.params = kernel.engine_params(
@@ -89,7 +99,7 @@ class Engine:
         k = kernel
         self.state[[k.ES_PX, k.ES_PY, k.ES_YAW]] = layout.start
         self.state[k.ES_START] = -1.0
-        self._scratch = kernel.scratch(self.barriers.count)
+        self._scratch = kernel_filter.scratch(self.barriers.count)
         self._o = np.empty(kernel.EO_SIZE)
         self._inspected: tuple[int, ...] = ()
 
@@ -158,47 +168,36 @@ class Engine:
     def step(self, sample: Sample) -> tuple[Tick, list[Event]]:
         if self.done:
             raise RuntimeError("step() after the trial ended")  # a programming error
-        o = self._o
         # (floats and an int, always: another argument type would compile anew mid-trial)
         x, y, z = float(sample.x_m), float(sample.y_m), float(sample.z_m)
         kernel.engine_step(
             self.state, self.params, self.trees, self.walls, self.targets, self.insp,
-            x, y, z, int(sample.buttons), o, *self._scratch,
+            x, y, z, int(sample.buttons), self._o, *self._scratch,
         )  # fmt: skip
-        # fmt: off
-        (t, x2d0, x2d1, p0, p1, v0, v1, yaw, ur0, ur1, uc0, uc1, ua0, ua1, f0, f1, f2, h_min,
-         active, contact, status_code, started_now, begin, end, crash, inspected_now,
-         outcome_code, wall, wall_begin, wall_end) = o.tolist()  # the kernel's EO_*, in order
-        # fmt: on
+        o = self._o.tolist()
+        (t, started_now, status, h_min, began, ended, wall_began, wall_ended, target, crash,
+         outcome) = _EVENT_OUTPUTS(o)  # fmt: skip
         events = []
         if started_now:
             events.append(Event(0.0, EventKind.TRIAL_START))
-        status = STATUS_BY_CODE[int(status_code)]
         if status is FilterStatus.INFEASIBLE:
             events.append(Event(t, EventKind.FILTER_INFEASIBLE, {"h_min": h_min}))
-        if begin:
+        if began:
             events.append(Event(t, EventKind.CONTACT_BEGIN))
-        elif end:
+        elif ended:
             events.append(Event(t, EventKind.CONTACT_END))
-        if wall_begin:
+        if wall_began:
             events.append(Event(t, EventKind.WALL_CONTACT_BEGIN))
-        elif wall_end:
+        elif wall_ended:
             events.append(Event(t, EventKind.WALL_CONTACT_END))
-        if inspected_now >= 0:
-            self._inspected = (*self._inspected, int(inspected_now))
-            events.append(
-                Event(t, EventKind.INSPECT, inspect_event_data(int(inspected_now), sample.buttons))
-            )
+        if target >= 0:
+            self._inspected = (*self._inspected, target)
+            events.append(Event(t, EventKind.INSPECT, inspect_event_data(target, sample.buttons)))
         if crash >= 0:
             events.append(Event(t, EventKind.CRASH, {"normal_speed_mps": crash}))
-        outcome = OUTCOME_BY_CODE[int(outcome_code)]
         if outcome is not None:
             events.append(Event(t, EventKind.TRIAL_END, {"outcome": outcome}))
-        tick = Tick(
-            t, (x, y, z), sample.buttons, (x2d0, x2d1), (p0, p1), (v0, v1), yaw, (ur0, ur1),
-            (uc0, uc1), (ua0, ua1), (f0, f1, f2), h_min, int(active), contact != 0.0, status,
-            self._inspected, wall != 0.0,
-        )  # fmt: skip
+        tick = _TICK(o, stylus_m=(x, y, z), buttons=sample.buttons, inspected=self._inspected)
         return tick, events
 
     def hover(self) -> None:

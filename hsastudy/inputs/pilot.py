@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from numba import njit
 
-from hsastudy.engine import kernel_pilot
+from hsastudy.engine import arrays, kernel_pilot
 from hsastudy.inputs import SourceBase
 from hsastudy.records import Sample
 from hsastudy.study import streams
@@ -326,14 +326,19 @@ class SyntheticPilot(SourceBase):
 
 
 def pilot_params(protocol: Protocol, skill: Skill, dt_s: float, delay_ticks: int) -> np.ndarray:
-    """The compiled pilot's parameters (kernel_pilot.PP_*)."""
-    pp = np.zeros(kernel_pilot.PP_SIZE)
-    pp[kernel_pilot.PP_SPEED], pp[kernel_pilot.PP_LOOKAHEAD] = skill.speed_mps, skill.lookahead_m
-    pp[kernel_pilot.PP_NOISE_M], pp[kernel_pilot.PP_K_ARM] = skill.noise_m, skill.arm_stiffness_npm
-    pp[kernel_pilot.PP_DT], pp[kernel_pilot.PP_KV] = dt_s, protocol.kv_per_s
-    pp[kernel_pilot.PP_DEAD_ZONE] = protocol.dead_zone_m
-    pp[kernel_pilot.PP_RESTORING] = protocol.stylus.restoring_force_n
-    pp[kernel_pilot.PP_DELAY], pp[kernel_pilot.PP_ARM_MASS] = delay_ticks, ARM_MASS_KG
-    pp[kernel_pilot.PP_HOVER_RADIUS], pp[kernel_pilot.PP_BRAKE] = HOVER_RADIUS_M, BRAKE_MPS2
-    pp[kernel_pilot.PP_YAW_DEADBAND] = YAW_DEADBAND_RAD
-    return pp
+    """The compiled pilot's parameters (`arrays.PILOT_PARAMS`)."""
+    return arrays.PILOT_PARAMS.pack(
+        speed=skill.speed_mps,
+        lookahead=skill.lookahead_m,
+        noise_m=skill.noise_m,
+        k_arm=skill.arm_stiffness_npm,
+        dt=dt_s,
+        kv=protocol.kv_per_s,
+        dead_zone=protocol.dead_zone_m,
+        restoring=protocol.stylus.restoring_force_n,
+        delay=delay_ticks,
+        arm_mass=ARM_MASS_KG,
+        hover_radius=HOVER_RADIUS_M,
+        brake=BRAKE_MPS2,
+        yaw_deadband=YAW_DEADBAND_RAD,
+    )

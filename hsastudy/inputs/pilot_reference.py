@@ -11,6 +11,7 @@ from collections import deque
 
 import numpy as np
 
+from hsastudy.engine import arrays
 from hsastudy.inputs import SourceBase
 from hsastudy.inputs.pilot import (
     ARM_MASS_KG,
@@ -48,6 +49,7 @@ class ReferencePilot(SourceBase):
         self._force = (0.0, 0.0, 0.0)
         self._arm = np.zeros(4)  # stylus deflection by the force: x, z (m) and their rates
         self._hover_ticks = 0
+        self._samples = 0
         self.seed = seed
 
     def describe(self) -> dict:
@@ -57,6 +59,7 @@ class ReferencePilot(SourceBase):
         self._force = force_n
 
     def next_sample(self, engine) -> Sample | None:
+        self._samples += 1
         self._seen.append((engine.px, engine.py, engine.vx, engine.vy, engine.yaw))
         if len(self._seen) > self._delay_ticks + 1:
             self._seen.popleft()
@@ -95,6 +98,13 @@ class ReferencePilot(SourceBase):
         return Sample(
             float(hand_x + self._noise[0] + dx), 0.0, float(hand_z + self._noise[1] + dzf), buttons
         )
+
+    def kernel_state(self) -> np.ndarray:
+        """This pilot's state as the compiled one holds it (`arrays.PILOT_STATE`)."""
+        return arrays.PILOT_STATE.pack(
+            leg=self.leg, k=self._samples, noise=self._noise, arm=self._arm,
+            force=(self._force[0], self._force[2]),
+        )  # fmt: skip
 
     def _arm_step(self, fx: float, fz: float) -> tuple[float, float]:
         """Advance m x'' + b x' + k x = F one tick (semi-implicit Euler); returns the deflection."""

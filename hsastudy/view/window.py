@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import queue
 import signal
-import sys
 import time
 
 import numpy as np
@@ -101,8 +101,11 @@ def space_bar(events, board: StatusBoard) -> None:
             board.set("key_down", 0.0)
 
 
-def _participant_window(board_name: str, layouts, parent_pid: int, camera: Camera, fps: float):
-    """The view's process: leaves Ctrl-C to the run, ends with it or when the board closes."""
+def _participant_window(
+    board_name: str, layouts, errors, parent_pid: int, camera: Camera, fps: float
+):
+    """The view's process: leaves Ctrl-C to the run, ends with it or when the board closes.
+    Why the window could not open goes to `errors` (the run says it, as its error)."""
     from hsastudy.workers import end_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -111,7 +114,7 @@ def _participant_window(board_name: str, layouts, parent_pid: int, camera: Camer
     try:
         window = Window(camera, "hsastudy - participant view")
     except HsaStudyError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
+        errors.put(str(exc))
         board.set("view_state", -1.0)
         board.close()
         return
@@ -159,9 +162,10 @@ class ParticipantView:
         ctx = multiprocessing.get_context("spawn")
         self.board = board
         self.layouts = ctx.Queue()
+        errors = ctx.Queue()
         self._process = ctx.Process(
             target=_participant_window,
-            args=(board.name, self.layouts, os.getpid(), camera, fps),
+            args=(board.name, self.layouts, errors, os.getpid(), camera, fps),
             daemon=True,
         )
         self._process.start()
@@ -171,8 +175,18 @@ class ParticipantView:
                 break
             time.sleep(0.02)
         if board.get("view_state") != 1:
+            try:
+                why = errors.get(timeout=1.0)
+            except queue.Empty:
+                why = (
+                    f"it did not open within {OPEN_TIMEOUT_S:g} s"
+                    if self._process.is_alive()
+                    else f"its process ended (exit code {self._process.exitcode})"
+                )
+            errors.close()
             self.close()
-            raise HsaStudyError("the participant's view did not open (see above); nothing was run")
+            raise HsaStudyError(f"the participant's view did not open: {why}; nothing was run")
+        errors.close()
 
     def announce(self, generation: int, record: dict) -> None:
         self.layouts.put((generation, record["layout"]))

@@ -1,0 +1,101 @@
+"""The compiled engine's arrays, each declared once (`engine.arrays`): their fields by name, the
+Tick and the metrics row read from them by name, and no kernel run from numba's cache with the
+indices of another declaration."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from hsastudy.analysis.metrics import METRIC_UNITS, reference_metrics
+from hsastudy.engine import arrays, sim
+from hsastudy.records import TICK_FIELDS
+
+
+@pytest.mark.parametrize("layout", arrays.LAYOUTS, ids=lambda a: a.title)
+def test_every_field_has_its_own_slots_in_declared_order(layout):
+    at = 0
+    for slot in layout.slots:
+        assert layout[slot.name] == at
+        at += slot.width
+    assert layout.size == at and len(set(layout.names)) == len(layout.names)
+    values = {s.name: np.arange(s.width) + 10.0 * i for i, s in enumerate(layout.slots)}
+    packed = layout.pack(**values)
+    assert packed.shape == (layout.size,)
+    for name, value in values.items():
+        assert np.array_equal(packed[layout[name] : layout[name] + len(value)], value)
+
+
+def test_an_array_is_packed_with_every_field_and_no_other():
+    layout = arrays.FILTER_PARAMS
+    values = dict.fromkeys(layout.names, 1.0)
+    with pytest.raises(KeyError, match="guard"):
+        layout.pack(**{k: v for k, v in values.items() if k != "guard"})
+    with pytest.raises(KeyError, match="kv"):
+        layout.pack(**values, kv=1.0)
+    with pytest.raises(ValueError, match="twice"):
+        arrays.ArrayLayout("t", arrays.Slot("a"), arrays.Slot("a"))
+
+
+def test_the_engine_params_start_with_the_filters():
+    """`kernel_filter` reads the engine's parameters as its own: the same fields first."""
+    n = arrays.FILTER_PARAMS.size
+    assert arrays.ENGINE_PARAMS.slots[:n] == arrays.FILTER_PARAMS.slots
+
+
+def test_a_tick_is_the_engines_outputs_by_name():
+    """Every Tick field but the sample's and the inspected order is an output of the compiled
+    step, of the Tick's width (a Tick field without an output would fail `Engine.step`)."""
+    by_name = {f.name: f for f in TICK_FIELDS}
+    assert set(by_name) - set(sim.TICK_OUTPUTS) == {"stylus_m", "buttons", "inspected"}
+    for name in sim.TICK_OUTPUTS:
+        assert arrays.ENGINE_OUTPUT.width(name) == by_name[name].width, name
+
+
+def test_the_metrics_are_the_rows_fields_in_its_order():
+    ticks = {k: np.zeros((0, 2)) for k in ("x2d_mps", "pos_m", "vel_mps", "u_ref", "u_cbf")}
+    ticks |= {"t_s": np.zeros(0), "contact": np.zeros(0)}
+    row = reference_metrics(ticks, 0.01, [])
+    assert arrays.METRICS.names == tuple(row) == tuple(METRIC_UNITS)
+
+
+KERNEL = """
+from numba import njit
+from hsastudy.engine import arrays
+ES_PX = arrays.ENGINE_STATE["px"]
+_LAYOUT_FINGERPRINT = arrays.FINGERPRINT
+@njit(cache=True)
+def _compiled_fingerprint():
+    return _LAYOUT_FINGERPRINT
+@njit(cache=True)
+def px_index():
+    return ES_PX
+"""
+REORDER = """
+from hsastudy.engine import arrays as A
+A.ENGINE_STATE = A.ArrayLayout("engine state", *reversed(A.ENGINE_STATE.slots))
+A.FINGERPRINT = A.fingerprint((A.ENGINE_STATE,))
+"""
+
+
+def _px_index(folder, module: str, reorder: bool) -> int:
+    code = (REORDER if reorder else "") + f"import {module}; print({module}.px_index())"
+    out = subprocess.run([sys.executable, "-c", code], cwd=folder, capture_output=True,
+                         text=True, check=True)  # fmt: skip
+    return int(out.stdout)
+
+
+def test_a_kernel_compiled_with_another_declaration_is_not_run_from_the_cache(tmp_path):
+    """numba caches on the kernel's own file: a reordered declaration alone leaves the old index
+    in the cache (shown unguarded), and `check_compiled` drops it."""
+    guard = "\narrays.check_compiled(globals(), _compiled_fingerprint)\n"
+    (tmp_path / "unguarded.py").write_text(textwrap.dedent(KERNEL))
+    (tmp_path / "guarded.py").write_text(textwrap.dedent(KERNEL) + guard)
+    last = arrays.ENGINE_STATE.size - 1
+    assert _px_index(tmp_path, "unguarded", reorder=False) == 0  # compiled, cached
+    assert _px_index(tmp_path, "unguarded", reorder=True) == 0  # stale: the hazard is real
+    assert _px_index(tmp_path, "guarded", reorder=False) == 0
+    assert _px_index(tmp_path, "guarded", reorder=True) == last
+    assert _px_index(tmp_path, "guarded", reorder=False) == 0

@@ -99,3 +99,65 @@ def test_a_kernel_compiled_with_another_declaration_is_not_run_from_the_cache(tm
     assert _px_index(tmp_path, "guarded", reorder=False) == 0
     assert _px_index(tmp_path, "guarded", reorder=True) == last
     assert _px_index(tmp_path, "guarded", reorder=False) == 0
+
+
+FLIGHTS = """
+import hashlib, json, sys
+from hsastudy.engine import sim
+from hsastudy.batch.simulate import fly_trial
+from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
+from hsastudy.study import protocol as protocol_mod
+from hsastudy.study.layout import generate_layout
+from tests.helpers import PROTOCOL_PATH
+
+class Ticks:
+    def __init__(self):
+        self.digest = hashlib.sha256()
+    def tick(self, tick, extra=None):
+        self.digest.update(repr(tick).encode())
+    def event(self, event):
+        self.digest.update(repr(event).encode())
+
+p = protocol_mod.load(PROTOCOL_PATH)
+out = []
+for seed in (100, 101):
+    layout, skill = generate_layout(seed, p), draw_skill(p, seed)
+    for cond in ("NA", "HSA"):
+        row = fly_trial(p, layout, p.condition(cond), skill, seed)
+        ticks = Ticks()
+        engine = sim.Engine(p, layout, p.condition(cond))
+        sim.fly(engine, SyntheticPilot(p, layout, skill, seed), (ticks,))
+        out.append([repr(row), ticks.digest.hexdigest()])
+print(json.dumps(out))
+"""
+REVERSED = """
+from hsastudy.engine import arrays as A
+def flipped(layout, base=None):
+    own = layout.slots[len(base.slots) if base else 0:]
+    return A.ArrayLayout(layout.title, *reversed(own), base=base)
+A.FILTER_PARAMS = flipped(A.FILTER_PARAMS)
+A.ENGINE_PARAMS = flipped(A.ENGINE_PARAMS, A.FILTER_PARAMS)
+for name in ("ENGINE_STATE", "ENGINE_OUTPUT", "PILOT_STATE", "PILOT_PARAMS", "METRICS_ACC",
+             "METRICS"):
+    setattr(A, name, flipped(getattr(A, name)))
+A.FINGERPRINT = A.fingerprint([getattr(A, n) for n in ("FILTER_PARAMS", "ENGINE_PARAMS",
+    "ENGINE_STATE", "ENGINE_OUTPUT", "PILOT_STATE", "PILOT_PARAMS", "METRICS_ACC", "METRICS")])
+"""
+
+
+@pytest.mark.slow
+def test_every_array_declared_in_reverse_flies_the_same_trials_bit_for_bit(tmp_path):
+    """Each kernel compiled afresh (a cache of its own) with every declaration reversed: the
+    same ticks, events and metrics rows as the shipped order, bit for bit."""
+    import json
+    import os
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    results = []
+    for prefix, cache in (("", tmp_path / "shipped"), (REVERSED, tmp_path / "reversed")):
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+        out = subprocess.run([sys.executable, "-c", prefix + FLIGHTS], cwd=root, env=env,
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        results.append(json.loads(out.stdout))
+    assert results[0] == results[1] and len(results[0]) == 4

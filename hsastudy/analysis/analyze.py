@@ -19,18 +19,13 @@ import pandas as pd
 
 from hsastudy.analysis import formatting, kinds, stats
 from hsastudy.analysis.logindex import AnalysisMemo, write_if_changed
+from hsastudy.analysis.metrics import TASK_MEASURES
 from hsastudy.analysis.replication import equivalence_bounds, replication_table
 from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.workspace import Workspace, json_text
 from hsastudy.vocab import Outcome, ParticipantKind
 from hsastudy.workers import one_blas_thread
-
-TASK_MEASURES = {
-    "v_avg_mps": "V_avg (m/s)",
-    "t_collision_s": "T_collision (s)",
-    "disagreement": "Disagreement (m/s²)",
-}
 
 
 def failures(trials: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:

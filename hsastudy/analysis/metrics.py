@@ -30,6 +30,12 @@ from hsastudy.logs.mcaplog import TrialLog
 from hsastudy.study.workspace import plain
 from hsastudy.vocab import FilterStatus
 
+# The task measures the paper tests (SPEC §4), with their labels.
+TASK_MEASURES = {
+    "v_avg_mps": "V_avg (m/s)",
+    "t_collision_s": "T_collision (s)",
+    "disagreement": "Disagreement (m/s²)",
+}
 METRIC_UNITS = {
     "duration_s": "s",
     "v_avg_mps": "m/s",

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hsastudy.analysis.analyze import TASK_MEASURES
+from hsastudy.analysis.metrics import TASK_MEASURES
 from hsastudy.analysis.paper_numbers import (
     CALIBRATED,
     paper_vector,

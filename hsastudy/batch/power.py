@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from hsastudy.analysis import bulkstats
-from hsastudy.analysis.analyze import TASK_MEASURES
+from hsastudy.analysis.metrics import TASK_MEASURES
 from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import study_seeds, study_values
 from hsastudy.study.protocol import Protocol

@@ -14,7 +14,7 @@ import pytest
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.procedure import Journal, StepKind, steps
 from hsastudy.study.schedule import participant_schedule
-from hsastudy.study.surveys import RANK_CRITERIA, ranking_complete
+from hsastudy.study.surveys import RANK_CRITERIA, SurveyStore, ranking_complete
 from hsastudy.study.workspace import Workspace
 from hsastudy.vocab import AttemptStatus
 from tests.helpers import run_cli
@@ -173,8 +173,6 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
 
 
 def test_status_counts_a_ranking_complete_only_with_every_criterion(tmp_path, protocol):
-    from hsastudy.study.surveys import SurveyStore
-
     study = tmp_path / "s"
     assert run_cli("init", study).exit_code == 0
     assert (
@@ -237,3 +235,25 @@ def test_a_persons_consent_is_always_asked_and_never_skipped(tmp_path):
     assert refused.exit_code == 1 and "consent not given" in refused.stdout
     assert [e["answer"] for e in Journal(journal).entries] == ["no"]
     assert not (study / "participants" / "P01" / "trials").exists()
+
+
+def test_a_partial_ranking_is_completed_by_the_session_and_kept_in_the_history(tmp_path, protocol):
+    """A ranking with 1 of 5 criteria (imported) blocked the session's last step: "already has a
+    different rank answer"."""
+    study = tmp_path / "s"
+    assert run_cli("init", study).exit_code == 0
+    assert (
+        run_cli("schedule", "--participants", "1", "--prefix", "S", "--study", study).exit_code == 0
+    )
+    ws = Workspace(study / "participants")
+    journal = Journal(ws.participant_dir("S01") / "session.jsonl")
+    psteps = steps(ws.read_schedule("S01"))
+    for step in psteps[:-1]:  # every step but the ranking, as if stuck and skipped
+        journal.record(step.key, "skipped", reason="test")
+    store = SurveyStore(ws)
+    store.save("S01", "rank", None, {"favourite": ["HSA", "SA", "HSC", "NA"]}, protocol.hash)
+    res = run_cli("session", "S01", "--study", study, input="")
+    assert res.exit_code == 0, res.stdout + res.stderr
+    record = store.load("S01", "rank")
+    assert ranking_complete(record) and record["answers"]["favourite"] == ["HSA", "SA", "HSC", "NA"]
+    assert [h["answers"] for h in record["history"]] == [{"favourite": ["HSA", "SA", "HSC", "NA"]}]

@@ -179,18 +179,25 @@ def _questionnaire(psession, step, attended: bool, seed: int, ctx, protocol, roo
     from hsastudy.procedure import StepKind
 
     pid = psession.participant
+    # a stored ranking at an unfinished ranking step is partial (some criteria unanswered, e.g.
+    # imported): it is completed, and kept in the history, rather than blocking the session
+    partial = psession.store.load(pid, "rank") if step.kind is StepKind.RANKING else None
     if attended:
         if step.kind is StepKind.TLX:
             surveys.survey_tlx(pid, block=step.block, protocol=protocol, root=root, study=study)
         elif step.kind is StepKind.POST:
             surveys.survey_post(pid, block=step.block, protocol=protocol, root=root, study=study)
         else:
-            surveys.survey_rank(pid, protocol=protocol, root=root, study=study)
+            replace = partial is not None
+            surveys.survey_rank(pid, replace=replace, protocol=protocol, root=root, study=study)
         return
     answers = psession.synthetic_answers(step, seed)
+    if partial is not None:
+        answers = {**answers, **partial["answers"]}  # the criteria answered stay as they are
     kind = "rank" if step.kind is StepKind.RANKING else str(step.kind)
     extra = {"source": "synthetic (hsastudy.inputs.pilot_surveys)"}
-    psession.store.save(pid, kind, step.condition, answers, ctx.protocol.hash, extra=extra)
+    psession.store.save(pid, kind, step.condition, answers, ctx.protocol.hash,
+                        replace=partial is not None, extra=extra)  # fmt: skip
     out.print(f"{pid}: {step.describe(psession.n_blocks)} answered by the synthetic pilot")
 
 

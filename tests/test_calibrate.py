@@ -14,7 +14,9 @@ from hsastudy.analysis.analyze import TASK_MEASURES, participant_means, task_sta
 from hsastudy.analysis.paper_numbers import CALIBRATED, paper_vector, percentile, study_numbers
 from hsastudy.analysis.replication import _pair_found, paper_findings
 from hsastudy.batch import calibrate as cal
+from hsastudy.batch import surrogate as sur
 from hsastudy.batch.simulate import fly_study, study_values
+from hsastudy.batch.sweep import cell_protocol
 
 
 def test_the_papers_vector_is_its_findings_file():
@@ -46,7 +48,7 @@ def test_percentile_is_the_mid_rank(samples, value):
 def test_weighted_quantile_of_a_known_density():
     """Weights 2x on a fine grid of [0, 1]: the CDF is x², the q-quantile sqrt(q)."""
     x = np.linspace(0, 1, 200_001)
-    q = cal.weighted_quantile(x, 2 * x, [0.05, 0.5, 0.95])
+    q = sur.weighted_quantile(x, 2 * x, [0.05, 0.5, 0.95])
     np.testing.assert_allclose(q, np.sqrt([0.05, 0.5, 0.95]), atol=1e-4)
 
 
@@ -61,26 +63,26 @@ def test_the_surrogate_posterior_of_a_linear_gaussian_model_is_the_closed_form()
     chol = np.linalg.cholesky(S)
     u = rng.random((400, 2))
     y = b + u @ A.T + rng.standard_normal((400, 3)) @ chol.T
-    surrogate = cal.Surrogate.fit(u, y, ridge=1e-9)
+    surrogate = sur.Surrogate.fit(u, y, ridge=1e-9)
     truth = np.array([0.4, 0.6])
     y_obs = b + A @ truth
     prior = rng.random((200_000, 2))
-    w = cal.posterior_weights(surrogate, y_obs, prior)
+    w = sur.posterior_weights(surrogate, y_obs, prior)
     post_cov = np.linalg.inv(A.T @ np.linalg.inv(S) @ A)
     mean = (w[:, None] * prior).sum(axis=0)
     sd = np.sqrt((w[:, None] * (prior - mean) ** 2).sum(axis=0))
     # the fit's own error (400 points) and importance sampling's: a few per cent of an sd
     np.testing.assert_allclose(mean, truth, atol=0.15 * np.sqrt(np.diag(post_cov)).max())
     np.testing.assert_allclose(sd, np.sqrt(np.diag(post_cov)), rtol=0.15)
-    assert cal.effective_sample_size(w) > 1000
+    assert sur.effective_sample_size(w) > 1000
 
 
 def test_the_surrogate_has_three_studies_a_regressor():
     d = len(cal.PARAMETERS)
-    for degree in cal.DEGREES:
-        p = cal.features(np.zeros((1, d)), degree).shape[1]
-        assert cal.degree_for(3 * p, d) == degree
-        assert cal.degree_for(3 * p - 1, d) == cal.DEGREES[max(cal.DEGREES.index(degree) - 1, 0)]
+    for degree in sur.DEGREES:
+        p = sur.features(np.zeros((1, d)), degree).shape[1]
+        assert sur.degree_for(3 * p, d) == degree
+        assert sur.degree_for(3 * p - 1, d) == sur.DEGREES[max(sur.DEGREES.index(degree) - 1, 0)]
 
 
 @given(st.lists(st.floats(0, 1), min_size=len(cal.PARAMETERS), max_size=len(cal.PARAMETERS)))
@@ -139,6 +141,7 @@ def test_a_tiny_budget_runs_end_to_end(protocol, tmp_path):
         assert 0 <= n["percentile"] <= 100 and n["p05"] <= n["p50"] <= n["p95"]
         assert packaged["numbers"][n["number"]]["percentile"] == n["percentile"]
     shipped = result["shipped"]
+    assert packaged["computed_for"]["protocol"] == cell_protocol(protocol, shipped).hash
     assert shipped["control.cbf_k2"] ** 2 >= 4 * shipped["control.cbf_k1"] * (1 - 1e-12)
     # a rerun flies nothing: every study is kept
     again = cal.run_calibration(protocol, 10, tmp_path, seed=3, workers=1, participants=4)

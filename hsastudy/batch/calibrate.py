@@ -10,8 +10,8 @@ the F of the three task measures, their error df) by a surrogate synthetic likel
    (`simulate.study_values`) on the batch machinery of `power` (Dask; resumable: each study is
    kept as a line of `<out>/calibration_studies.jsonl`);
 2. surrogate: each calibrated number, on its fitting scale (`paper_numbers.transform`), regressed on
-   the unit-cube parameters (`Surrogate`: a mean linear, with squares, or fully quadratic as the
-   design allows (`degree_for`), by ridge least squares; a log-linear
+   the unit-cube parameters (`batch.surrogate.Surrogate`: a mean linear, with squares, or fully
+   quadratic as the design allows (`degree_for`), by ridge least squares; a log-linear
    standard deviation, one residual correlation matrix): a Gaussian likelihood of the whole
    study's vector at any parameter value;
 3. posterior: importance sampling of `PRIOR_DRAWS` quasi-random prior points weighted by the
@@ -19,7 +19,9 @@ the F of the three task measures, their error df) by a surrogate synthetic likel
    effective sample size);
 4. posterior predictive: the rest of the budget, whole studies at parameter values drawn from the
    posterior, each with a fresh seed; for every paper number its percentile among them
-   (`paper_numbers.percentile`).
+   (`paper_numbers.percentile`), packaged with what it was computed for: the shipped protocol
+   (the posterior medians, `protocol_setting`) and a fingerprint of today's engine
+   (`batch.predictive`).
 
 Why this and not SMC-ABC: a study costs ~2 s of one core, and the machine has a fraction of two
 cores; a few hundred studies are what a run gets. ABC with a tolerance needs thousands of
@@ -52,8 +54,15 @@ from hsastudy.analysis.paper_numbers import (
     study_numbers,
     transform,
 )
+from hsastudy.batch import predictive as packaging
 from hsastudy.batch.executor import Task, batches, check_scheduler, run_kept
 from hsastudy.batch.simulate import study_values
+from hsastudy.batch.surrogate import (
+    Surrogate,
+    effective_sample_size,
+    posterior_weights,
+    weighted_quantile,
+)
 from hsastudy.batch.sweep import cell_protocol
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import streams
@@ -226,96 +235,6 @@ def batch_numbers(
     return out
 
 
-# ---- the surrogate likelihood ----------------------------------------------------------------
-DEGREES = ("linear", "squares", "quadratic")  # the surrogate's mean, simplest first
-
-
-def features(u: np.ndarray, degree: str) -> np.ndarray:
-    """(N, p) regressors of unit-cube points u (N, d), centred on the box: 1 and u ("linear"),
-    also u_i² ("squares"), or also every product u_i u_j ("quadratic")."""
-    z = np.asarray(u, dtype=float) - 0.5
-    cols = [np.ones(len(z)), *z.T]
-    d = z.shape[1]
-    if degree == "squares":
-        cols += [z[:, i] ** 2 for i in range(d)]
-    elif degree == "quadratic":
-        cols += [z[:, i] * z[:, j] for i in range(d) for j in range(i, d)]
-    return np.column_stack(cols)
-
-
-def degree_for(n: int, d: int) -> str:
-    """The richest mean n studies support in d parameters: 3 studies per regressor."""
-    terms = {"linear": 1 + d, "squares": 1 + 2 * d, "quadratic": 1 + d + d * (d + 1) // 2}
-    fits = [g for g in DEGREES if n >= 3 * terms[g]]
-    return fits[-1] if fits else "linear"
-
-
-@dataclass(frozen=True)
-class Surrogate:
-    """A Gaussian model of a study's (transformed) summary vector given the parameters:
-    mean = features(u) @ coef, sd = exp(features_linear(u) @ log_sd_coef), correlation corr."""
-
-    coef: np.ndarray  # (p, m)
-    log_sd_coef: np.ndarray  # (d + 1, m)
-    corr: np.ndarray  # (m, m)
-    degree: str  # of the mean (`features`)
-
-    @classmethod
-    def fit(cls, u: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> Surrogate:
-        """From design points u (N, d) and their vectors y (N, m)."""
-        u, y = np.asarray(u, float), np.asarray(y, float)
-        degree = degree_for(*u.shape)
-        X = features(u, degree)
-        penalty = ridge * len(u) * np.eye(X.shape[1])
-        penalty[0, 0] = 0.0  # (the intercept is not shrunk)
-        coef = np.linalg.solve(X.T @ X + penalty, X.T @ y)
-        resid = y - X @ coef
-        # log |r| regressed linearly: E log|r| = log sd + E log|N(0,1)| (= -0.635)
-        L = features(u, "linear")
-        logabs = np.log(np.abs(resid) + 1e-9) + 0.6351814227307391
-        small = ridge * len(u) * np.eye(L.shape[1])
-        small[0, 0] = 0.0
-        log_sd_coef = np.linalg.solve(L.T @ L + small, L.T @ logabs)
-        z = resid / np.exp(L @ log_sd_coef)
-        corr = np.corrcoef(z.T) if y.shape[1] > 1 else np.ones((1, 1))
-        corr = np.nan_to_num(corr) + 1e-6 * np.eye(len(corr))
-        np.fill_diagonal(corr, 1.0)
-        return cls(coef, log_sd_coef, corr, degree)
-
-    def mean(self, u: np.ndarray) -> np.ndarray:
-        return features(u, self.degree) @ self.coef
-
-    def sd(self, u: np.ndarray) -> np.ndarray:
-        return np.exp(features(u, "linear") @ self.log_sd_coef)
-
-    def log_likelihood(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """(N,) log density of the vector y (m,) at each point of u (N, d)."""
-        z = (np.asarray(y, float)[None, :] - self.mean(u)) / (sd := self.sd(u))
-        inv = np.linalg.inv(self.corr)
-        _, logdet = np.linalg.slogdet(self.corr)
-        quad = np.einsum("ni,ij,nj->n", z, inv, z)
-        return -0.5 * quad - np.log(sd).sum(axis=1) - 0.5 * logdet
-
-
-def weighted_quantile(x: np.ndarray, w: np.ndarray, q) -> np.ndarray:
-    """Quantiles q (0..1) of x under weights w (the weighted empirical distribution)."""
-    order = np.argsort(x)
-    x, w = x[order], w[order]
-    cdf = (np.cumsum(w) - 0.5 * w) / w.sum()
-    return np.interp(q, cdf, x)
-
-
-def posterior_weights(surrogate: Surrogate, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Normalised importance weights of prior points u (N, d) for the observed vector y."""
-    ll = surrogate.log_likelihood(u, y)
-    w = np.exp(ll - ll.max())
-    return w / w.sum()
-
-
-def effective_sample_size(w: np.ndarray) -> float:
-    return float(1.0 / np.sum(w**2))
-
-
 def prior_points(n: int, seed: int) -> np.ndarray:
     from scipy.stats import qmc
 
@@ -446,10 +365,11 @@ def run_calibration(
         "posterior": posterior,
         "predictive": numbers,
         "sensitivity": sensitivity(surrogate, median_u, w, prior),
-        "shipped": protocol_setting(base, values_at(median_u)),
+        "shipped": (setting := protocol_setting(base, values_at(median_u))),
     }
     atomic_write_text(out / "calibration.json", json_text(result))
-    atomic_write_text(out / "predictive.json", json_text(packaged(result)))
+    shipped = cell_protocol(base, setting)
+    atomic_write_text(out / "predictive.json", json_text(packaging.packaged(result, shipped)))
     import pandas as pd
 
     atomic_write_text(out / "posterior.csv", pd.DataFrame(posterior).to_csv(index=False))
@@ -494,12 +414,30 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+SHIPPED_DIGITS = 3  # significant digits of a shipped value (the posterior is far wider)
+
+
+def _rounded(x: float) -> float:
+    return float(f"{x:.{SHIPPED_DIGITS}g}")
+
+
 def protocol_setting(base: Protocol, values: dict[str, float]) -> dict[str, object]:
-    """The protocol keys and values the parameters set (for the shipped protocol file)."""
+    """The protocol keys and values the parameters set, each rounded to `SHIPPED_DIGITS`
+    significant digits: what the shipped protocol file holds (and `predictive.json` records
+    the hash of). k1 is rounded down where rounding would give complex roots (k1 > k2²/4)."""
     p = protocol_at(base, values).to_dict()
     keys = {"control": ("cbf_k1", "cbf_k2", "haptic_gain_n_per_mps2"),
             "trial": ("crash_speed_mps",), "pilot": tuple(p["pilot"])}  # fmt: skip
-    return {f"{s}.{k}": p[s][k] for s, names in keys.items() for k in names}
+    out: dict[str, object] = {
+        f"{s}.{k}": [_rounded(v) for v in p[s][k]] if isinstance(p[s][k], list)
+        else _rounded(p[s][k])
+        for s, names in keys.items() for k in names
+    }  # fmt: skip
+    k1, k2 = float(out["control.cbf_k1"]), float(out["control.cbf_k2"])  # type: ignore[arg-type]
+    while k1 > k2 * k2 / 4:
+        k1 = _rounded(k1 - 10 ** (math.floor(math.log10(k1)) - SHIPPED_DIGITS + 1))
+    out["control.cbf_k1"] = k1
+    return out
 
 
 def sensitivity(surrogate: Surrogate, u: np.ndarray, w: np.ndarray, prior: np.ndarray) -> dict:
@@ -526,17 +464,3 @@ def _untransform(name: str, v: float) -> float:
     if name.startswith("F_"):
         return math.expm1(v)
     return v
-
-
-def packaged(result: dict) -> dict:
-    """The posterior-predictive summary `replication.csv` reads (hsastudy/paper_predictive.json)."""
-    return {
-        "note": "the posterior predictive of whole 12-participant studies (hsastudy calibrate)",
-        "budget": result["budget"],
-        "predictive_studies": result["predictive_studies"],
-        "seed": result["seed"],
-        "numbers": {
-            r["number"]: {k: r[k] for k in ("paper", "p05", "p50", "p95", "percentile")}
-            for r in result["predictive"]
-        },  # fmt: skip
-    }

@@ -170,13 +170,17 @@ def run_demo(
     from hsastudy.analysis.paper import draw_paper_figures
     from hsastudy.analysis.report import write_report
     from hsastudy.analysis.trial_table import collect_trials
+    from hsastudy.batch import predictive
 
     root = out_dir / "participants"
     _claim_demo_folder(out_dir, protocol, participants, seed)
     flown = run_synthetic_study(protocol, root, participants, seed, workers, progress)
     trials, _ = collect_trials(root, out_dir / ".cache" / "metrics.json")
     answer_synthetic_surveys(protocol, root, trials, seed)
-    summary = analyse(root, out_dir, list(protocol.condition_names))
+    # (the shipped posterior predictive only where it was computed for this protocol, pilot
+    # and engine: otherwise replication.csv's pp columns are empty and say why)
+    applies = predictive.check(protocol)
+    summary = analyse(root, out_dir, list(protocol.condition_names), predictive=applies)
     draw_paper_figures(out_dir, out_dir / "figures", "synthetic")
     write_report(summary, out_dir / "figures", out_dir / "report.html", "synthetic")
     return {"flown": flown, "summary": summary}

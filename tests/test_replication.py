@@ -10,6 +10,7 @@ from scipy import stats as sps
 
 from hsastudy.analysis.replication import (
     BY_CONSTRUCTION_VERDICTS,
+    Predictive,
     SAFE_FAILURES,
     failure_pattern_holds,
     paper_findings,
@@ -165,6 +166,7 @@ def test_what_is_not_reproduced_says_why():
             disagreement={"error": "not testable: zero variance"},
         ),
         modelled_surveys=True,
+        predictive=Predictive({}),  # (none, and no reason: the notes alone)
     ).set_index("finding")
     assert table.loc["v_avg", "reproduced"] == "no"
     assert table.loc["v_avg", "note"] == "significant here, not in the paper"

@@ -20,7 +20,12 @@ import pandas as pd
 from hsastudy.analysis import formatting, kinds, stats
 from hsastudy.analysis.logindex import AnalysisMemo, write_if_changed
 from hsastudy.analysis.metrics import TASK_MEASURES
-from hsastudy.analysis.replication import equivalence_bounds, replication_table
+from hsastudy.analysis.replication import (
+    Predictive,
+    equivalence_bounds,
+    predictive_for,
+    replication_table,
+)
 from hsastudy.analysis.trial_table import collect_trials
 from hsastudy.errors import HsaStudyError
 from hsastudy.study.workspace import Workspace, json_text
@@ -268,6 +273,7 @@ def analyse(
     progress: Callable[[int, int], None] | None = None,
     mixed_protocols: bool = False,
     kind: str | None = None,
+    predictive: Predictive | None = None,
 ) -> dict:
     """Write trials.csv, failures.csv, means.csv, stats.json/.md/.tex and replication.csv (the
     paper's findings against this study); return the summary.
@@ -275,12 +281,15 @@ def analyse(
     Logs made under different protocols are refused unless mixed_protocols; a log that fails its
     checks (`attempts.assess`) is excluded and named in trials.csv and the summary.
     kind: which participants (`kinds.choose`: None the real ones, "synthetic", or "all").
+    predictive: the shipped posterior predictive as it applies to this study
+    (`batch.predictive.check`, which also compares the pilot and the engine); None: as the
+    trials' protocol hash says (`replication.predictive_for`).
     """
     with one_blas_thread():
-        return _analyse(root, out, conditions, progress, mixed_protocols, kind)
+        return _analyse(root, out, conditions, progress, mixed_protocols, kind, predictive)
 
 
-def _analyse(root, out, conditions, progress, mixed_protocols, kind) -> dict:
+def _analyse(root, out, conditions, progress, mixed_protocols, kind, predictive) -> dict:
     trials, cache_info = collect_trials(root, out / ".cache" / "metrics.json", progress)
     if trials.empty:
         raise HsaStudyError(f"no trial logs under {root}/*/trials/")
@@ -299,13 +308,16 @@ def _analyse(root, out, conditions, progress, mixed_protocols, kind) -> dict:
         kinds.select(t[t["participant"].isin(present)], selection)
         for t in survey_tables(root, conditions)
     )
+    if predictive is None:
+        predictive = predictive_for(trials.loc[trials["used"], "protocol_hash"].dropna())
     inputs = {"trials": trials, "tlx": tlx, "post": post, "rankings": ranks}
     texts = {f"{name}.csv": table.to_csv(index=False) for name, table in inputs.items()}
-    keyed = {**texts, "participants": json_text(selection.record(present))}
+    keyed = {**texts, "participants": json_text(selection.record(present)),
+             "predictive": json_text([predictive.numbers, predictive.stale])}  # fmt: skip
     memo = AnalysisMemo(out / ".cache" / "analysis.json", keyed, conditions)
     found = memo.load()
     if found is None:
-        found = _statistics(trials, tlx, post, ranks, conditions, selection)
+        found = _statistics(trials, tlx, post, ranks, conditions, selection, predictive)
         memo.save(*found)
     outputs, summary = found
     summary = {**summary, "cache": {**cache_info, "statistics_reused": memo.hit}}
@@ -316,7 +328,9 @@ def _analyse(root, out, conditions, progress, mixed_protocols, kind) -> dict:
     return summary
 
 
-def _statistics(trials, tlx, post, ranks, conditions, selection) -> tuple[dict[str, str], dict]:
+def _statistics(
+    trials, tlx, post, ranks, conditions, selection, predictive: Predictive
+) -> tuple[dict[str, str], dict]:
     """({file name: text} of the derived tables and reports, the summary without "cache")."""
     fails = kinds.select(failures(trials, conditions), selection)
     means = kinds.select(participant_means(trials), selection)
@@ -332,9 +346,10 @@ def _statistics(trials, tlx, post, ranks, conditions, selection) -> tuple[dict[s
         "protocols": sorted(trials.loc[trials["used"], "protocol_hash"].dropna().unique()),
         "conditions": conditions,
         "participants": selection.record(trials.loc[trials["used"], "participant"]),
+        "predictive_stale": predictive.stale,
     }
     synthetic = selection.label != ParticipantKind.REAL
-    replication = replication_table(summary, modelled_surveys=synthetic)
+    replication = replication_table(summary, synthetic, predictive)
     summary["replication"] = replication.to_dict("records")
     every = {
         **results,

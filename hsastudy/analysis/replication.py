@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 
 import pandas as pd
@@ -141,29 +142,74 @@ def equivalence_bounds() -> dict[str, float]:
             if "equivalence_bound" in f}  # fmt: skip
 
 
-def shipped_predictive() -> dict[str, dict]:
-    """{number: {"paper", "p05", "p50", "p95", "percentile"}}: the posterior predictive of whole
-    synthetic studies under the calibrated population (hsastudy/paper_predictive.json, written
-    by `hsastudy calibrate`), or {} where none is shipped."""
+COMPUTED_FOR_KEYS = ("protocol", "pilot", "engine")  # what a predictive must match to be shown
+
+
+@dataclass(frozen=True)
+class Predictive:
+    """The shipped posterior predictive as it applies to one study: numbers {number: {"paper",
+    "p05", "p50", "p95", "percentile"}}, or {} and `stale`, the one-line reason why not."""
+
+    numbers: dict[str, dict]
+    stale: str = ""
+
+
+def packaged_predictive() -> dict | None:
+    """hsastudy/paper_predictive.json as written by `hsastudy calibrate` (None: none shipped)."""
     path = resources.files("hsastudy").joinpath(PREDICTIVE)
     if not path.is_file():
-        return {}
-    return json.loads(path.read_text("utf-8"))["numbers"]
+        return None
+    return json.loads(path.read_text("utf-8"))
+
+
+def predictive_for(
+    protocol_hashes, pilot_hash: str | None = None, engine: str | None = None
+) -> Predictive:
+    """The shipped predictive for a study whose trials were flown under protocol_hashes
+    (`Protocol.hash`), and where known its pilot hash and `batch.predictive.engine_fingerprint`:
+    its numbers only if every one given is the one it was computed for (`COMPUTED_FOR_KEYS`)."""
+    shipped = packaged_predictive()
+    if shipped is None:
+        return Predictive({}, f"no posterior predictive is shipped ({PREDICTIVE})")
+    recorded = shipped.get("computed_for") or {}
+    if any(k not in recorded for k in COMPUTED_FOR_KEYS):
+        return Predictive({}, f"{PREDICTIVE} does not record what it was computed for")
+    hashes = sorted(set(protocol_hashes))
+    if len(hashes) != 1:
+        why = f"{len(hashes)} protocols" if hashes else "no trials"
+        return Predictive({}, f"the posterior predictive is for one protocol, this study has {why}")
+    given = {"protocol": hashes[0], "pilot": pilot_hash, "engine": engine}
+    for key in COMPUTED_FOR_KEYS:
+        if given[key] is not None and given[key] != recorded[key]:
+            what = {
+                "protocol": "protocol",
+                "pilot": "synthetic pilot's parameters",
+                "engine": "engine (a short simulation flies differently: it is stale)",
+            }[key]
+            return Predictive({}, (
+                f"the shipped posterior predictive was computed for another {what} "
+                f"({recorded[key][:12]}, here {given[key][:12]}); `hsastudy calibrate` makes "
+                "one for this (docs/calibration.md)"))  # fmt: skip
+    return Predictive(shipped["numbers"])
 
 
 def _np2(F: float, df1: float, df2: float) -> float:
     return F * df1 / (F * df1 + df2)
 
 
-def _numbers(name: str, predictive: dict) -> dict:
-    """The posterior-predictive columns of one number."""
-    pp = predictive.get(name)
+def _numbers(name: str, predictive: Predictive) -> dict:
+    """The posterior-predictive columns of one number; where the predictive does not apply,
+    none, and the note says why."""
+    pp = predictive.numbers.get(name)
     if not pp:
-        return {}
+        return {"note_pp": f"no posterior-predictive columns: {predictive.stale}"} if (
+            predictive.stale) else {}  # fmt: skip
     return {"pp_p05": pp["p05"], "pp_p95": pp["p95"], "pp_percentile": pp["percentile"]}
 
 
-def _failure_rows(f: dict, summary: dict, conditions: list[str], predictive: dict) -> list[dict]:
+def _failure_rows(
+    f: dict, summary: dict, conditions: list[str], predictive: Predictive
+) -> list[dict]:
     """One row per condition's failure count: NA > HSC > 0 is the participants' pattern; SA and
     HSA at 0 hold by construction (the filter), reported but not evidence."""
     by = {r["condition"]: r for r in summary["failures"]}
@@ -193,14 +239,19 @@ def _failure_rows(f: dict, summary: dict, conditions: list[str], predictive: dic
     return rows
 
 
-def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
+def replication_table(
+    summary: dict, modelled_surveys: bool, predictive: Predictive | None = None
+) -> pd.DataFrame:
     """One row per finding of the paper, judged on an analysis summary (`analysis.analyse`); the
     failures one row per condition. Numeric columns: the paper's value and ours (a count, or
     F), the posterior-predictive 5-95 % range and the percentile of the paper's value
-    (`shipped_predictive`), partial η² (paper and ours) and generalised η² (ours: the paper's
-    F and df do not determine it), and for a "no difference" the equivalence test (TOST)."""
+    (`predictive`; by default the shipped one where it was computed for the summary's protocol,
+    `predictive_for`; where it does not apply, those columns are empty and the note says why),
+    partial η² (paper and ours) and generalised η² (ours: the paper's F and df do not
+    determine it), and for a "no difference" the equivalence test (TOST)."""
     conditions = summary["conditions"]
-    predictive = shipped_predictive()
+    if predictive is None:
+        predictive = predictive_for(summary.get("protocols", []))
     rows = []
     groups = {"task": summary["measures"], "tlx": summary.get("tlx", {}),
               "post": summary.get("post", {})}  # fmt: skip
@@ -272,4 +323,7 @@ def replication_table(summary: dict, modelled_surveys: bool) -> pd.DataFrame:
             "no data" if ours == "no data" else "not testable")  # fmt: skip
         rows.append({"finding": f["id"], "paper": paper, "ours": ours, "reproduced": verdict,
                      "evidence": evidence, **extra, "note": note})  # fmt: skip
+    for row in rows:  # (where the predictive does not apply: why, at the end of the note)
+        if why := row.pop("note_pp", ""):
+            row["note"] = f"{row['note']}; {why}" if row.get("note") else why
     return pd.DataFrame(rows, columns=COLUMNS)

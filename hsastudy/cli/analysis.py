@@ -83,7 +83,8 @@ def analyze(
 
 
 def print_summary(summary: dict) -> None:
-    """Failures, the task measures' rANOVA and the questionnaires', as rich tables."""
+    """Failures, the task measures' rANOVA and the questionnaires', as rich tables; and why
+    replication.csv has no posterior-predictive columns, where it has none."""
     from hsastudy.analysis.analyze import TASK_MEASURES
     from hsastudy.analysis.formatting import f_text, p_value, stars
 
@@ -144,6 +145,8 @@ def print_summary(summary: dict) -> None:
         out.print(f"{len(summary['excluded'])} attempt(s) excluded:")
         for e in summary["excluded"][:10]:
             out.print(f"  {escape(e['file'])}: {e['status']} — {escape(str(e['reason']))}")
+    if summary.get("predictive_stale"):
+        err.print(f"[yellow]replication.csv:[/] {escape(summary['predictive_stale'])}")
 
 
 MAX_TABLE_BYTES = 256 * 2**20  # ours: a study's tables are kilobytes to a few megabytes

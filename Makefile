@@ -61,10 +61,17 @@ bench: .venv-bench/.installed
 
 # The evidence behind the shipped free parameters (docs/calibration.md): the simulation-based
 # calibration of the synthetic population, the crash speed, Kf and the CBF gains (`hsastudy
-# calibrate`, ~30 min on 2 shared cores), then the gains sweeps of the filter section.
+# calibrate`, ~11 min on 2 shared cores), the sweeps at the shipped values, then the gains sweeps
+# of the filter section.
 CAL := .venv/bin/hsastudy sweep --seed 7
 calibration: install
-	.venv/bin/hsastudy calibrate --budget 400 --seed 1 --out results/calibration/sbi
+	.venv/bin/hsastudy calibrate --budget 400 --seed 1 --workers 2 --out results/calibration/sbi
+	.venv/bin/hsastudy sweep --seed 11 --workers 1 --out results/calibration/shipped --seeds 40 \
+	  --set control.cbf_k1=123
+	.venv/bin/hsastudy sweep --seed 11 --workers 1 --out results/calibration/crash --seeds 20 \
+	  --set trial.crash_speed_mps=0.96,1.6
+	.venv/bin/hsastudy sweep --seed 11 --workers 1 --out results/calibration/learning --seeds 20 \
+	  --set 'pilot.learning=[0.0,0.0]'
 	$(CAL) --out results/calibration/gains --seeds 10 \
 	  --set control.cbf_k1=36,64,100,144 --set control.cbf_k2=12,16,20,24
 	$(CAL) --out results/calibration/gains_low --seeds 10 \

@@ -120,3 +120,13 @@ def test_the_shipped_setting_is_rounded_and_keeps_real_roots(protocol):
             k1, k2 = setting["control.cbf_k1"], setting["control.cbf_k2"]
             assert k1 <= k2 * k2 / 4 and float(f"{k2:.3g}") == k2
             cell_protocol(protocol, setting)  # (valid)
+
+
+def test_the_report_shows_the_percentile_and_its_range_or_nothing():
+    from hsastudy.analysis.report import _number, _predictive_cell
+
+    row = {"pp_percentile": 54.06, "pp_p05": 12.0, "pp_p95": 36.04}
+    assert _predictive_cell(row) == "54 (12 – 36)"
+    assert _predictive_cell({"pp_percentile": float("nan")}) == ""
+    assert _predictive_cell({}) == ""
+    assert _number(None, "g") == "" and _number("x", "g") == "" and _number(0.5, ".2f") == "0.50"

@@ -93,11 +93,12 @@ def _haptic_part(protocol, layout, times, samples, condition: str, dt_s: float):
 
 def test_the_haptic_part_depends_on_the_rate_as_documented(protocol, recordings):
     """docs/calibration.md ("The control rate"): the haptic part of the force (and so the
-    disagreement) of a 1 kHz HSA recording flown at 1 kHz is 0.67 of its value at 100 Hz
-    (0.47 on a second recording), not within 10 %: the filter at 100 Hz holds its input for
-    10 ms and acts on more ticks (active share 0.043 -> 0.029 here)."""
+    disagreement) of a 1 kHz HSA recording flown at 1 kHz is 0.72 of its value at 100 Hz
+    (0.53 on a second recording), not within 10 %: the filter at 100 Hz holds its input for
+    10 ms and acts on more ticks (active share 0.034 -> 0.030 here). Measured at the shipped
+    values of the calibration (k1, k2 = 123, 23.1; Kf 0.0145)."""
     layout, times, samples = recordings[0]  # flown closed loop under HSA
     slow, active_slow = _haptic_part(protocol, layout, times, samples, "HSA", 0.01)
     fast, active_fast = _haptic_part(protocol, layout, times, samples, "HSA", 0.001)
-    assert fast / slow == pytest.approx(0.67, abs=0.03)
+    assert fast / slow == pytest.approx(0.72, abs=0.03)
     assert active_fast < active_slow

@@ -10,8 +10,8 @@ from scipy import stats as sps
 
 from hsastudy.analysis.replication import (
     BY_CONSTRUCTION_VERDICTS,
-    Predictive,
     SAFE_FAILURES,
+    Predictive,
     failure_pattern_holds,
     paper_findings,
     replication_table,

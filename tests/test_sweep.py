@@ -103,7 +103,7 @@ def test_sweep_command(protocol_with, tmp_path):
     small = protocol_with(design__trials_per_condition=1)
     protocol = protocol_mod.load(small)
     out = tmp_path / "sweep"
-    # (k1 = 144 > k2²/4 for the shipped k2 = 22.3: complex roots, refused)
+    # (k1 = 144 > k2²/4 = 133 for the shipped k2 = 23.1: complex roots, refused)
     r = run_cli("sweep", "--set", "control.cbf_k1=4,16,144", "--seeds", "1", "--participants",
                 "4", "--workers", "1", "--out", out, "--protocol", small)  # fmt: skip
     assert r.exit_code == 0, r.output

@@ -122,19 +122,20 @@ def report_markdown(summary: dict, figures_rel: Path, kind: str) -> str:
     if replication:
         lines += ["## Replication of the paper's findings", ""]
         lines += _table(
-            ["finding", "paper", "ours", "reproduced", "evidence", "note"],
+            ["finding", "paper", "ours", "reproduced", "evidence", "by construction",
+             "paper's percentile (posterior predictive 5–95 %)", "η²p paper / ours",
+             "TOST (bound, p)", "note"],
             [
-                [
-                    r["finding"],
-                    r["paper"],
-                    r["ours"],
-                    r["reproduced"],
-                    r["evidence"],
-                    r.get("note") or "",
-                ]
+                [r["finding"], r["paper"], r["ours"], r["reproduced"], r["evidence"],
+                 r.get("by_construction") or "", _predictive_cell(r),
+                 " / ".join(_number(r.get(k), ".2f") for k in ("np2_paper", "np2_ours")
+                            if _number(r.get(k), ".2f")),
+                 (f"±{_number(r.get('tost_bound'), 'g')}, p = {_number(r.get('tost_p'), '.3g')}"
+                  if _number(r.get("tost_p"), "g") else ""),
+                 r.get("note") or ""]
                 for r in replication
             ],
-        )
+        )  # fmt: skip
     lines += ["## Failures", ""]
     lines += _table(
         ["condition", "failed trials (crashes)", "time-outs"],
@@ -238,3 +239,20 @@ def write_report(summary: dict, figures_dir: Path, path: Path, kind: str) -> Pat
     atomic_write_text(path.with_suffix(".md"), md)
     atomic_write_text(path.with_suffix(".html"), render_html(md))
     return path.with_suffix(".html")
+
+
+def _number(x, spec: str) -> str:
+    """x formatted, or "" for a missing value (None, NaN, not a number)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return ""
+    return "" if v != v else format(v, spec)
+
+
+def _predictive_cell(row: dict) -> str:
+    """The paper's value's percentile among whole synthetic studies, with their 5–95 % range."""
+    pct = _number(row.get("pp_percentile"), ".0f")
+    if not pct:
+        return ""
+    return f"{pct} ({_number(row.get('pp_p05'), '.3g')} – {_number(row.get('pp_p95'), '.3g')})"

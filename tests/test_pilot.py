@@ -119,7 +119,14 @@ def test_the_compiled_pilot_is_the_reference_pilot(protocol):
 def test_skills_are_seeded_and_differ(protocol):
     a, b = draw_skill(protocol, 1), draw_skill(protocol, 2)
     assert a == draw_skill(protocol, 1) and a != b
-    assert a.for_trial(1) == a and a.for_trial(16).speed_mps > a.speed_mps
+    assert a.for_trial(1) == a
+    # practice: speed x (1 + learning x (trial - 1)); a drawn learning is clipped at 0 (no
+    # forgetting), so some pilots (about 3 % at the shipped 0.0259 ± 0.0142; seed 1) never learn
+    skills = [draw_skill(protocol, s) for s in range(1, 41)]
+    for k in skills:
+        assert k.learning >= 0
+        assert k.for_trial(16).speed_mps == pytest.approx(k.speed_mps * (1 + 15 * k.learning))
+    assert sum(k.learning > 0 for k in skills) >= 35
 
 
 def _mini_study(seed: int, participants: int = 2, trials: int = 3):

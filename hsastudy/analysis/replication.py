@@ -24,8 +24,10 @@ there is built in, not evidence.
 Beside each F: partial η² (the paper's from its F and df; ours) and our generalised η²; for
 V_avg, the paper's "no difference", a TOST equivalence test at the bound the findings file
 states; for the task numbers, where `hsastudy calibrate` has shipped its posterior predictive
-(`paper_predictive.json`), the 5-95 % range of whole synthetic studies and the percentile of the
-paper's value in it.
+(`paper_predictive.json`) and it was computed for this study's protocol (`predictive_for`; the
+file records its protocol, pilot and engine fingerprint, `batch.predictive`), the 5-95 % range of
+whole synthetic studies and the percentile of the paper's value in it; where it was not, those
+columns are empty and the note says why.
 """
 
 from __future__ import annotations

@@ -239,6 +239,11 @@ def calibrate(
         f"{result['effective_sample_size']:.0f}): {escape(str(out_dir / 'calibration.json'))}, "
         "posterior.csv, predictive.csv, predictive.json"
     )
+    out.print(
+        "to ship it: predictive.json as hsastudy/paper_predictive.json and calibration.json's "
+        '"shipped" values into the protocol (docs/calibration.md); the predictive is shown only '
+        "for that protocol and this engine"
+    )
 
 
 def _dts_option(text: str) -> tuple[float, ...]:

@@ -3,7 +3,7 @@
 A log written by the runner carries its metrics in a summary record (`MetricsSummary`,
 computed from the very ticks it logs, when it closes), so `analyze` need not decode 2,000
 ticks a log; the summary is used only in a whole, undamaged log (every CRC checked) and only
-when it was computed by this very module (`metrics_code`), else the metrics are computed from
+when it was computed by this very code (`metrics_code`), else the metrics are computed from
 the ticks again (`stored_metrics`).
 
 Only ticks of the trial proper count: from the first tick with a non-zero desired velocity

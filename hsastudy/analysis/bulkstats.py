@@ -31,7 +31,7 @@ import numpy as np
 from scipy import special
 from scipy import stats as sps
 
-from hsastudy.analysis.stats import ALPHA, MAX_ABS_VALUE
+from hsastudy.analysis.thresholds import ALPHA, MAX_ABS_VALUE
 
 NEAR_CRITICAL = 1e-6  # |q / q_crit − 1| below which the decision is taken on p itself
 

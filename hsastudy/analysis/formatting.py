@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 
-ALPHA = 0.05  # stats.ALPHA (tested equal): kept here so that formatting needs no statistics library
+from hsastudy.analysis.thresholds import ALPHA
+
 DASH = "–"
 MAX_DECIMALS = 6
 

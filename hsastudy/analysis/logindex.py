@@ -143,8 +143,8 @@ def write_if_changed(path: Path, text: str) -> None:
 
 
 MEMO_VERSION = 1
-ANALYSIS_CODE = ("analyze", "trial_table", "stats", "lmm", "formatting", "replication", "metrics",
-                 "logindex")  # fmt: skip
+ANALYSIS_CODE = ("analyze", "trial_table", "stats", "thresholds", "lmm", "formatting",
+                 "replication", "metrics", "logindex")  # fmt: skip
 
 
 LIBRARIES = ("numpy", "scipy", "pandas", "pingouin")  # whose versions the statistics depend on

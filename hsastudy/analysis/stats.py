@@ -35,13 +35,13 @@ import warnings
 
 import numpy as np
 import pandas as pd
+import pingouin as pg
 from scipy import stats as sps
 
+from hsastudy.analysis.thresholds import ALPHA, MAX_ABS_VALUE
 from hsastudy.errors import HsaStudyError
 
-ALPHA = 0.05
 OMNIBUS_CORRECTION = "Greenhouse-Geisser"  # ours: which corrected p decides the omnibus
-MAX_ABS_VALUE = 1e150  # a sum of squares of larger values overflows a float
 
 
 class NotTestable(HsaStudyError):
@@ -122,8 +122,6 @@ def rm_anova(wide: pd.DataFrame, dropped: list[dict] | None = None) -> dict:
             "not testable: zero residual variance (every subject differs between the "
             "conditions by exactly the same amounts)"
         )
-    import pingouin as pg  # (here: it imports matplotlib, 2.3 s of a power worker's start-up)
-
     with warnings.catch_warnings():  # pingouin 0.7 on pandas 3 warns about its own internals
         warnings.filterwarnings("ignore", message="The inplace keyword")
         warnings.filterwarnings("ignore", category=RuntimeWarning)  # NaN checked below

@@ -186,3 +186,11 @@ def test_a_summary_that_fails_leaves_the_log_whole(tmp_path):
             assert log.metadata["hsa.count"] == {"ticks": 3, "pos": [[3.1, 7.4999999999]] * 3}
         else:
             assert "hsa.count" not in log.metadata
+    # a tick whose kept value is not a number: logged as ever, and no summary at all
+    path = tmp_path / "odd.mcap"
+    with TrialLogWriter(path, {"layout": layout}, 0.01, summarize=counting) as w:
+        w.tick(_tick(t_s=0.0))
+        w.tick(_tick(t_s=None))
+        w.tick(_tick(t_s=0.02))
+    log = read_trial(path, with_ticks=False)
+    assert log.complete and "hsa.count" not in log.metadata

@@ -17,6 +17,7 @@ import os
 import struct
 import time
 import zlib
+from array import array
 from collections.abc import Callable, Collection
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -61,7 +62,13 @@ class TrialLogWriter:
         last (`analysis.metrics.summary_record`: the trial's metrics, so `analyze` need not
         decode the ticks); a summary that fails is left out, never the log."""
         self._summarize = summarize
-        self._ticks: list[Tick] | None = [] if summarize is not None else None
+        # what the summary reads of each tick, kept compactly as it is logged (a float per
+        # value, ~100 bytes a tick: a 1 kHz trial of 120 s keeps 13 MB, not its Tick objects)
+        fields = getattr(summarize, "fields", None)
+        self._kept = [(name, width) for name, (_, width) in TICK_ARRAYS.items()
+                      if fields is None or name in fields]  # fmt: skip
+        self._values: array | None = array("d") if summarize is not None else None
+        self._status: list[str] = []
         self._trial = trial
         if isinstance(output, str | os.PathLike):
             self._stream: IO[bytes] = open(output, "wb")  # noqa: SIM115
@@ -107,8 +114,11 @@ class TrialLogWriter:
         wall_s, sample_age_s).
         """
         self.encoder.tick(tick, extra, ns)
-        if self._ticks is not None:
-            self._ticks.append(tick)
+        if self._values is not None:
+            try:
+                self._keep(tick)
+            except (TypeError, ValueError):  # (a value that is not a number: no summary, ever)
+                self._values, self._status = None, []
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
 
@@ -123,22 +133,35 @@ class TrialLogWriter:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
-        if self._summarize is not None and self._ticks:
-            self._write_summary(self._summarize, self._ticks)
+        if self._summarize is not None and self._status:
+            self._write_summary(self._summarize)
         self._w.finish()
         if self._own:
             self._stream.close()
 
-    def _write_summary(self, summarize, ticks: list[Tick]) -> None:
-        fields = getattr(summarize, "fields", None)
-        wanted = (lambda name: True) if fields is None else fields.__contains__
-        arrays = {}
-        for name, (dtype, width) in TICK_ARRAYS.items():
-            if wanted(name):
-                values: np.ndarray = np.array([getattr(t, name) for t in ticks], dtype=dtype)
-                arrays[name] = values.reshape((len(ticks),) if width == 1 else (len(ticks), width))
-        status = [str(t.solver_status) for t in ticks]
-        log = TrialLog(getattr(self._stream, "name", ""), self._trial, arrays, status, [], True)
+    def _keep(self, tick: Tick) -> None:
+        values = self._values
+        assert values is not None
+        for name, width in self._kept:
+            if width == 1:
+                values.append(getattr(tick, name))
+            else:
+                values.extend(getattr(tick, name))
+        self._status.append(str(tick.solver_status))
+
+    def _write_summary(self, summarize) -> None:
+        """The kept values as the reader's arrays (each value a float: the ticks' ints and bools
+        come back exactly), handed to summarize; its record written."""
+        n = len(self._status)
+        assert self._values is not None
+        table = np.frombuffer(self._values, dtype=np.float64).reshape(n, -1)
+        arrays, column = {}, 0
+        for name, width in self._kept:
+            block: np.ndarray = table[:, column : column + width].astype(TICK_ARRAYS[name][0])
+            arrays[name] = block[:, 0] if width == 1 else block
+            column += width
+        log = TrialLog(getattr(self._stream, "name", ""), self._trial, arrays, self._status, [],
+                       True)  # fmt: skip
         try:
             name, data = summarize(log)
         except Exception:  # noqa: BLE001  (the log matters, not its summary: analyze reads ticks)

@@ -2,7 +2,8 @@
 
 A trial here is flown by `kernel_pilot.fly_synthetic` (one compiled loop: the same engine and pilot
 steps as a logged `hsastudy run`, so the same trial, bit for bit) and returns the metrics row
-`analysis.log_metrics` would give for its log. A study is the real design: Williams-square
+`analysis.metrics.log_metrics` gives for its log (the same accumulator, `kernel_metrics`: the
+same numbers). A study is the real design: Williams-square
 block orders, every participant's skill drawn from the protocol's pilot population, one fresh
 layout per trial, all from one study seed (`study_seeds`), so any single study can be flown again
 and logged with `hsastudy demo --seed`. Pure library code: no file or terminal I/O.

@@ -127,7 +127,7 @@ for seed in (100, 101):
         ticks = Ticks()
         engine = sim.Engine(p, layout, p.condition(cond))
         sim.fly(engine, SyntheticPilot(p, layout, skill, seed), (ticks,))
-        out.append([repr(row), ticks.digest.hexdigest()])
+        out.append([repr(sorted(row.items())), ticks.digest.hexdigest()])
 print(json.dumps(out))
 """
 REVERSED = """
@@ -148,7 +148,8 @@ A.FINGERPRINT = A.fingerprint([getattr(A, n) for n in ("FILTER_PARAMS", "ENGINE_
 @pytest.mark.slow
 def test_every_array_declared_in_reverse_flies_the_same_trials_bit_for_bit(tmp_path):
     """Each kernel compiled afresh (a cache of its own) with every declaration reversed: the
-    same ticks, events and metrics rows as the shipped order, bit for bit."""
+    same ticks, events and metrics rows as the shipped order, bit for bit (a row's keys come
+    in the declared order: `test_the_metrics_are_the_rows_fields_in_its_order` pins it)."""
     import json
     import os
     from pathlib import Path
@@ -161,3 +162,21 @@ def test_every_array_declared_in_reverse_flies_the_same_trials_bit_for_bit(tmp_p
                              capture_output=True, text=True, check=True)  # fmt: skip
         results.append(json.loads(out.stdout))
     assert results[0] == results[1] and len(results[0]) == 4
+
+
+def test_the_fingerprint_changes_with_any_field_or_any_kernels_source(tmp_path):
+    """A kernel is compiled with the code of the kernels it calls (numba caches it on its own
+    file only): an edit of any kernel file, or of any declaration, is a new fingerprint."""
+    sources = [tmp_path / name for name in ("a.py", "b.py")]
+    for path in sources:
+        path.write_text("def f():\n    return 1\n")
+    first = arrays.fingerprint(arrays.LAYOUTS, sources)
+    assert arrays.fingerprint(arrays.LAYOUTS, sources) == first
+    sources[1].write_text("def f():\n    return 2\n")
+    assert arrays.fingerprint(arrays.LAYOUTS, sources) != first
+    state = arrays.PILOT_STATE
+    wider = arrays.ArrayLayout(state.title, *state.slots[:-1], arrays.Slot("force", 3))
+    layouts = [wider if a is state else a for a in arrays.LAYOUTS]
+    assert arrays.fingerprint(layouts, sources) != arrays.fingerprint(arrays.LAYOUTS, sources)
+    engine = arrays.KERNEL_SOURCES[0].parent  # every compiled module of the engine is a source
+    assert {p.name for p in arrays.KERNEL_SOURCES} == {p.name for p in engine.glob("kernel*.py")}

@@ -9,10 +9,13 @@ fails at import. Names follow what they mirror: the engine state's those of
 `reference.ReferenceEngine`, a tick's outputs `records.Tick`'s fields, the metrics'
 `analysis.metrics` row keys.
 
-numba caches a compiled function keyed on its own source file alone, so a kernel compiled with
-an older declaration would load from the cache with the old indices frozen in: each kernel
-module calls `check_compiled` at import, which finds that case by `FINGERPRINT` and drops the
-module's cache. Plain Python: no numba here.
+numba caches a compiled function keyed on its own source file alone: a kernel compiled with an
+older declaration would load from the cache with the old indices frozen in, and a kernel that
+calls one of another file (`kernel_pilot.fly_synthetic` calls `kernel.engine_step`, which calls
+`kernel_filter.exact_filter`) keeps the callee's old code after that file changes. So each
+kernel module calls `check_compiled` at import, which finds either case by `FINGERPRINT` (of the
+declarations and of every kernel file's source) and drops the module's cache. Plain Python: no
+numba here.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -234,9 +238,23 @@ LAYOUTS = (FILTER_PARAMS, ENGINE_STATE, ENGINE_PARAMS, ENGINE_OUTPUT, PILOT_STAT
            METRICS_ACC, METRICS)  # fmt: skip
 
 
-def fingerprint(layouts: Sequence[ArrayLayout]) -> int:
-    """A number that changes whenever a field is added, removed, renamed, resized or moved."""
-    return zlib.crc32("|".join(a.signature() for a in layouts).encode())
+# The compiled modules (engine/), each compiled with the others' code and these declarations.
+KERNEL_SOURCES = tuple(
+    Path(__file__).with_name(name)
+    for name in ("kernel_filter.py", "kernel.py", "kernel_pilot.py", "kernel_metrics.py")
+)
+
+
+def fingerprint(layouts: Sequence[ArrayLayout], sources: Sequence[Path] = KERNEL_SOURCES) -> int:
+    """A number that changes whenever a field is added, removed, renamed, resized or moved, or
+    a kernel's source changes (a source that cannot be read counts as empty)."""
+    crc = zlib.crc32("|".join(a.signature() for a in layouts).encode())
+    for path in sources:
+        try:
+            crc = zlib.crc32(path.read_bytes(), crc)
+        except OSError:
+            pass
+    return crc
 
 
 FINGERPRINT = fingerprint(LAYOUTS)

@@ -9,7 +9,7 @@ same step functions, so a trial flown there is bit for bit the trial a logged ru
 Arrays (their fields: `arrays`): pilot state `ps` (PILOT_STATE), parameters `pp` (PILOT_PARAMS),
 the delay ring (d + 1, 5), legs as `leg_target` (L,), `leg_start` (L + 1,) offsets into
 `leg_points` (P, 2); the engine's arrays as in `kernel`. Compiled with `cache=True`; the indices
-compiled in are checked against their declaration at import (`arrays.check_compiled`).
+compiled in, and the code of the kernels called, are checked at import (`arrays.check_compiled`).
 """
 
 from __future__ import annotations

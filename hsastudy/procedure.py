@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.inputs.pilot_surveys import answer_surveys
 from hsastudy.logs.mcaplog import read_trial
 from hsastudy.runner import ParticipantRun, practice_flights
@@ -38,6 +39,7 @@ from hsastudy.study.surveys import SurveyStore, ranking_complete
 from hsastudy.vocab import AttemptStatus, Outcome
 
 JOURNAL_NAME = "session.jsonl"
+MAX_JOURNAL_BYTES = 16 * 2**20  # ours: a whole session is a few kilobytes
 
 
 class StepKind(StrEnum):
@@ -194,6 +196,7 @@ def _torn_tail(path: Path) -> int:
 def _read_lines(path: Path) -> list[dict]:
     """The journal's entries; a last line torn by a kill is left out, any other damage is an
     error naming the line."""
+    check_input_file(path, "a session journal", MAX_JOURNAL_BYTES)  # (a FIFO would block)
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:

@@ -212,3 +212,23 @@ def test_survey_import_and_stats_read_in_bounds(protocol, tmp_path, kind):
     if kind != "huge-field":  # (pandas reads a long field: it is a value, refused as a number)
         res = run_cli("stats", path, "--dv", "score", "--within", "c", "--subject", "s")
         _one_line(res, "not a regular file")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_a_study_file_that_is_a_fifo_or_a_device_is_named_not_read(damaged, kind):
+    """A manifest, schedule or session journal that is a FIFO hung every command; a link to
+    /dev/zero was read until the memory ran out (the kernel killed the command)."""
+
+    def plant(path):
+        path.unlink(missing_ok=True)
+        os.mkfifo(path) if kind == "fifo" else path.symlink_to("/dev/zero")
+
+    manifest = damaged.manifest_path("S01")
+    plant(manifest)
+    res = run_cli("verify", "--root", damaged.root)
+    assert res.exit_code == 1 and "manifest unreadable" in res.stdout.replace("\n", " ")
+    journal = damaged.participant_dir("S01") / "session.jsonl"
+    plant(journal)
+    _one_line(run_cli("session", "S01", "--root", damaged.root), "not a session journal")
+    plant(damaged.schedule_path("S01"))
+    _one_line(run_cli("run", "S01", "--root", damaged.root), "not a regular file")

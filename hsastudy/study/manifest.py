@@ -26,9 +26,12 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.study.workspace import atomic_write_text, fsync_dir, json_text
 
 FORMAT = 2
+MAX_MANIFEST_BYTES = 64 * 2**20  # ours: an entry is about 1 KiB; this is tens of thousands
 CLOSED, READMITTED, FOUND = "closed", "re-admitted", "found"  # how an entry was recorded
 
 
@@ -119,9 +122,13 @@ def _entry(name: str, raw, legacy: bool) -> Entry | str:
 def read_manifest(path: Path, participant: str) -> Manifest:
     """The manifest at path; never raises for a damaged one (see `Manifest.problems`)."""
     try:
+        if path.is_symlink() or path.exists():  # (a FIFO or /dev/zero would block or fill memory)
+            check_input_file(path, "a manifest", MAX_MANIFEST_BYTES)
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return Manifest(participant)
+    except HsaStudyError as exc:
+        return Manifest(participant, exists=True, problems=(f"manifest unreadable ({exc})",))
     except (OSError, UnicodeDecodeError) as exc:
         why = getattr(exc, "strerror", None) or type(exc).__name__
         return Manifest(participant, exists=True, problems=(f"manifest unreadable ({why})",))

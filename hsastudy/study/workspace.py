@@ -28,6 +28,7 @@ from functools import cached_property
 from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
+from hsastudy.infile import check_input_file
 from hsastudy.study.schedule import check_participant_id, participant_kind, schedule_problem
 
 SEXES = ("F", "M", "X")  # X: another answer or prefers not to say
@@ -84,7 +85,13 @@ def write_json(path: Path, data) -> None:
     atomic_write_text(path, json_text(data) + "\n")
 
 
+MAX_JSON_BYTES = 32 * 2**20  # ours: a study's JSON files (schedules, answers) are kilobytes
+
+
 def read_json(path: Path):
+    """A study file's JSON; a FIFO or a device (which would block or be read without end), a
+    folder, or a file over MAX_JSON_BYTES is one error naming it."""
+    check_input_file(path, "a JSON file", MAX_JSON_BYTES)
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:

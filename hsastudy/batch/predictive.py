@@ -7,7 +7,7 @@ before later engine changes and kept being shown). So the packaged file records,
 `computed_for` (`replication.COMPUTED_FOR_KEYS`):
 
 - `protocol`, `pilot`: the shipped protocol's hash and pilot hash (`Protocol.hash`, `pilot_hash`),
-  the protocol the calibration's posterior medians make (`calibrate.shipped_protocol`);
+  the protocol the calibration's posterior medians make (`calibrate.protocol_setting`);
 - `engine`: `engine_fingerprint` of that protocol, a digest of a short deterministic simulation
   (one synthetic participant's 16 trials): it changes when the engine, the filter, the pilot's
   code or the random streams change what a trial does, and not for a comment or a faster layout;

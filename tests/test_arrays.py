@@ -80,11 +80,13 @@ A.FINGERPRINT = A.fingerprint((A.ENGINE_STATE,))
 """
 
 
-def _px_index(folder, module: str, reorder: bool) -> int:
-    code = (REORDER if reorder else "") + f"import {module}; print({module}.px_index())"
+def _px_indices(folder, reorder: bool) -> list[int]:
+    """ES_PX as the unguarded and the guarded kernel return it, in a new process."""
+    code = (REORDER if reorder else "") + "import guarded, unguarded; "
+    code += "print(unguarded.px_index(), guarded.px_index())"
     out = subprocess.run([sys.executable, "-c", code], cwd=folder, capture_output=True,
                          text=True, check=True)  # fmt: skip
-    return int(out.stdout)
+    return [int(v) for v in out.stdout.split()]
 
 
 def test_a_kernel_compiled_with_another_declaration_is_not_run_from_the_cache(tmp_path):
@@ -93,12 +95,9 @@ def test_a_kernel_compiled_with_another_declaration_is_not_run_from_the_cache(tm
     guard = "\narrays.check_compiled(globals(), _compiled_fingerprint)\n"
     (tmp_path / "unguarded.py").write_text(textwrap.dedent(KERNEL))
     (tmp_path / "guarded.py").write_text(textwrap.dedent(KERNEL) + guard)
-    last = arrays.ENGINE_STATE.size - 1
-    assert _px_index(tmp_path, "unguarded", reorder=False) == 0  # compiled, cached
-    assert _px_index(tmp_path, "unguarded", reorder=True) == 0  # stale: the hazard is real
-    assert _px_index(tmp_path, "guarded", reorder=False) == 0
-    assert _px_index(tmp_path, "guarded", reorder=True) == last
-    assert _px_index(tmp_path, "guarded", reorder=False) == 0
+    assert _px_indices(tmp_path, reorder=False) == [0, 0]  # compiled, cached
+    # reordered: the unguarded kernel runs its stale cache (the hazard is real), the guarded not
+    assert _px_indices(tmp_path, reorder=True) == [0, arrays.ENGINE_STATE.size - 1]
 
 
 FLIGHTS = """

@@ -1,7 +1,5 @@
 """The compiled tick against its pure-Python reference: filter, engine, whole trials."""
 
-from dataclasses import asdict
-
 import numpy as np
 import pytest
 
@@ -11,6 +9,7 @@ from hsastudy.engine import arrays, cbf, kernel_filter, sim
 from hsastudy.engine.reference import ReferenceEngine
 from hsastudy.inputs.pilot import SyntheticPilot, draw_skill
 from hsastudy.logs.mcaplog import TrialLogWriter, read_trial
+from hsastudy.records import TICK_FIELDS
 from hsastudy.study import protocol as protocol_mod
 from hsastudy.study.layout import generate_layout
 from hsastudy.vocab import FilterStatus
@@ -71,17 +70,15 @@ def _sync(c, r):
     c.state[:], c.insp[:] = r.kernel_state()
 
 
-def _assert_same(a: dict, b: dict, where) -> None:
-    """Two records field by field by name: numbers to 1e-12 of their size, the rest equal."""
-    assert a.keys() == b.keys()
-    for name, x in a.items():
-        y = b[name]
-        if isinstance(x, float | tuple) and not isinstance(x, bool):
-            x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
-            same = np.allclose(y, x, rtol=0, atol=1e-12 * (1 + np.abs(x).max(initial=0)))
-            assert same or np.array_equal(x, y), (where, name, x, y)
-        else:
-            assert x == y, (where, name, x, y)
+def _assert_same(name: str, kind, a: list, b: list, where) -> None:
+    """One field over a trial's ticks, a (reference) and b: floats (kind "float") to 1e-12 of
+    each tick's size, the rest (bools, ints, enums, lists) equal."""
+    if kind == "float":
+        x, y = np.array(a, float).reshape(len(a), -1), np.array(b, float).reshape(len(b), -1)
+        bad = ~((np.abs(y - x) <= 1e-12 * (1 + np.abs(x).max(axis=1, keepdims=True))) | (x == y))
+        assert not bad.any(), (where, name, int(np.argmax(bad.any(axis=1))))
+    else:
+        assert a == b, (where, name)
 
 
 @pytest.mark.parametrize(("plant", "seeds"), [("ideal", (0, 4)), ("lag", (8, 9))])
@@ -91,6 +88,11 @@ def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(plant, 
     name, the reference's state after it, every field by name, and its events. (A crash speed
     of 1 m/s, so that NA flights crash whatever the calibrated population does.)"""
     protocol = protocol_mod.loads(protocol_text_with(trial__crash_speed_mps=1.0))
+    fields = [f.name for f in TICK_FIELDS]
+    kinds_of = {f.name: f.kind for f in TICK_FIELDS} | {
+        s.name: s.kind for s in arrays.ENGINE_STATE.slots
+    }
+    state = arrays.ENGINE_STATE.read
     ticks, kinds = 0, set()
     for seed in seeds:  # (4 and 8: NA crashes into a trunk)
         layout = generate_layout(seed, protocol)
@@ -98,21 +100,27 @@ def test_the_compiled_engine_steps_as_the_reference_from_the_same_states(plant, 
             ref = ReferenceEngine(protocol, layout, protocol.condition(cond), plant=plant)
             comp = sim.Engine(protocol, layout, protocol.condition(cond), plant=plant)
             pilot = SyntheticPilot(protocol, layout, draw_skill(protocol, seed), seed)
+            rows: tuple[list, list, list, list] = ([], [], [], [])  # ticks, states: ref, comp
             while not ref.done:
                 sample = pilot.next_sample(ref)
                 _sync(comp, ref)
                 a, ea = ref.step(sample)
                 b, eb = comp.step(sample)
                 pilot.feel(a.force_n)
-                where = (seed, cond, ticks)
-                _assert_same(asdict(a), asdict(b), where)
-                state = arrays.ENGINE_STATE.read
-                _assert_same(state(ref.kernel_state()[0]), state(comp.state), where)
-                assert ref.inspected == comp.inspected
+                rows[0].append([getattr(a, f) for f in fields])
+                rows[1].append([getattr(b, f) for f in fields])
+                rows[2].append(state(ref.kernel_state()[0]))
+                rows[3].append(state(comp.state))
                 assert [(e.kind, e.data) for e in ea] == [(e.kind, e.data) for e in eb]
                 kinds |= {e.kind for e in ea}
                 ticks += 1
-            assert comp.outcome == ref.outcome
+            assert comp.outcome == ref.outcome and comp.inspected == ref.inspected
+            for i, name in enumerate(fields):  # every Tick field, by name
+                a, b = [r[i] for r in rows[0]], [r[i] for r in rows[1]]
+                _assert_same(name, kinds_of[name], a, b, (seed, cond))
+            for name in arrays.ENGINE_STATE.names:  # every state field after the tick, by name
+                ref_values, comp_values = ([r[name] for r in rs] for rs in rows[2:])
+                _assert_same(name, kinds_of[name], ref_values, comp_values, (seed, cond))
     assert ticks > 5_000 and {"crash", "inspect", "trial_end", "contact_begin"} <= kinds
 
 

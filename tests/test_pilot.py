@@ -91,7 +91,7 @@ def test_the_compiled_pilot_is_the_reference_pilot(protocol):
     """Fed the same states and forces, the compiled pilot's samples and its state, every field
     by name, equal the reference's (the motor noise drawn in blocks is the same stream as two
     draws per tick)."""
-    worst, ticks = 0.0, 0
+    worst, ticks, states = 0.0, 0, ([], [])
     for seed in range(3):
         layout = generate_layout(seed, protocol)
         skill = draw_skill(protocol, seed)
@@ -103,16 +103,17 @@ def test_the_compiled_pilot_is_the_reference_pilot(protocol):
                 a, b = ref.next_sample(engine), comp.next_sample(engine)
                 assert a.buttons == b.buttons
                 worst = max(worst, abs(a.x_m - b.x_m), abs(a.z_m - b.z_m))
-                mine, theirs = (
-                    arrays.PILOT_STATE.read(p) for p in (comp.state, ref.kernel_state())
-                )
-                for name, value in mine.items():  # the state, field by field by name
-                    d = np.abs(np.subtract(value, theirs[name]))
-                    worst = max(worst, float(np.max(d)))
+                states[0].append(comp.state.copy())
+                states[1].append(ref.kernel_state())
                 tick, _ = engine.step(a)
                 ref.feel(tick.force_n)
                 comp.feel(tick.force_n)
                 ticks += 1
+    compiled, reference = np.array(states[0]), np.array(states[1])
+    ps = arrays.PILOT_STATE
+    for name in ps.names:  # the state after each sample, field by field by name
+        at = slice(ps[name], ps[name] + ps.width(name))
+        worst = max(worst, float(np.abs(compiled[:, at] - reference[:, at]).max()))
     assert ticks > 5000 and worst <= 1e-12
 
 

@@ -1,5 +1,6 @@
 """The one table of tick fields: schema, encoder and decoder agree, and a tick survives the file."""
 
+import io
 import json
 import math
 from dataclasses import fields
@@ -7,6 +8,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import HSA_SCHEMAS, TICK_ARRAYS, TrialLogWriter, encode_tick, read_trial
@@ -123,10 +125,19 @@ def test_every_flipped_bit_is_caught_outside_the_chunks_too(tmp_path):
     data = path.read_bytes()
     assert read_trial(path).complete
     rng = np.random.default_rng(25)
-    # every 97th byte and the last 200 (the summary, the footer), each at a random bit
-    for offset in [*range(0, len(data), 97), *range(len(data) - 200, len(data))]:
+    # every 97th byte and the last 200 (the summary, the footer), each at a random bit; and
+    # every bit of each record's opcode and length (a data-end record whose opcode was hit was
+    # skipped as unknown, its CRC with it)
+    flips = [(o, int(rng.integers(8))) for o in range(0, len(data), 97)]
+    flips += [(o, int(rng.integers(8))) for o in range(len(data) - 200, len(data))]
+    reader = StreamReader(io.BytesIO(data), skip_magic=False, emit_chunks=True)
+    start = 8  # (after the magic)
+    for _ in reader.records:
+        flips += [(o, bit) for o in (start, start + 1) for bit in range(8)]
+        start = reader._stream.count
+    for offset, bit in flips:
         damaged = bytearray(data)
-        damaged[offset] ^= 1 << int(rng.integers(8))
+        damaged[offset] ^= 1 << bit
         path.write_bytes(damaged)
         try:
             log = read_trial(path)

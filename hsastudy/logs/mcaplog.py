@@ -237,7 +237,8 @@ def _messages(stream: IO[bytes], metadata: dict | None = None):
             elif isinstance(r, DataEnd):
                 complete = True
             elif isinstance(r, Footer):
-                complete = True
+                if not complete:  # its opcode damaged, the DataEnd was skipped with its CRC
+                    return False, "no data-end record before the footer (damaged)", True
                 if not _summary_crc_ok(stream, r):
                     changed = "CRC mismatch in the summary: the file was changed after writing"
                     return False, changed, True
@@ -274,13 +275,19 @@ def _summary_crc_ok(stream: IO[bytes], footer: Footer) -> bool:
 class _Reader(StreamReader):
     """mcap's StreamReader without decoding message-index records (their bytes are still read
     and go into the data section's CRC): we never use them, and decoding them entry by entry
-    took a quarter of reading a log. (`_read_record` is mcap's per-record hook.)"""
+    took a quarter of reading a log. (`_read_record` is mcap's per-record hook.) The data-end
+    record's own length, which no CRC covers, must be its one CRC field."""
 
     def _read_record(self, opcode: int, length: int):
         if opcode == Opcode.MESSAGE_INDEX:
             self._stream.read(length)
             return None
+        if opcode == Opcode.DATA_END and length != _DATA_END_LENGTH:
+            raise ValueError(f"a data-end record of {length} bytes")
         return super()._read_record(opcode, length)
+
+
+_DATA_END_LENGTH = 4  # its data_section_crc
 
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
@@ -361,21 +368,32 @@ def read_trial(
             ends.append((yield from _messages(f, records)))
 
         tick, event, header = str(Topic.TICK), str(Topic.EVENT), str(Topic.TRIAL)  # (locals)
+        garbled = False  # a message that is not JSON: damaged bytes read before a CRC failed
         for topic, _, data in messages():
             if topic == tick:
                 if with_ticks:
                     ticks.append(data)
-            elif topic == event:
-                events.append(json.loads(data))
-            elif topic == header:
-                trial = json.loads(data)
+                continue
+            try:
+                if topic == event:
+                    events.append(json.loads(data))
+                elif topic == header:
+                    trial = json.loads(data)
+            except ValueError:
+                garbled = True  # (read on: the CRCs at the end say whether it was damage)
         complete, problem, corrupt = ends[0]
+    if corrupt and (trial is None or garbled):
+        raise HsaStudyError(f"{path}: damaged: {problem}")
+    if garbled:
+        raise HsaStudyError(f"{path}: a message is not JSON; not a log this version can read")
     if trial is None:
         raise HsaStudyError(f"{path}: not an hsastudy trial log (no /hsa/trial message)")
     try:
         with _collector_paused():
             arrays, status = _tick_arrays(ticks, fields)
     except (ValueError, KeyError, TypeError) as exc:
+        if corrupt:
+            raise HsaStudyError(f"{path}: damaged: {problem}") from None
         raise HsaStudyError(
             f"{path}: a /hsa/tick message is malformed ({type(exc).__name__}); "
             "not a log this version can read"

@@ -57,10 +57,11 @@ class TrialLogWriter:
         flush_interval_s: float = FLUSH_INTERVAL_S,
         summarize: Callable[[TrialLog], tuple[str, dict]] | None = None,
     ):
-        """summarize: called on closing with the log as written (its header and the arrays
-        of its ticks, `fields_of` its `fields`) -> (name, data) of a metadata record written
-        last (`analysis.metrics.summary_record`: the trial's metrics, so `analyze` need not
-        decode the ticks); a summary that fails is left out, never the log."""
+        """summarize: called on closing with the log as written (its header and the arrays of
+        its ticks: those its `fields` attribute names, if it has one) -> (name, data) of a
+        metadata record written last (`analysis.metrics.MetricsSummary`: the trial's metrics,
+        so `analyze` need not decode the ticks); a summary that fails is left out, never the
+        log."""
         self._summarize = summarize
         # what the summary reads of each tick, kept compactly as it is logged (a float per
         # value, ~100 bytes a tick: a 1 kHz trial of 120 s keeps 13 MB, not its Tick objects)
@@ -361,7 +362,6 @@ def read_trial(
         f.seek(0)
         trial, ticks, events = None, [], []
         ends: list[tuple[bool, str | None, bool]] = []  # _messages' return value
-
         records: dict[str, dict[str, str]] = {}  # the metadata records
 
         def messages():

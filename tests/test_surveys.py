@@ -305,3 +305,15 @@ def test_a_bad_ranking_at_the_prompt_names_no_condition(protocol, tmp_path):
     assert code == 0, screen
     assert screen.count("give the blocks 1-4 from best to worst") == 3
     assert not {c for c in protocol.condition_names if re.search(rf"\b{c}\b", screen)}
+
+
+def test_a_score_is_a_whole_number_written_in_digits():
+    """float() also reads "1_0" (10), full-width digits and "1e-400" (0): an answer file with
+    them was imported as those numbers; every whole 0-100 in digits reads as itself."""
+    from hsastudy.study.surveys import parse_score
+
+    for n in range(101):
+        assert parse_score(str(n)) == parse_score(f" {n}.0 ") == n
+    for junk in ("1_0", "\uff15", "1e-400", "1e2", "0x10", "5.5", "+5", "٣"):
+        with pytest.raises(ValueError):
+            parse_score(junk)

@@ -232,3 +232,19 @@ def test_a_study_file_that_is_a_fifo_or_a_device_is_named_not_read(damaged, kind
     _one_line(run_cli("session", "S01", "--root", damaged.root), "not a session journal")
     plant(damaged.schedule_path("S01"))
     _one_line(run_cli("run", "S01", "--root", damaged.root), "not a regular file")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["power", "--participants", "4,,5"],  # read as 4,5 before
+        ["power", "--participants", "4,4"],
+        ["power", "--participants", "1_0"],
+        ["falsify", "--dt", "nan"],  # passed the range check (nan compares false)
+        ["falsify", "--dt", "0.01,inf"],
+    ],
+)
+def test_a_comma_list_option_with_an_empty_repeated_or_odd_item_is_refused(args, tmp_path):
+    res = run_cli(*args, "--out", tmp_path / "out")
+    assert res.exit_code == 2 and "comma-separated list" in res.stderr, res.stderr
+    assert "Traceback" not in res.stdout + res.stderr and not (tmp_path / "out").exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -98,6 +99,23 @@ def one_of(choices: tuple[str, ...]):
         )
 
     return check
+
+
+def comma_list(text: str, kind: type[int] | type[float], example: str) -> list:
+    """The numbers of a comma-separated option, in the order given, each a plain finite int or
+    float; an empty item ("4,,5"), a repeat, nan or inf is a BadParameter (never dropped)."""
+    what = "whole numbers" if kind is int else "numbers"
+    why = f"a comma-separated list of {what}, e.g. {example}"
+    items = [v.strip() for v in text.split(",")]
+    try:
+        values = [kind(v) for v in items if v.isascii() and "_" not in v]
+    except ValueError:
+        raise typer.BadParameter(why) from None
+    if len(values) != len(items) or not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(why)
+    if len(set(values)) != len(values):
+        raise typer.BadParameter(f"{why}, each once")
+    return values
 
 
 def load_protocol(path: Path | None) -> protocol_mod.Protocol:

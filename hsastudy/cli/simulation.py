@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, context, err, out
+from hsastudy.cli.common import OutDirOpt, ProtocolOpt, StudyOpt, comma_list, context, err, out
 from hsastudy.errors import HsaStudyError
 
 if TYPE_CHECKING:
@@ -38,10 +38,7 @@ def _warn(message: str) -> None:
 
 
 def sizes_option(text: str) -> list[int]:
-    try:
-        sizes = sorted({int(v) for v in text.split(",") if v.strip()})
-    except ValueError:
-        raise typer.BadParameter("a comma-separated list of whole numbers, e.g. 8,12,16") from None
+    sizes = sorted(comma_list(text, int, "8,12,16"))
     if not sizes or sizes[0] < 3 or sizes[-1] > 999:
         raise typer.BadParameter("participants per study must be between 3 and 999")
     return sizes
@@ -247,12 +244,7 @@ def calibrate(
 
 
 def _dts_option(text: str) -> tuple[float, ...]:
-    try:
-        dts = tuple(sorted({float(v) for v in text.split(",") if v.strip()}))
-    except ValueError:
-        raise typer.BadParameter(
-            "a comma-separated list of seconds, e.g. 0.001,0.01,0.02"
-        ) from None
+    dts = tuple(sorted(comma_list(text, float, "0.001,0.01,0.02 (seconds)")))
     if not dts or dts[0] < 1e-4 or dts[-1] > 0.1:
         raise typer.BadParameter("each control period must be between 0.0001 and 0.1 s")
     return dts

@@ -17,6 +17,7 @@ import datetime as _dt
 import fcntl
 import math
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -89,22 +90,30 @@ RANK_TEXT = {
 KINDS = ("tlx", "post", "rank")
 
 
+_SCORE = re.compile(r"\d{1,3}(\.0*)?", re.ASCII)  # 0-100 written plainly: 50, 50.0, 050
+
+
 def parse_score(text) -> int:
-    """A 0-100 rating: an integer in range. Raises ValueError with a reason."""
+    """A 0-100 rating: a whole number in range, written in ASCII digits (an optional ".0").
+    Raises ValueError with a reason. What float() also takes is refused: "1_0", full-width
+    digits, "1e-400" (which it reads as 0), "inf", "nan"."""
     s = str(text).strip()
     if not s:
         raise ValueError("empty: a value 0-100 is needed")
-    try:
-        v = float(s)
-    except ValueError:
-        raise ValueError(f"{s[:20]!r} is not a number") from None
-    if not math.isfinite(v):  # inf, nan, and 1e400 (which float() makes inf)
-        raise ValueError(f"{s[:20]} is not a finite number: a value 0-100 is needed")
-    if v != int(v):
-        raise ValueError(f"{s} is not a whole number")
+    if not _SCORE.fullmatch(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise ValueError(f"{s[:20]!r} is not a number") from None
+        if not math.isfinite(v):  # inf, nan, and 1e400 (which float() makes inf)
+            raise ValueError(f"{s[:20]} is not a finite number: a value 0-100 is needed")
+        if not 0 <= v <= 100:
+            raise ValueError(f"{s[:20]} is outside 0-100")
+        raise ValueError(f"{s[:20]} is not a whole number 0-100 written in digits")
+    v = int(float(s))
     if not 0 <= v <= 100:
         raise ValueError(f"{s} is outside 0-100")
-    return int(v)
+    return v
 
 
 def validate_tlx(values: dict) -> dict:

@@ -105,6 +105,7 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
     ws = Workspace(study / "participants")
     schedule = ws.read_schedule("S01")
     second = [t["index"] for t in schedule["trials"] if t["block"] == 2]
+    later = [t["index"] for t in schedule["trials"] if t["block"] >= 2]
     proc = _session(study, "S01")
     seen = []
     for line in proc.stdout:  # until the block's trial has started flying
@@ -137,9 +138,11 @@ def test_session_killed_during_block_2_resumes_with_nothing_twice_and_nothing_mi
         log = read_trial(path, with_ticks=False)
         if log.complete:
             complete.setdefault(log.trial["trial"], []).append(path.name)
-        else:  # (a synthetic trial flies faster than real time: the kill may fall between two)
-            assert log.trial["trial"] in second  # only a trial of block 2, killed as it flew
+        else:  # the trial flying when the kill came: block 2's first, or (a synthetic trial
+            # flies faster than real time, more so on an idle machine) one after it
+            assert log.trial["trial"] in later, (log.trial["trial"], later)
             killed.append(path.name)
+    assert len(killed) <= 1
     n = len(schedule["trials"])
     assert sorted(complete) == list(range(1, n + 1)) and all(len(v) == 1 for v in complete.values())
     # in the schedule's order

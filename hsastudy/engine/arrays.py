@@ -100,7 +100,7 @@ class ArrayLayout:
     def reader(self, *names: str) -> Callable[[list[float]], tuple]:
         """A function of the array's values (`a.tolist()`) giving the named fields' values in
         that order, each as `read` gives it; generated code (a tick's outputs are read every
-        tick: a loop over the fields costs ten times as much)."""
+        tick: a loop over the fields made `sim.Engine.step` twice as slow, measured)."""
         return self._generated(f"return ({''.join(self._value(n) + ', ' for n in names)})")
 
     def builder(self, record: type, *given: str) -> Callable:

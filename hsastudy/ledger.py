@@ -23,8 +23,7 @@ from pathlib import Path
 
 from hsastudy.errors import HsaStudyError
 from hsastudy.study import integrity
-from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import HEADER_KEYS, Attempt, assess, parse_trial_file_name
+from hsastudy.study.attempts import Attempt, assess, log_facts_of, parse_trial_file_name
 from hsastudy.study.manifest import (
     CLOSED,
     FOUND,
@@ -64,20 +63,7 @@ def log_facts(path: Path) -> dict:
         log = read_trial(path, with_ticks=False)
     except HsaStudyError as exc:
         return {"readable": False, "reason": str(exc)}
-    t = log.trial
-    try:
-        protocol_hash: str | None = protocol_mod.from_dict(t["protocol"]).hash
-    except (HsaStudyError, KeyError, TypeError, ValueError):
-        protocol_hash = None
-    return {
-        "readable": True,
-        "header": {k: t.get(k) for k in HEADER_KEYS},
-        "complete": log.complete,
-        "outcome": log.outcome,
-        "problem": log.problem,
-        "corrupt": log.corrupt,
-        "protocol_hash": protocol_hash,
-    }
+    return log_facts_of(log)
 
 
 def read_file(path: Path) -> FileState:

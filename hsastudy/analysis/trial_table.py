@@ -9,8 +9,6 @@ complete attempt of each scheduled trial marked `used` (`analyze` uses those onl
 
 from __future__ import annotations
 
-import functools
-import json
 import os
 import stat
 from collections.abc import Callable
@@ -22,8 +20,7 @@ from hsastudy.analysis.logindex import Indexed, LogIndex, read_log
 from hsastudy.analysis.metrics import METRIC_TICK_FIELDS, log_metrics, stored_metrics
 from hsastudy.errors import HsaStudyError
 from hsastudy.logs.mcaplog import read_trial
-from hsastudy.study import protocol as protocol_mod
-from hsastudy.study.attempts import HEADER_KEYS, assess, parse_trial_file_name
+from hsastudy.study.attempts import assess, log_facts_of, parse_trial_file_name
 from hsastudy.study.manifest import read_manifest
 from hsastudy.study.workspace import Workspace
 from hsastudy.vocab import AttemptStatus
@@ -44,31 +41,7 @@ def _facts_of_log(path: Path) -> dict:
             m = log_metrics(log) if log.n_ticks else {}
     except HsaStudyError as exc:
         return {"readable": False, "reason": str(exc)}
-    t = log.trial
-    try:
-        protocol_hash = _protocol_hash(json.dumps(t["protocol"], sort_keys=True))
-    except (KeyError, TypeError, ValueError):
-        protocol_hash = None
-    return {
-        "readable": True,
-        "header": {k: t.get(k) for k in HEADER_KEYS},
-        "complete": log.complete,
-        "outcome": log.outcome,
-        "problem": log.problem,
-        "corrupt": log.corrupt,
-        "protocol_hash": protocol_hash,
-        "metrics": m,
-    }
-
-
-@functools.lru_cache(maxsize=16)
-def _protocol_hash(text: str) -> str | None:
-    """The hash of a protocol embedded in a log (its JSON, keys sorted), validated and hashed
-    once per distinct text: a study's logs share one, and validating it was 3 ms a log."""
-    try:
-        return protocol_mod.from_dict(json.loads(text)).hash
-    except (HsaStudyError, KeyError, TypeError):
-        return None
+    return {**log_facts_of(log), "metrics": m}
 
 
 def _row(facts: dict, ws: Workspace, path: Path, digest: str, schedules, manifests) -> dict:

@@ -19,10 +19,15 @@ reported and excluded, and the trial runs again as a new attempt.
 
 from __future__ import annotations
 
+import functools
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+from hsastudy.errors import HsaStudyError
+from hsastudy.study import protocol as protocol_mod
 from hsastudy.vocab import AttemptStatus, Outcome
 
 FINAL_OUTCOMES = frozenset(o for o in Outcome if o.final)
@@ -30,6 +35,36 @@ FINAL_OUTCOMES = frozenset(o for o in Outcome if o.final)
 # folder, or before study ids)
 HEADER_KEYS = ("participant", "condition", "block", "trial", "attempt", "layout_seed", "study_id")
 TRIAL_FILE = re.compile(r"t([0-9]{2,3})_([A-Za-z_][A-Za-z0-9_]*)_a([0-9]+)\.mcap", re.ASCII)
+
+
+def log_facts_of(log: Any) -> dict:
+    """What a log read back (`logs.mcaplog.TrialLog`) says, as `assess` judges it: readable, its
+    header (HEADER_KEYS), complete, outcome, problem, corrupt, and the hash of the protocol it
+    embeds (recomputed, not trusted)."""
+    t = log.trial
+    try:
+        protocol_hash = _protocol_hash(json.dumps(t["protocol"], sort_keys=True))
+    except (KeyError, TypeError, ValueError):
+        protocol_hash = None
+    return {
+        "readable": True,
+        "header": {k: t.get(k) for k in HEADER_KEYS},
+        "complete": log.complete,
+        "outcome": log.outcome,
+        "problem": log.problem,
+        "corrupt": log.corrupt,
+        "protocol_hash": protocol_hash,
+    }
+
+
+@functools.lru_cache(maxsize=16)
+def _protocol_hash(text: str) -> str | None:
+    """The hash of a protocol embedded in a log (its JSON, keys sorted), validated and hashed
+    once per distinct text: a study's logs share one, and validating it was 3 ms a log."""
+    try:
+        return protocol_mod.from_dict(json.loads(text)).hash
+    except (HsaStudyError, KeyError, TypeError, ValueError):
+        return None
 
 
 @dataclass(frozen=True)

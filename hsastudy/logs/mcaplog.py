@@ -117,7 +117,7 @@ class TrialLogWriter:
         self.encoder.tick(tick, extra, ns)
         if self._values is not None:
             try:
-                self._keep(tick)
+                self._keep(self._values, tick)
             except (TypeError, ValueError):  # (a value that is not a number: no summary, ever)
                 self._values, self._status = None, []
         if time.monotonic() - self._last_flush >= self._flush_interval:
@@ -134,15 +134,13 @@ class TrialLogWriter:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
-        if self._summarize is not None and self._status:
-            self._write_summary(self._summarize)
+        if self._summarize is not None and self._values is not None and self._status:
+            self._write_summary(self._summarize, self._values)
         self._w.finish()
         if self._own:
             self._stream.close()
 
-    def _keep(self, tick: Tick) -> None:
-        values = self._values
-        assert values is not None
+    def _keep(self, values: array, tick: Tick) -> None:
         for name, width in self._kept:
             if width == 1:
                 values.append(getattr(tick, name))
@@ -150,12 +148,11 @@ class TrialLogWriter:
                 values.extend(getattr(tick, name))
         self._status.append(str(tick.solver_status))
 
-    def _write_summary(self, summarize) -> None:
+    def _write_summary(self, summarize, values: array) -> None:
         """The kept values as the reader's arrays (each value a float: the ticks' ints and bools
         come back exactly), handed to summarize; its record written."""
         n = len(self._status)
-        assert self._values is not None
-        table = np.frombuffer(self._values, dtype=np.float64).reshape(n, -1)
+        table = np.frombuffer(values, dtype=np.float64).reshape(n, -1)
         arrays, column = {}, 0
         for name, width in self._kept:
             block: np.ndarray = table[:, column : column + width].astype(TICK_ARRAYS[name][0])
